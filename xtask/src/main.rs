@@ -1,0 +1,217 @@
+//! `cargo xtask <command>`: everything a contributor or CI runs, installing what it needs.
+//!
+//! * `test`: formatting, clippy (warnings denied), the workspace tests, the no_std crates built
+//!   for `thumbv7em-none-eabihf`, and the Python tests of `pyquad` in a project-local virtualenv.
+//! * `bench`: the solver benchmarks, printing their summary table.
+
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+/// The crates that must build without std, and the features that keep them so.
+const NO_STD_CRATES: &[&str] = &["model"];
+const EMBEDDED_TARGET: &str = "thumbv7em-none-eabihf";
+/// Python packages the pyquad tests need in the virtualenv.
+const PYTHON_PACKAGES: &[&str] = &["maturin>=1.9.4,<2", "numpy", "pytest"];
+
+#[derive(Parser)]
+#[command(about = "Project automation for the flight stack")]
+struct Cli {
+    #[command(subcommand)]
+    command: Task,
+}
+
+#[derive(Subcommand)]
+enum Task {
+    /// Run every check a change must pass (what CI runs).
+    Test {
+        /// Skip the Python tests (Rust only).
+        #[arg(long)]
+        no_python: bool,
+    },
+    /// Run the solver benchmarks and print the summary table.
+    Bench,
+    /// Build pyquad into the project virtualenv (.venv) for interactive use.
+    Python,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Task::Test { no_python } => test(no_python),
+        Task::Bench => bench(),
+        Task::Python => python_env().map(|_| ()),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("xtask: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask lives in the workspace")
+        .to_path_buf()
+}
+
+fn cargo() -> Command {
+    let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    cmd.current_dir(root());
+    cmd
+}
+
+fn run(what: &str, cmd: &mut Command) -> Result<(), String> {
+    eprintln!("\n== {what}");
+    let status = cmd
+        .status()
+        .map_err(|e| format!("{what}: cannot start: {e}"))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("{what} failed ({status})"))
+    }
+}
+
+fn output(cmd: &mut Command) -> Option<String> {
+    let out = cmd.output().ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// Installs rustup components and targets the checks need, if missing.
+fn ensure_toolchain() -> Result<(), String> {
+    let installed =
+        output(Command::new("rustup").args(["target", "list", "--installed"])).unwrap_or_default();
+    if !installed.lines().any(|l| l.trim() == EMBEDDED_TARGET) {
+        run(
+            "install target",
+            Command::new("rustup").args(["target", "add", EMBEDDED_TARGET]),
+        )?;
+    }
+    let components = output(Command::new("rustup").args(["component", "list", "--installed"]))
+        .unwrap_or_default();
+    for component in ["rustfmt", "clippy"] {
+        if !components.lines().any(|l| l.starts_with(component)) {
+            run(
+                "install component",
+                Command::new("rustup").args(["component", "add", component]),
+            )?;
+        }
+    }
+    Ok(())
+}
+
+fn test(no_python: bool) -> Result<(), String> {
+    ensure_toolchain()?;
+    run("format", cargo().args(["fmt", "--all", "--", "--check"]))?;
+    run(
+        "clippy",
+        cargo().args([
+            "clippy",
+            "--workspace",
+            "--all-targets",
+            "--",
+            "-D",
+            "warnings",
+        ]),
+    )?;
+    run("tests", cargo().args(["test", "--workspace"]))?;
+    for krate in NO_STD_CRATES {
+        run(
+            &format!("no_std build of {krate} for {EMBEDDED_TARGET}"),
+            cargo().args([
+                "build",
+                "-p",
+                krate,
+                "--no-default-features",
+                "--target",
+                EMBEDDED_TARGET,
+            ]),
+        )?;
+    }
+    if !no_python {
+        let python = python_env()?;
+        run(
+            "python tests",
+            Command::new(&python).current_dir(root()).args([
+                "-m",
+                "pytest",
+                "-q",
+                "crates/pyquad/tests",
+            ]),
+        )?;
+    }
+    eprintln!("\nxtask test: all checks passed");
+    Ok(())
+}
+
+/// Creates `.venv` if missing, installs the Python packages, builds pyquad into it; returns the
+/// virtualenv's interpreter.
+fn python_env() -> Result<PathBuf, String> {
+    let venv = root().join(".venv");
+    let python = venv.join("bin").join("python");
+    if !python.exists() {
+        let system = ["python3", "python"]
+            .into_iter()
+            .find(|p| output(Command::new(p).arg("--version")).is_some())
+            .ok_or("no python3 on PATH")?;
+        run(
+            "create virtualenv",
+            Command::new(system).args(["-m", "venv"]).arg(&venv),
+        )?;
+    }
+    let have = output(Command::new(&python).args(["-m", "pip", "list", "--format=freeze"]))
+        .unwrap_or_default();
+    let missing: Vec<&str> = PYTHON_PACKAGES
+        .iter()
+        .copied()
+        .filter(|spec| {
+            let name = spec
+                .split(['>', '<', '='])
+                .next()
+                .unwrap_or(spec)
+                .to_lowercase();
+            !have
+                .lines()
+                .any(|l| l.to_lowercase().starts_with(&format!("{name}==")))
+        })
+        .collect();
+    if !missing.is_empty() {
+        run(
+            "install python packages",
+            Command::new(&python)
+                .args(["-m", "pip", "install", "-q"])
+                .args(&missing),
+        )?;
+    }
+    run(
+        "build pyquad",
+        Command::new(venv.join("bin").join("maturin"))
+            .current_dir(root().join("crates/pyquad"))
+            .args(["develop", "--release", "--quiet"])
+            .env("VIRTUAL_ENV", &venv)
+            .env(
+                "PATH",
+                format!(
+                    "{}:{}",
+                    venv.join("bin").display(),
+                    std::env::var("PATH").unwrap_or_default()
+                ),
+            ),
+    )?;
+    Ok(python)
+}
+
+fn bench() -> Result<(), String> {
+    run("solver benchmarks", cargo().args(["bench", "-p", "fmpc"]))?;
+    let table = root().join("target").join("fmpc-bench.md");
+    let text = std::fs::read_to_string(&table)
+        .map_err(|e| format!("no benchmark table at {}: {e}", table.display()))?;
+    println!("\n{text}");
+    Ok(())
+}
