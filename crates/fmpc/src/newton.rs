@@ -1,0 +1,777 @@
+//! The solver: fixed-κ infeasible-start primal barrier Newton method with the
+//! structured KKT solve of Wang & Boyd (2010), §III.
+
+use nalgebra::{DefaultAllocator, Dim, OVector};
+
+use crate::linalg::{
+    Alloc, cholesky_in_place, inverse_spd, right_solve_lower_tr, solve_lower, solve_lower_tr,
+};
+use crate::workspace::{Consts, Scratch, Stage};
+use crate::{
+    Bounds, Error, Field, Horizon, Problem, Reference, Settings, Solution, StageBounds, StageRef,
+    Status, WarmStart, Workspace,
+};
+
+/// Step fraction kept away from the boundary of the inequality constraints.
+const BOUNDARY_FRACTION: f64 = 0.99;
+
+/// Fast MPC solver: problem data, settings, preallocated workspace and last solution as
+/// separate plain structs.
+#[derive(Clone, Debug)]
+pub struct Fmpc<N: Dim, M: Dim, H: Horizon>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    /// Constant problem data.
+    pub problem: Problem<N, M, H>,
+    /// Settings; may be changed between solves.
+    pub settings: Settings,
+    /// Scratch memory and warm start.
+    pub workspace: Workspace<N, M, H>,
+    /// Result of the last solve.
+    pub solution: Solution<N, M, H>,
+}
+
+/// Map a (possibly non-finite) value strictly into the interior of `[lo, hi]` (`lo < hi`).
+fn interior(v: f64, lo: f64, hi: f64, frac: f64) -> f64 {
+    let v = if v.is_finite() { v } else { 0.0 };
+    match (lo.is_finite(), hi.is_finite()) {
+        (true, true) => {
+            let d = frac * (hi - lo);
+            v.max(lo + d).min(hi - d)
+        }
+        (true, false) => v.max(lo + frac * (1.0 + lo.abs())),
+        (false, true) => v.min(hi - frac * (1.0 + hi.abs())),
+        (false, false) => v,
+    }
+}
+
+/// Clamp without panicking (NaN maps to the lower finite bound or 0).
+fn clamp(v: f64, lo: f64, hi: f64) -> f64 {
+    let v = if v.is_finite() {
+        v
+    } else {
+        interior(0.0, lo, hi, 0.0)
+    };
+    v.max(lo).min(hi)
+}
+
+/// Widen a box without interior to `mid ± δ`; returns `(lo, hi, degenerate)`.
+fn effective_box(lo: f64, hi: f64) -> (f64, f64, bool) {
+    if lo.is_finite() && hi.is_finite() && hi - lo <= 1e-9 * (1.0 + lo.abs() + hi.abs()) {
+        let mid = 0.5 * (lo + hi);
+        let d = 1e-6 * (1.0 + mid.abs());
+        (mid - d, mid + d, true)
+    } else {
+        (lo, hi, false)
+    }
+}
+
+/// Largest `s` with `lo < v + s·d < hi`.
+fn max_step(v: f64, d: f64, lo: f64, hi: f64) -> f64 {
+    if d > 0.0 {
+        (hi - v) / d
+    } else if d < 0.0 {
+        (lo - v) / d
+    } else {
+        f64::INFINITY
+    }
+}
+
+fn check_box<D: Dim>(
+    lo: &OVector<f64, D>,
+    hi: &OVector<f64, D>,
+    field: Field,
+    stage: usize,
+) -> Result<(), Error>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<D>,
+{
+    for (index, (l, h)) in lo.iter().zip(hi.iter()).enumerate() {
+        if !(l <= h) || *l == f64::INFINITY || *h == f64::NEG_INFINITY {
+            return Err(Error::InvalidBounds {
+                field,
+                stage,
+                index,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Check sizes and finiteness of the per-solve data.
+fn validate<N: Dim, M: Dim, H: Horizon>(
+    n: usize,
+    m: usize,
+    horizon: usize,
+    x0: &OVector<f64, N>,
+    bounds: &Bounds<N, M, H>,
+    reference: &Reference<N, M, H>,
+) -> Result<(), Error>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    if x0.nrows() != n {
+        return Err(Error::DimensionMismatch(Field::InitialState));
+    }
+    if !x0.iter().all(|v| v.is_finite()) {
+        return Err(Error::NonFinite(Field::InitialState));
+    }
+    let bs = bounds.stages.as_ref();
+    let rs = reference.stages.as_ref();
+    if bs.len() != horizon || rs.len() != horizon {
+        return Err(Error::DimensionMismatch(Field::Horizon));
+    }
+    for (t, (b, r)) in bs.iter().zip(rs).enumerate() {
+        if b.u_min.nrows() != m || b.u_max.nrows() != m {
+            return Err(Error::DimensionMismatch(Field::InputBounds));
+        }
+        if b.x_min.nrows() != n || b.x_max.nrows() != n {
+            return Err(Error::DimensionMismatch(Field::StateBounds));
+        }
+        if r.u.nrows() != m {
+            return Err(Error::DimensionMismatch(Field::InputReference));
+        }
+        if r.x.nrows() != n {
+            return Err(Error::DimensionMismatch(Field::StateReference));
+        }
+        check_box(&b.u_min, &b.u_max, Field::InputBounds, t)?;
+        check_box(&b.x_min, &b.x_max, Field::StateBounds, t)?;
+        if !r.u.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Field::InputReference));
+        }
+        if !r.x.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite(Field::StateReference));
+        }
+    }
+    Ok(())
+}
+
+/// Effective bounds of this solve (degenerate boxes widened, state bounds dropped when
+/// `x_0` violates them); returns `true` if some box was degenerate.
+fn load_bounds<N: Dim, M: Dim>(
+    stages: &mut [Stage<N, M>],
+    bs: &[StageBounds<N, M>],
+    drop_state: bool,
+) -> bool
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let mut degenerate = false;
+    for (st, b) in stages.iter_mut().zip(bs) {
+        for j in 0..st.u_lo.nrows() {
+            let (lo, hi, d) = effective_box(b.u_min[j], b.u_max[j]);
+            degenerate |= d;
+            st.u_lo[j] = lo;
+            st.u_hi[j] = hi;
+        }
+        st.x_bounded = !drop_state && b.has_state_bounds();
+        if st.x_bounded {
+            for j in 0..st.x_lo.nrows() {
+                let (lo, hi, d) = effective_box(b.x_min[j], b.x_max[j]);
+                degenerate |= d;
+                st.x_lo[j] = lo;
+                st.x_hi[j] = hi;
+            }
+        }
+    }
+    degenerate
+}
+
+/// `x_{t+1} = A x_t + B u_t` from `x_0` (on the trial or the current variables).
+fn rollout<N: Dim, M: Dim, H: Horizon>(
+    stages: &mut [Stage<N, M>],
+    p: &Problem<N, M, H>,
+    x0: &OVector<f64, N>,
+    sc: &mut Scratch<N, M>,
+    trial: bool,
+) where
+    DefaultAllocator: Alloc<N, M>,
+{
+    sc.vn.copy_from(x0);
+    for st in stages.iter_mut() {
+        let (u, x) = if trial {
+            (&st.u_tr, &mut st.x_tr)
+        } else {
+            (&st.u, &mut st.x)
+        };
+        x.gemv(1.0, &p.a, &sc.vn, 0.0);
+        x.gemv(1.0, &p.b, u, 1.0);
+        sc.vn.copy_from(x);
+    }
+}
+
+/// Residual `r = (r_d, r_p)` of the barrier problem (2.4)–(2.5) at the trial point,
+/// written into the residual blocks of every stage; returns `‖r‖₂` (`+∞` if the trial
+/// point is not strictly inside the bounds).
+///
+/// `r_d = 2Hz + g + κPᵀd + Cᵀν` with `d_i = 1/(h_i − p_iᵀz)` and `r_p = Cz − b`, i.e.
+/// per stage
+/// `r_{d,u_t} = 2R(u_t − u_ref,t) + κ∇φ(u_t) − Bᵀν_t`,
+/// `r_{d,x_{t+1}} = 2Q(x_{t+1} − x_ref,t+1) + κ∇φ(x_{t+1}) + ν_t − Aᵀν_{t+1}` (Q_f, no
+/// `ν_T` term at `t = T−1`), `r_{p,t} = x_{t+1} − A x_t − B u_t`.
+fn residual<N: Dim, M: Dim, H: Horizon>(
+    stages: &mut [Stage<N, M>],
+    c: &Consts<N, M>,
+    p: &Problem<N, M, H>,
+    x0: &OVector<f64, N>,
+    refs: &[StageRef<N, M>],
+    kappa: f64,
+    sc: &mut Scratch<N, M>,
+) -> f64
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let horizon = stages.len();
+    let mut sum = 0.0;
+    for t in 0..horizon {
+        let (head, tail) = stages.split_at_mut(t);
+        let Some((cur, next)) = tail.split_first_mut() else {
+            break;
+        };
+        let x_prev = if t == 0 { x0 } else { &head[t - 1].x_tr };
+
+        // r_{d,u_t}
+        sc.vm.copy_from(&cur.u_tr);
+        sc.vm -= &refs[t].u;
+        cur.rd_u.gemv(1.0, &c.r2, &sc.vm, 0.0);
+        for j in 0..cur.u_tr.nrows() {
+            let (v, lo, hi) = (cur.u_tr[j], cur.u_lo[j], cur.u_hi[j]);
+            let (sl, sh) = (v - lo, hi - v);
+            if !(sl > 0.0 && sh > 0.0) {
+                return f64::INFINITY;
+            }
+            cur.rd_u[j] += kappa * (1.0 / sh - 1.0 / sl);
+        }
+        cur.rd_u.gemv_tr(-1.0, &p.b, &cur.nu_tr, 1.0);
+
+        // r_{d,x_{t+1}}
+        sc.vn.copy_from(&cur.x_tr);
+        sc.vn -= &refs[t].x;
+        let w = if t + 1 == horizon { &c.qf2 } else { &c.q2 };
+        cur.rd_x.gemv(1.0, w, &sc.vn, 0.0);
+        if cur.x_bounded {
+            for j in 0..cur.x_tr.nrows() {
+                let (v, lo, hi) = (cur.x_tr[j], cur.x_lo[j], cur.x_hi[j]);
+                let (sl, sh) = (v - lo, hi - v);
+                if !(sl > 0.0 && sh > 0.0) {
+                    return f64::INFINITY;
+                }
+                cur.rd_x[j] += kappa * (1.0 / sh - 1.0 / sl);
+            }
+        }
+        cur.rd_x += &cur.nu_tr;
+        if let Some(nx) = next.first() {
+            cur.rd_x.gemv_tr(-1.0, &p.a, &nx.nu_tr, 1.0);
+        }
+
+        // r_{p,t}
+        cur.rp.copy_from(&cur.x_tr);
+        cur.rp.gemv(-1.0, &p.a, x_prev, 1.0);
+        cur.rp.gemv(-1.0, &p.b, &cur.u_tr, 1.0);
+
+        sum += cur.rd_u.norm_squared() + cur.rd_x.norm_squared() + cur.rp.norm_squared();
+    }
+    libm::sqrt(sum)
+}
+
+/// Newton direction of (2.4) from the KKT system
+/// `[Φ Cᵀ; C 0] [Δz; Δν] = −[r_d; r_p]`, `Φ = 2H + κPᵀdiag(d)²P`, solved by its
+/// structure (Wang & Boyd §III-B):
+///
+/// 1. `Φ` is block diagonal (`Φ_{u_t} = 2R + κ diag(∇²φ)`, `Φ_{x_t} = 2Q + κ diag(∇²φ)`);
+///    invert each block (diagonal fast path; constant blocks precomputed).
+/// 2. `Y = CΦ⁻¹Cᵀ` is block tridiagonal with
+///    `Y_tt = BΦ_{u_t}⁻¹Bᵀ + Φ_{x_{t+1}}⁻¹ + AΦ_{x_t}⁻¹Aᵀ` and `Y_{t,t−1} = −AΦ_{x_t}⁻¹`;
+///    factor `Y = LLᵀ` blockwise: `L_{t,t−1} = Y_{t,t−1}L_{t−1,t−1}⁻ᵀ`,
+///    `L_tt L_ttᵀ = Y_tt − L_{t,t−1}L_{t,t−1}ᵀ`.
+/// 3. Solve `YΔν = r_p − CΦ⁻¹r_d` by forward/backward substitution.
+/// 4. `Δz = −Φ⁻¹(r_d + CᵀΔν)`.
+///
+/// Cost `O(T(n+m)³)`. Returns `false` on a failed factorisation or non-finite step.
+fn newton_direction<N: Dim, M: Dim, H: Horizon>(
+    stages: &mut [Stage<N, M>],
+    c: &Consts<N, M>,
+    p: &Problem<N, M, H>,
+    kappa: f64,
+    sc: &mut Scratch<N, M>,
+) -> bool
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let horizon = stages.len();
+    // Forward pass: Φ⁻¹ blocks, Y blocks, block Cholesky, forward substitution.
+    for t in 0..horizon {
+        let (head, tail) = stages.split_at_mut(t);
+        let prev = head.last();
+        let cur = &mut tail[0];
+        let last = t + 1 == horizon;
+
+        // Φ_{u_t}⁻¹
+        let m = cur.u.nrows();
+        if c.r_diag {
+            cur.phi_u_inv.fill(0.0);
+            for j in 0..m {
+                let (sl, sh) = (cur.u[j] - cur.u_lo[j], cur.u_hi[j] - cur.u[j]);
+                let h = c.r2[(j, j)] + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+                cur.phi_u_inv[(j, j)] = 1.0 / h;
+            }
+        } else {
+            sc.mmm.copy_from(&c.r2);
+            for j in 0..m {
+                let (sl, sh) = (cur.u[j] - cur.u_lo[j], cur.u_hi[j] - cur.u[j]);
+                sc.mmm[(j, j)] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+            }
+            if !inverse_spd(&sc.mmm, &mut sc.mmm2, &mut cur.phi_u_inv) {
+                return false;
+            }
+        }
+
+        // Φ_{x_{t+1}}⁻¹ (only recomputed when x_{t+1} carries a barrier)
+        if cur.x_bounded {
+            let (w, diag) = if last {
+                (&c.qf2, c.qf_diag)
+            } else {
+                (&c.q2, c.q_diag)
+            };
+            let n = cur.x.nrows();
+            if diag {
+                cur.phi_x_inv.fill(0.0);
+                for j in 0..n {
+                    let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
+                    let h = w[(j, j)] + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+                    cur.phi_x_inv[(j, j)] = 1.0 / h;
+                }
+            } else {
+                sc.mnn.copy_from(w);
+                for j in 0..n {
+                    let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
+                    sc.mnn[(j, j)] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+                }
+                if !inverse_spd(&sc.mnn, &mut sc.mnn2, &mut cur.phi_x_inv) {
+                    return false;
+                }
+            }
+        }
+        let phi_x_inv = if cur.x_bounded {
+            &cur.phi_x_inv
+        } else if last {
+            &c.qf2_inv
+        } else {
+            &c.q2_inv
+        };
+
+        // Y_tt = B Φ_u⁻¹ Bᵀ + Φ_{x_{t+1}}⁻¹ (+ A Φ_{x_t}⁻¹ Aᵀ below)
+        cur.l_diag.copy_from(phi_x_inv);
+        sc.mnm.gemm(1.0, &p.b, &cur.phi_u_inv, 0.0);
+        for k in 0..m {
+            cur.l_diag.ger(1.0, &sc.mnm.column(k), &p.b.column(k), 1.0);
+        }
+
+        // w_x = Φ_{x_{t+1}}⁻¹ r_{d,x_{t+1}}, Φ_u⁻¹ r_{d,u}: β_t = r_{p,t} − (CΦ⁻¹r_d)_t
+        cur.w_x.gemv(1.0, phi_x_inv, &cur.rd_x, 0.0);
+        sc.vm.gemv(1.0, &cur.phi_u_inv, &cur.rd_u, 0.0);
+        cur.dnu.copy_from(&cur.rp);
+        cur.dnu -= &cur.w_x;
+        cur.dnu.gemv(1.0, &p.b, &sc.vm, 1.0);
+
+        if let Some(prev) = prev {
+            // Blocks coupling to x_t (owned by the previous stage).
+            if prev.x_bounded {
+                cur.l_off.gemm(-1.0, &p.a, &prev.phi_x_inv, 0.0);
+                cur.l_diag.gemm(-1.0, &cur.l_off, &p.a.transpose(), 1.0);
+            } else {
+                cur.l_off.copy_from(&c.neg_a_q2inv);
+                cur.l_diag += &c.a_q2inv_at;
+            }
+            cur.dnu.gemv(1.0, &p.a, &prev.w_x, 1.0);
+            // L_{t,t−1} = Y_{t,t−1} L_{t−1,t−1}⁻ᵀ ; Y_tt − L_{t,t−1} L_{t,t−1}ᵀ
+            right_solve_lower_tr(&prev.l_diag, &mut cur.l_off);
+            for k in 0..cur.l_off.ncols() {
+                cur.l_diag
+                    .ger(-1.0, &cur.l_off.column(k), &cur.l_off.column(k), 1.0);
+            }
+            // forward substitution: y_t = L_tt⁻¹(β_t − L_{t,t−1} y_{t−1})
+            cur.dnu.gemv(-1.0, &cur.l_off, &prev.dnu, 1.0);
+        }
+        if !cholesky_in_place(&mut cur.l_diag) {
+            return false;
+        }
+        solve_lower(&cur.l_diag, &mut cur.dnu);
+    }
+
+    // Backward pass: Δν_t = L_tt⁻ᵀ(y_t − L_{t+1,t}ᵀ Δν_{t+1}); Δz = −Φ⁻¹(r_d + CᵀΔν).
+    let mut finite = 0.0;
+    for t in (0..horizon).rev() {
+        let (head, tail) = stages.split_at_mut(t + 1);
+        let cur = &mut head[t];
+        let next = tail.first();
+        let last = next.is_none();
+        if let Some(nx) = next {
+            cur.dnu.gemv_tr(-1.0, &nx.l_off, &nx.dnu, 1.0);
+        }
+        solve_lower_tr(&cur.l_diag, &mut cur.dnu);
+
+        // Δu_t = −Φ_u⁻¹(r_{d,u} − BᵀΔν_t)
+        sc.vm.copy_from(&cur.rd_u);
+        sc.vm.gemv_tr(-1.0, &p.b, &cur.dnu, 1.0);
+        cur.du.gemv(-1.0, &cur.phi_u_inv, &sc.vm, 0.0);
+
+        // Δx_{t+1} = −Φ_x⁻¹(r_{d,x} + Δν_t − AᵀΔν_{t+1})
+        sc.vn.copy_from(&cur.rd_x);
+        sc.vn += &cur.dnu;
+        if let Some(nx) = next {
+            sc.vn.gemv_tr(-1.0, &p.a, &nx.dnu, 1.0);
+        }
+        let phi_x_inv = if cur.x_bounded {
+            &cur.phi_x_inv
+        } else if last {
+            &c.qf2_inv
+        } else {
+            &c.q2_inv
+        };
+        cur.dx.gemv(-1.0, phi_x_inv, &sc.vn, 0.0);
+        finite += cur.du.sum() + cur.dx.sum() + cur.dnu.sum();
+    }
+    finite.is_finite()
+}
+
+/// Result of one run of Newton iterations.
+struct Outcome {
+    res: f64,
+    stalled: bool,
+    fallback: bool,
+}
+
+/// At most `max_steps` Newton steps on (2.4) with barrier weight `kappa` from the
+/// current point; `steps` counts the steps taken.
+fn newton_loop<N: Dim, M: Dim, H: Horizon>(
+    stages: &mut [Stage<N, M>],
+    c: &Consts<N, M>,
+    p: &Problem<N, M, H>,
+    x0: &OVector<f64, N>,
+    refs: &[StageRef<N, M>],
+    s: &Settings,
+    sc: &mut Scratch<N, M>,
+    kappa: f64,
+    max_steps: usize,
+    total_steps: &mut usize,
+) -> Outcome
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let mut taken = 0;
+    for st in stages.iter_mut() {
+        st.u_tr.copy_from(&st.u);
+        st.x_tr.copy_from(&st.x);
+        st.nu_tr.copy_from(&st.nu);
+    }
+    let mut res = residual(stages, c, p, x0, refs, kappa, sc);
+    let mut stalled = false;
+    let mut fallback = !res.is_finite();
+    while !fallback && taken < max_steps && res > s.tolerance * c.scale {
+        if !newton_direction(stages, c, p, kappa, sc) {
+            fallback = true;
+            break;
+        }
+        taken += 1;
+        *total_steps += 1;
+        // Strict feasibility: shrink s until every slack stays positive.
+        let mut s_max = f64::INFINITY;
+        for st in stages.iter() {
+            for j in 0..st.u.nrows() {
+                s_max = s_max.min(max_step(st.u[j], st.du[j], st.u_lo[j], st.u_hi[j]));
+            }
+            if st.x_bounded {
+                for j in 0..st.x.nrows() {
+                    s_max = s_max.min(max_step(st.x[j], st.dx[j], st.x_lo[j], st.x_hi[j]));
+                }
+            }
+        }
+        // (closed form of "shrink until every slack stays positive": no trials needed)
+        let mut step = (BOUNDARY_FRACTION * s_max).min(1.0);
+        if !(step > 0.0) {
+            stalled = true;
+            break;
+        }
+        // Residual decrease: ‖r(z + sΔz, ν + sΔν)‖ ≤ (1 − αs)‖r(z, ν)‖.
+        let mut accepted = false;
+        for _ in 0..=s.max_line_search {
+            for st in stages.iter_mut() {
+                st.u_tr.copy_from(&st.u);
+                st.u_tr.axpy(step, &st.du, 1.0);
+                st.x_tr.copy_from(&st.x);
+                st.x_tr.axpy(step, &st.dx, 1.0);
+                st.nu_tr.copy_from(&st.nu);
+                st.nu_tr.axpy(step, &st.dnu, 1.0);
+            }
+            let r_new = residual(stages, c, p, x0, refs, kappa, sc);
+            if r_new <= (1.0 - s.alpha * step) * res {
+                for st in stages.iter_mut() {
+                    core::mem::swap(&mut st.u, &mut st.u_tr);
+                    core::mem::swap(&mut st.x, &mut st.x_tr);
+                    core::mem::swap(&mut st.nu, &mut st.nu_tr);
+                }
+                res = r_new;
+                accepted = true;
+                break;
+            }
+            step *= s.beta;
+        }
+        if !accepted {
+            stalled = true;
+            break;
+        }
+    }
+
+    Outcome {
+        res,
+        stalled,
+        fallback,
+    }
+}
+
+impl<N: Dim, M: Dim, H: Horizon> Fmpc<N, M, H>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    /// Create a solver (allocates the workspace once).
+    pub fn new(problem: Problem<N, M, H>, settings: Settings) -> Result<Self, Error> {
+        settings.validate()?;
+        Ok(Self::from_valid(problem, settings))
+    }
+
+    pub(crate) fn from_valid(problem: Problem<N, M, H>, settings: Settings) -> Self {
+        let (n, m) = problem.dims();
+        let workspace = Workspace::new(&problem);
+        let solution = Solution::new(n, m, problem.horizon);
+        Self {
+            problem,
+            settings,
+            workspace,
+            solution,
+        }
+    }
+
+    /// Forget the warm start.
+    pub fn reset(&mut self) {
+        self.workspace.reset();
+    }
+
+    /// Solve the MPC problem for initial state `x0` with per-stage `bounds` and
+    /// `reference`. Returns a typed error for invalid data; otherwise the solution is
+    /// always finite with `u0` inside the stage-0 input bounds (see [`Status`]).
+    pub fn solve(
+        &mut self,
+        x0: &OVector<f64, N>,
+        bounds: &Bounds<N, M, H>,
+        reference: &Reference<N, M, H>,
+    ) -> Result<&Solution<N, M, H>, Error> {
+        let Self {
+            problem: p,
+            settings: s,
+            workspace: ws,
+            solution: sol,
+        } = self;
+        s.validate()?;
+        let horizon = p.horizon.len();
+        validate(p.n(), p.m(), horizon, x0, bounds, reference)?;
+        let bs = bounds.stages.as_ref();
+        let refs = reference.stages.as_ref();
+        let Workspace {
+            stages,
+            consts: c,
+            scratch: sc,
+            has_warm_start,
+        } = ws;
+        let stages = stages.as_mut();
+
+        // 1. Effective bounds of this solve.
+        let b0 = &bs[0];
+        let state_violated = x0
+            .iter()
+            .zip(b0.x_min.iter().zip(b0.x_max.iter()))
+            .any(|(v, (lo, hi))| v < lo || v > hi);
+        let degenerate = load_bounds(stages, bs, state_violated);
+
+        // 2. Starting point: shifted warm start or cold start, pulled into the interior.
+        let warm = *has_warm_start && s.warm_start != WarmStart::Cold;
+        if warm && s.warm_start == WarmStart::Shift {
+            for t in 0..horizon - 1 {
+                let (a, b) = stages.split_at_mut(t + 1);
+                a[t].u.copy_from(&b[0].u);
+                a[t].x.copy_from(&b[0].x);
+                a[t].nu.copy_from(&b[0].nu);
+            }
+            // last stage: input repeated, state propagated, dual repeated
+            let st = &mut stages[horizon - 1];
+            sc.vn.gemv(1.0, &p.a, &st.x, 0.0);
+            sc.vn.gemv(1.0, &p.b, &st.u, 1.0);
+            st.x.copy_from(&sc.vn);
+        }
+        if !warm {
+            // Cold start: the unconstrained optimum (one Newton step without barrier, exact
+            // for the equality-constrained QP), pulled into the interior below.
+            for st in stages.iter_mut() {
+                st.u_lo.fill(f64::NEG_INFINITY);
+                st.u_hi.fill(f64::INFINITY);
+                st.x_bounded = false;
+            }
+            for (t, st) in stages.iter_mut().enumerate() {
+                st.u_tr.copy_from(&refs[t].u);
+                st.nu_tr.fill(0.0);
+            }
+            rollout(stages, p, x0, sc, true);
+            residual(stages, c, p, x0, refs, s.kappa, sc);
+            let ok = newton_direction(stages, c, p, s.kappa, sc);
+            for (t, st) in stages.iter_mut().enumerate() {
+                st.u.copy_from(&st.u_tr);
+                st.nu.copy_from(&st.nu_tr);
+                if ok {
+                    st.u += &st.du;
+                    st.nu += &st.dnu;
+                } else {
+                    st.u.copy_from(&refs[t].u);
+                    st.nu.fill(0.0);
+                }
+            }
+            load_bounds(stages, bs, state_violated);
+        }
+        // A warm-start value already strictly inside the (new) box is kept as is (it may
+        // sit close to an active bound, as the barrier solution does); anything else is
+        // pulled to `interior_margin` of the box width.
+        let keep = |v: f64, lo: f64, hi: f64| {
+            warm && v - lo > 1e-12 * (1.0 + lo.abs()) && hi - v > 1e-12 * (1.0 + hi.abs())
+        };
+        for st in stages.iter_mut() {
+            for j in 0..st.u.nrows() {
+                if !keep(st.u[j], st.u_lo[j], st.u_hi[j]) {
+                    st.u[j] = interior(st.u[j], st.u_lo[j], st.u_hi[j], s.interior_margin);
+                }
+            }
+        }
+        if !warm {
+            rollout(stages, p, x0, sc, false);
+        }
+        for st in stages.iter_mut() {
+            if st.x_bounded {
+                for j in 0..st.x.nrows() {
+                    if !keep(st.x[j], st.x_lo[j], st.x_hi[j]) {
+                        st.x[j] = interior(st.x[j], st.x_lo[j], st.x_hi[j], s.interior_margin);
+                    }
+                }
+            }
+            if !(st.x.iter().all(|v| v.is_finite()) && st.nu.iter().all(|v| v.is_finite())) {
+                st.x.fill(0.0);
+                st.nu.fill(0.0);
+            }
+        }
+        sc.u_safe.copy_from(&stages[0].u); // safe fallback input (strictly interior)
+
+        // 3. Newton iterations with backtracking line search on ‖r‖. A cold start first
+        //    follows the central path from κ·10^d down to κ (bounded, see Settings).
+        let mut steps = 0;
+        let mut outcome = Outcome {
+            res: f64::INFINITY,
+            stalled: false,
+            fallback: false,
+        };
+        if !warm {
+            let mut k = s.kappa * libm::pow(10.0, s.cold_start_decades as f64);
+            for _ in 0..s.cold_start_decades {
+                let o = newton_loop(
+                    stages,
+                    c,
+                    p,
+                    x0,
+                    refs,
+                    s,
+                    sc,
+                    k,
+                    s.cold_start_steps,
+                    &mut steps,
+                );
+                if o.fallback {
+                    outcome = o;
+                    break;
+                }
+                k *= 0.1;
+            }
+        }
+        if !outcome.fallback {
+            outcome = newton_loop(
+                stages,
+                c,
+                p,
+                x0,
+                refs,
+                s,
+                sc,
+                s.kappa,
+                s.max_newton_steps,
+                &mut steps,
+            );
+        }
+        let Outcome {
+            res,
+            stalled,
+            mut fallback,
+        } = outcome;
+
+        // 4. Write the solution (clamped to the original bounds; checked finite).
+        let mut finite = true;
+        for (t, (st, b)) in stages.iter().zip(bs).enumerate() {
+            let u = &mut sol.u.as_mut()[t];
+            for j in 0..u.nrows() {
+                u[j] = clamp(st.u[j], b.u_min[j], b.u_max[j]);
+                finite &= st.u[j].is_finite();
+            }
+            sol.x.as_mut()[t].copy_from(&st.x);
+            finite &= st.x.iter().all(|v| v.is_finite());
+        }
+        fallback |= !finite;
+        if fallback {
+            // Safe input: the interior warm-start input, held over the horizon.
+            let x_sol = sol.x.as_mut();
+            let u_sol = sol.u.as_mut();
+            for (t, b) in bs.iter().enumerate() {
+                for j in 0..sc.u_safe.nrows() {
+                    u_sol[t][j] = clamp(sc.u_safe[j], b.u_min[j], b.u_max[j]);
+                }
+                let x_prev = if t == 0 {
+                    x0.clone()
+                } else {
+                    x_sol[t - 1].clone()
+                };
+                let xn = p.step(&x_prev, &u_sol[t]);
+                let ok = xn.iter().all(|v| v.is_finite());
+                x_sol[t].copy_from(&xn);
+                if !ok {
+                    x_sol[t].fill(0.0);
+                }
+            }
+        }
+        sol.u0.copy_from(&sol.u.as_ref()[0]);
+        sol.newton_steps = steps;
+        sol.residual_norm = if res.is_finite() { res } else { f64::MAX };
+        let mut status = if res <= s.tolerance * c.scale {
+            Status::Converged
+        } else if stalled {
+            Status::LineSearchStalled
+        } else {
+            Status::MaxIterations
+        };
+        if degenerate {
+            status = status.max(Status::DegenerateBounds);
+        }
+        if state_violated {
+            status = status.max(Status::StateBoundsViolated);
+        }
+        if fallback {
+            status = Status::Fallback;
+        }
+        sol.status = status;
+        *has_warm_start = !fallback;
+        Ok(sol)
+    }
+}

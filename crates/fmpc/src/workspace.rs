@@ -1,0 +1,247 @@
+//! Preallocated scratch ([`Workspace`]) and the result type ([`Solution`], [`Status`]).
+
+use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
+
+use crate::linalg::{Alloc, inverse_spd, is_diagonal};
+use crate::{Horizon, Problem};
+
+/// Outcome of a solve. Listed from least to most severe; when several apply the most
+/// severe one is reported (the other information is in `newton_steps`/`residual_norm`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Status {
+    /// Residual norm fell below `Settings::tolerance`.
+    Converged,
+    /// K_max Newton steps taken (the normal outcome of fixed-K_max fast MPC).
+    MaxIterations,
+    /// The residual line search found no decrease within its trial budget; the last
+    /// accepted iterate is returned.
+    LineSearchStalled,
+    /// Some input bound had (numerically) no interior (`u_min == u_max`); that input was
+    /// solved on a tiny widened box and the result clamped to the bound.
+    DegenerateBounds,
+    /// `x_0` violates the (stage-0) state bounds; state bounds were dropped for this solve.
+    StateBoundsViolated,
+    /// A non-finite value or a failed factorisation occurred; the returned input is the
+    /// (interior, clamped) warm-start input and the warm start was discarded.
+    Fallback,
+}
+
+/// Result of a solve.
+#[derive(Clone, Debug)]
+pub struct Solution<N: Dim, M: Dim, H: Horizon>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    /// First input `u_0`, always finite and inside `[u_min,0, u_max,0]`.
+    pub u0: OVector<f64, M>,
+    /// Predicted states `x_1 … x_T`.
+    pub x: H::Store<OVector<f64, N>>,
+    /// Predicted inputs `u_0 … u_{T−1}`.
+    pub u: H::Store<OVector<f64, M>>,
+    /// Newton steps taken.
+    pub newton_steps: usize,
+    /// Final residual norm `‖(r_d, r_p)‖₂`.
+    pub residual_norm: f64,
+    /// What happened.
+    pub status: Status,
+}
+
+impl<N: Dim, M: Dim, H: Horizon> Solution<N, M, H>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    pub(crate) fn new(n: N, m: M, h: H) -> Self {
+        Self {
+            u0: OVector::zeros_generic(m, U1),
+            x: h.build(|_| OVector::zeros_generic(n, U1)),
+            u: h.build(|_| OVector::zeros_generic(m, U1)),
+            newton_steps: 0,
+            residual_norm: 0.0,
+            status: Status::Converged,
+        }
+    }
+}
+
+/// Per-stage scratch of stage `t`: variables `u_t`, `x_{t+1}`, dual `ν_t` of the dynamics
+/// row `x_{t+1} = A x_t + B u_t`, their trial values and Newton steps, residual blocks,
+/// inverse Φ blocks and the block-Cholesky factors of `Y`.
+#[derive(Clone, Debug)]
+pub struct Stage<N: Dim, M: Dim>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    pub(crate) u: OVector<f64, M>,
+    pub(crate) x: OVector<f64, N>,
+    pub(crate) nu: OVector<f64, N>,
+    pub(crate) u_tr: OVector<f64, M>,
+    pub(crate) x_tr: OVector<f64, N>,
+    pub(crate) nu_tr: OVector<f64, N>,
+    pub(crate) du: OVector<f64, M>,
+    pub(crate) dx: OVector<f64, N>,
+    pub(crate) dnu: OVector<f64, N>,
+    pub(crate) rd_u: OVector<f64, M>,
+    pub(crate) rd_x: OVector<f64, N>,
+    pub(crate) rp: OVector<f64, N>,
+    pub(crate) u_lo: OVector<f64, M>,
+    pub(crate) u_hi: OVector<f64, M>,
+    pub(crate) x_lo: OVector<f64, N>,
+    pub(crate) x_hi: OVector<f64, N>,
+    pub(crate) x_bounded: bool,
+    pub(crate) phi_u_inv: OMatrix<f64, M, M>,
+    pub(crate) phi_x_inv: OMatrix<f64, N, N>,
+    pub(crate) w_x: OVector<f64, N>,
+    pub(crate) l_diag: OMatrix<f64, N, N>,
+    pub(crate) l_off: OMatrix<f64, N, N>,
+}
+
+impl<N: Dim, M: Dim> Stage<N, M>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    fn new(n: N, m: M) -> Self {
+        let vn = || OVector::<f64, N>::zeros_generic(n, U1);
+        let vm = || OVector::<f64, M>::zeros_generic(m, U1);
+        Self {
+            u: vm(),
+            x: vn(),
+            nu: vn(),
+            u_tr: vm(),
+            x_tr: vn(),
+            nu_tr: vn(),
+            du: vm(),
+            dx: vn(),
+            dnu: vn(),
+            rd_u: vm(),
+            rd_x: vn(),
+            rp: vn(),
+            u_lo: vm(),
+            u_hi: vm(),
+            x_lo: vn(),
+            x_hi: vn(),
+            x_bounded: false,
+            phi_u_inv: OMatrix::zeros_generic(m, m),
+            phi_x_inv: OMatrix::zeros_generic(n, n),
+            w_x: vn(),
+            l_diag: OMatrix::zeros_generic(n, n),
+            l_off: OMatrix::zeros_generic(n, n),
+        }
+    }
+}
+
+/// Constant data derived once from the [`Problem`]: doubled weights, diagonal flags,
+/// and the Φ/Y blocks of stages without state bounds (which never change).
+#[derive(Clone, Debug)]
+pub struct Consts<N: Dim, M: Dim>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    pub(crate) r2: OMatrix<f64, M, M>,
+    pub(crate) q2: OMatrix<f64, N, N>,
+    pub(crate) qf2: OMatrix<f64, N, N>,
+    pub(crate) r_diag: bool,
+    pub(crate) q_diag: bool,
+    pub(crate) qf_diag: bool,
+    /// `(2Q)⁻¹`: Φ⁻¹ block of an unbounded `x_t`, `t < T`.
+    pub(crate) q2_inv: OMatrix<f64, N, N>,
+    /// `(2Q_f)⁻¹`: Φ⁻¹ block of an unbounded `x_T`.
+    pub(crate) qf2_inv: OMatrix<f64, N, N>,
+    /// `A (2Q)⁻¹ Aᵀ`.
+    pub(crate) a_q2inv_at: OMatrix<f64, N, N>,
+    /// `−A (2Q)⁻¹` (= `Y_{t,t−1}` for unbounded `x_t`).
+    pub(crate) neg_a_q2inv: OMatrix<f64, N, N>,
+    /// Scale of the residual: `max(1, max |2Q|, |2R|, |2Q_f|)`.
+    pub(crate) scale: f64,
+}
+
+/// Small scratch vectors/matrices.
+#[derive(Clone, Debug)]
+pub struct Scratch<N: Dim, M: Dim>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    pub(crate) vn: OVector<f64, N>,
+    pub(crate) vm: OVector<f64, M>,
+    pub(crate) mnn: OMatrix<f64, N, N>,
+    pub(crate) mnn2: OMatrix<f64, N, N>,
+    pub(crate) mmm: OMatrix<f64, M, M>,
+    pub(crate) mmm2: OMatrix<f64, M, M>,
+    pub(crate) mnm: OMatrix<f64, N, M>,
+    pub(crate) u_safe: OVector<f64, M>,
+}
+
+/// All scratch memory of the solver plus the warm start. Allocated once (on the stack
+/// or inline for `Const` sizes); a solve never allocates.
+#[derive(Clone, Debug)]
+pub struct Workspace<N: Dim, M: Dim, H: Horizon>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    pub(crate) stages: H::Store<Stage<N, M>>,
+    pub(crate) consts: Consts<N, M>,
+    pub(crate) scratch: Scratch<N, M>,
+    pub(crate) has_warm_start: bool,
+}
+
+impl<N: Dim, M: Dim, H: Horizon> Workspace<N, M, H>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    /// Allocate for `problem` and precompute its constant blocks.
+    pub fn new(problem: &Problem<N, M, H>) -> Self {
+        let (n, m) = problem.dims();
+        let mut scratch = Scratch {
+            vn: OVector::zeros_generic(n, U1),
+            vm: OVector::zeros_generic(m, U1),
+            mnn: OMatrix::zeros_generic(n, n),
+            mnn2: OMatrix::zeros_generic(n, n),
+            mmm: OMatrix::zeros_generic(m, m),
+            mmm2: OMatrix::zeros_generic(m, m),
+            mnm: OMatrix::zeros_generic(n, m),
+            u_safe: OVector::zeros_generic(m, U1),
+        };
+        let q2 = &problem.q * 2.0;
+        let qf2 = &problem.qf * 2.0;
+        let mut q2_inv = OMatrix::zeros_generic(n, n);
+        let mut qf2_inv = OMatrix::zeros_generic(n, n);
+        // Problem::new checked positive definiteness, so these succeed.
+        let ok_q = inverse_spd(&q2, &mut scratch.mnn, &mut q2_inv);
+        let ok_qf = inverse_spd(&qf2, &mut scratch.mnn, &mut qf2_inv);
+        debug_assert!(ok_q && ok_qf);
+        let neg_a_q2inv = -(&problem.a * &q2_inv);
+        let a_q2inv_at = -(&neg_a_q2inv * problem.a.transpose());
+        let amax =
+            |it: &mut dyn Iterator<Item = &f64>| it.fold(1.0f64, |a, v| a.max(2.0 * v.abs()));
+        let scale = amax(&mut problem.q.iter())
+            .max(amax(&mut problem.r.iter()))
+            .max(amax(&mut problem.qf.iter()));
+        let consts = Consts {
+            scale,
+            r2: &problem.r * 2.0,
+            r_diag: is_diagonal(&problem.r),
+            q_diag: is_diagonal(&problem.q),
+            qf_diag: is_diagonal(&problem.qf),
+            q2,
+            qf2,
+            q2_inv,
+            qf2_inv,
+            a_q2inv_at,
+            neg_a_q2inv,
+        };
+        Self {
+            stages: problem.horizon.build(|_| Stage::new(n, m)),
+            consts,
+            scratch,
+            has_warm_start: false,
+        }
+    }
+
+    /// Forget the warm start (next solve is a cold start).
+    pub fn reset(&mut self) {
+        self.has_warm_start = false;
+    }
+
+    /// `true` when the next solve can warm start.
+    pub fn has_warm_start(&self) -> bool {
+        self.has_warm_start
+    }
+}
