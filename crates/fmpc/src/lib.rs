@@ -57,6 +57,7 @@
 #[cfg(feature = "alloc")]
 extern crate alloc;
 
+pub mod cascade;
 pub mod dare;
 mod error;
 mod horizon;

@@ -1,0 +1,18 @@
+//! The vehicle software of the flight stack.
+//!
+//! * [`agent`]: the autopilot of one vehicle (the fast-MPC cascade of thesis 3.2; the estimator
+//!   and planner plug in here), without I/O, so the same code flies in the `flight` binary, in
+//!   the simulator and from Python.
+//! * [`config`]: controller profiles (`config/controller_*.toml`).
+//! * [`log`]: MCAP logs for Foxglove.
+//! * [`simulate`]: software-in-the-loop runs of `scenarios/*.toml`.
+//!
+//! The binary `flight` is the command line: `flight sim [scenario]`, `flight scenarios`.
+
+pub mod agent;
+pub mod config;
+pub mod log;
+pub mod simulate;
+
+pub use agent::{Agent, AgentTelemetry};
+pub use simulate::{FLAGSHIP_SCENARIO, SimOptions, SimOutcome, SimulateError, run_scenario};

@@ -1,0 +1,134 @@
+//! Software-in-the-loop from a scenario file: load the scenario and its controller profile, fly
+//! every vehicle with an [`Agent`], and write the MCAP log.
+
+use crate::agent::{Agent, AgentTelemetry};
+use crate::config::{ConfigError, load_profile};
+use crate::log::{LogError, write_run};
+use sim::{RunResult, Scenario, SimError};
+use std::path::{Path, PathBuf};
+
+/// The scenario run when none is named: the most complete one that exists.
+pub const FLAGSHIP_SCENARIO: &str = "formation_transit";
+
+/// Why a simulation could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// The scenario is missing or invalid.
+    #[error(transparent)]
+    Scenario(#[from] SimError),
+    /// The controller profile is missing or invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// An agent could not be built for a vehicle.
+    #[error("vehicle {vehicle}: {source}")]
+    Agent {
+        /// Which vehicle.
+        vehicle: usize,
+        /// Why.
+        source: fmpc::cascade::CascadeError,
+    },
+    /// The log could not be written.
+    #[error(transparent)]
+    Log(#[from] LogError),
+}
+
+/// How to run a scenario.
+#[derive(Clone, Debug, Default)]
+pub struct SimOptions {
+    /// Dotted-path overrides of scenario keys (`("duration", "3")`, `("vehicles[0].initial_yaw", "1.0")`).
+    pub overrides: Vec<(String, String)>,
+    /// Controller profile name or path, overriding the scenario's `controller_profile`.
+    pub profile: Option<String>,
+    /// Where to write the log; default `results/logs/<scenario>.mcap` in the current folder.
+    pub log_path: Option<PathBuf>,
+    /// Skip writing the log.
+    pub no_log: bool,
+}
+
+/// A finished simulation.
+pub struct SimOutcome {
+    /// Everything recorded.
+    pub run: RunResult<AgentTelemetry>,
+    /// The scenario as run.
+    pub scenario: Scenario,
+    /// The MCAP log, unless disabled.
+    pub log_path: Option<PathBuf>,
+}
+
+/// The file of scenario `name_or_path`: a path to a `.toml` file, or a name in `scenarios/`.
+pub fn scenario_path(name_or_path: &str) -> PathBuf {
+    let as_path = Path::new(name_or_path);
+    if as_path.extension().is_some_and(|e| e == "toml") {
+        as_path.to_path_buf()
+    } else {
+        sim::scenarios_dir().join(format!("{name_or_path}.toml"))
+    }
+}
+
+/// Runs scenario `name_or_path` with `options`; `progress` receives the fraction done.
+pub fn run_scenario(
+    name_or_path: &str,
+    options: &SimOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<SimOutcome, SimulateError> {
+    let path = scenario_path(name_or_path);
+    let overrides: Vec<(&str, &str)> = options
+        .overrides
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    let scenario = Scenario::load_with_overrides(&path, &overrides)?;
+    let scenario_text = std::fs::read_to_string(&path).unwrap_or_default();
+    let profile = options
+        .profile
+        .clone()
+        .unwrap_or_else(|| scenario.controller_profile.clone());
+    let (mut config, profile_text) = load_profile(&profile)?;
+    // The scenario's controller rate wins: the runner calls the autopilot at that rate.
+    config.rate_hz = scenario.controller_rate_hz;
+    let mut agents = scenario
+        .vehicles
+        .iter()
+        .enumerate()
+        .map(|(vehicle, spec)| {
+            Agent::new(spec.params, config)
+                .map_err(|source| SimulateError::Agent { vehicle, source })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let run = sim::run(&scenario, &mut agents, progress)?;
+    let log_path = if options.no_log {
+        None
+    } else {
+        let target = options.log_path.clone().unwrap_or_else(|| {
+            PathBuf::from("results/logs").join(format!("{}.mcap", scenario.name))
+        });
+        let params: Vec<String> = scenario
+            .vehicles
+            .iter()
+            .map(|v| v.params.to_toml_string())
+            .collect();
+        let overrides_text: Vec<String> = options
+            .overrides
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        let metadata = [
+            ("scenario", scenario_text),
+            ("scenario_path", path.display().to_string()),
+            ("overrides", overrides_text.join("\n")),
+            ("controller_profile", profile_text),
+            ("params", params.join("\n# next vehicle\n")),
+            ("software_version", env!("CARGO_PKG_VERSION").to_string()),
+            (
+                "realtime_priorities",
+                "not applicable (simulation)".to_string(),
+            ),
+        ];
+        Some(write_run(&target, &run, &metadata)?)
+    };
+    Ok(SimOutcome {
+        run,
+        scenario,
+        log_path,
+    })
+}

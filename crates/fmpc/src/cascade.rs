@@ -1,0 +1,938 @@
+//! The quadcopter cascade of thesis 3.2: position MPC → heading rotation → attitude MPC, and
+//! altitude MPC, with feed-forward disturbance compensation, attitude integrators and
+//! time-variant input constraints, ending in the mixer.
+//!
+//! One control step ([`Cascade::step`]), in the thesis' order (3.2.5):
+//!
+//! 1. **Position** on the formation-augmented model (3.63)/(3.64), state
+//!    `[x, v_x, y, v_y, x_f, y_f]` with `x_f, y_f` initialised to the current position and weighted
+//!    against the formation reference, inputs `[θ, φ]`. The feed-forward of a disturbance
+//!    acceleration `d̃` follows from the model `v̇_x = g θ + d̃_x`, `v̇_y = −g φ + d̃_y`:
+//!    `θ_ff = −d̃_x/g`, `φ_ff = +d̃_y/g` (the signs and units of (3.54) do not cancel a
+//!    disturbance, SPEC item 3). The MPC's input box is shifted by it so that the commanded
+//!    angle `θ + θ_ff` stays within `±θ_max` (3.56).
+//! 2. **Heading rotation** of the angle references into the body heading, (3.49) with the sign
+//!    that the nonlinear model (3.14)–(3.15) needs: `θ̄ = cψ θ − sψ φ`, `φ̄ = sψ θ + cψ φ`.
+//! 3. **Attitude** MPC (3.52) on `[φ, ω_φ, θ, ω_θ, ψ, ω_ψ]`, torque inputs bounded by the PWM
+//!    headroom at the base thrust (SPEC item 5, [`torque_bounds`]); roll and pitch integrators
+//!    (3.55) with the stabilising sign `τ̃ = τ − k_i ∫(angle − reference) dt`, clamped.
+//! 4. **Altitude** MPC (3.50) on `[z, v_z]` with input `G = T/m + d̃_z` (3.40), `d̃_z = −g + d_z/m`
+//!    (3.38), bounded by the PWM range left by the torques, (3.57)–(3.58) ([`altitude_bounds`]);
+//!    thrust `T = m (G − d̃_z)` (3.53), divided by `cos φ cos θ` when tilt compensation is on.
+//! 5. **Mixer** (3.10): PWM per motor, clipped to the PWM range.
+//!
+//! All three loops are solved by per-axis [`Split`] solvers (the thesis weights are diagonal, so
+//! this is exact). The step allocates nothing; with [`ConstHorizon`](crate::ConstHorizon) it runs
+//! without a heap.
+
+use crate::{
+    Bounds, DareError, Error, Fmpc, Horizon, Problem, Reference, Settings, Split, Status, dare,
+    dare_discounted,
+};
+use model::linear::{self, LinearModel};
+use model::{Input, Params, Pwm, State, mixer};
+use nalgebra::{SMatrix, SVector, U1, U2, U3, U6, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Discount of the formation-augmented terminal cost (see [`dare_discounted`]).
+pub const FORMATION_DISCOUNT: f64 = 0.9999;
+
+macro_rules! tuning {
+    ($(#[$doc:meta])* $name:ident, $n:literal, $m:literal) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        pub struct $name {
+            /// Diagonal of the state weight Q (2.1).
+            pub q: [f64; $n],
+            /// Diagonal of the input weight R (2.1).
+            pub r: [f64; $m],
+            /// Prediction horizon T.
+            pub horizon: usize,
+            /// Barrier weight κ (2.4).
+            pub kappa: f64,
+            /// Newton steps per solve K_max.
+            pub max_newton_steps: usize,
+        }
+
+        impl $name {
+            fn validate(&self, section: &'static str) -> Result<(), CascadeError> {
+                let positive = |v: f64| v.is_finite() && v > 0.0;
+                if !self.q.iter().chain(&self.r).all(|&w| positive(w)) {
+                    return Err(CascadeError::Config { field: section, reason: "weights q and r must be finite and positive" });
+                }
+                if !positive(self.kappa) {
+                    return Err(CascadeError::Config { field: section, reason: "kappa must be finite and positive" });
+                }
+                if self.horizon == 0 || self.horizon > 1000 {
+                    return Err(CascadeError::Config { field: section, reason: "horizon must be 1 … 1000" });
+                }
+                if self.max_newton_steps == 0 || self.max_newton_steps > 100 {
+                    return Err(CascadeError::Config { field: section, reason: "max_newton_steps must be 1 … 100" });
+                }
+                Ok(())
+            }
+
+            fn settings(&self) -> Settings {
+                Settings::new(self.kappa, self.max_newton_steps)
+            }
+        }
+    };
+}
+
+tuning!(
+    /// Position MPC tuning: Q over `[x, v_x, y, v_y, x_f, y_f]`, R over `[θ, φ]`.
+    PositionTuning, 6, 2
+);
+tuning!(
+    /// Attitude MPC tuning: Q over `[φ, ω_φ, θ, ω_θ, ψ, ω_ψ]`, R over `[τ_φ, τ_θ, τ_ψ]`.
+    AttitudeTuning, 6, 3
+);
+tuning!(
+    /// Altitude MPC tuning: Q over `[z, v_z]`, R over `[G]`.
+    AltitudeTuning, 2, 1
+);
+
+/// Everything that tunes the cascade. The shipped profiles are `config/controller_sim.toml`
+/// (Table 4.1) and `config/controller_flight.toml` (Table 4.4).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CascadeConfig {
+    /// Control rate \[Hz\] (3.2.7: 40 Hz); the models are discretised with 1/rate.
+    pub rate_hz: f64,
+    /// Tilt box ±θ_max = ±φ_max of the position MPC \[deg\] (3.2.5: 10°).
+    pub max_tilt_deg: f64,
+    /// Feed the horizontal disturbance forward into the angle references (3.54)/(3.56).
+    pub feedforward: bool,
+    /// Divide the thrust by `cos φ cos θ` so that tilting does not lose altitude.
+    pub tilt_compensation: bool,
+    /// Share of the PWM headroom given to roll and pitch torque (the rest goes to yaw).
+    pub torque_share_roll_pitch: f64,
+    /// Attitude integrator gain k_i of (3.55) \[N m/(rad s)\]; 0 disables.
+    pub integrator_gain: f64,
+    /// Largest integrator torque \[N m\] (anti-windup).
+    pub integrator_limit: f64,
+    /// Position MPC.
+    pub position: PositionTuning,
+    /// Attitude MPC.
+    pub attitude: AttitudeTuning,
+    /// Altitude MPC.
+    pub altitude: AltitudeTuning,
+}
+
+impl CascadeConfig {
+    /// Table 4.1, the thesis' simulation setup, plus this project's choices for what it does not
+    /// give (`docs/deviations.md`).
+    pub fn thesis_simulation() -> Self {
+        Self {
+            rate_hz: 40.0,
+            max_tilt_deg: 10.0,
+            feedforward: true,
+            tilt_compensation: true,
+            torque_share_roll_pitch: 0.8,
+            integrator_gain: 0.0,
+            integrator_limit: 0.02,
+            position: PositionTuning {
+                q: [1e4, 1.0, 1e4, 1.0, 1e4, 1e4],
+                r: [100.0, 100.0],
+                horizon: 20,
+                kappa: 0.1,
+                max_newton_steps: 5,
+            },
+            attitude: AttitudeTuning {
+                q: [1000.0, 1.0, 1000.0, 1.0, 1000.0, 1.0],
+                r: [1000.0, 1000.0, 1000.0],
+                horizon: 20,
+                kappa: 0.001,
+                max_newton_steps: 5,
+            },
+            altitude: AltitudeTuning {
+                q: [1e5, 100.0],
+                r: [0.1],
+                horizon: 20,
+                kappa: 0.001,
+                max_newton_steps: 5,
+            },
+        }
+    }
+
+    /// Checks every value; errors name the field.
+    pub fn validate(&self) -> Result<(), CascadeError> {
+        let check = |ok: bool, field: &'static str, reason: &'static str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(CascadeError::Config { field, reason })
+            }
+        };
+        check(
+            self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 10_000.0,
+            "rate_hz",
+            "must be in (0, 10000]",
+        )?;
+        check(
+            self.max_tilt_deg.is_finite() && self.max_tilt_deg > 0.0 && self.max_tilt_deg < 60.0,
+            "max_tilt_deg",
+            "must be in (0, 60)",
+        )?;
+        check(
+            self.torque_share_roll_pitch.is_finite()
+                && self.torque_share_roll_pitch > 0.0
+                && self.torque_share_roll_pitch < 1.0,
+            "torque_share_roll_pitch",
+            "must be in (0, 1)",
+        )?;
+        check(
+            self.integrator_gain.is_finite() && self.integrator_gain >= 0.0,
+            "integrator_gain",
+            "must be finite and ≥ 0",
+        )?;
+        check(
+            self.integrator_limit.is_finite() && self.integrator_limit >= 0.0,
+            "integrator_limit",
+            "must be finite and ≥ 0",
+        )?;
+        self.position.validate("position")?;
+        self.attitude.validate("attitude")?;
+        self.altitude.validate("altitude")
+    }
+
+    /// Control period \[s\].
+    pub fn dt(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// Why a cascade could not be built.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum CascadeError {
+    /// A configuration value is out of range.
+    #[error("controller config `{field}`: {reason}")]
+    Config {
+        /// The field or section.
+        field: &'static str,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The configured horizon differs from the storage the cascade was instantiated with.
+    #[error(
+        "controller config `{field}.horizon` = {configured}, but this build's horizon is {built}"
+    )]
+    HorizonMismatch {
+        /// The section.
+        field: &'static str,
+        /// Configured horizon.
+        configured: usize,
+        /// Horizon of the storage type.
+        built: usize,
+    },
+    /// The vehicle parameters are invalid.
+    #[error(transparent)]
+    Params(#[from] model::ParamError),
+    /// A loop's MPC problem could not be built.
+    #[error("{loop_name} MPC: {source}")]
+    Solver {
+        /// Which loop.
+        loop_name: &'static str,
+        /// The solver's error.
+        source: Error,
+    },
+}
+
+/// Target of one control step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Target {
+    /// Target position \[m\].
+    pub position: Vector3<f64>,
+    /// Target heading \[rad\].
+    pub yaw: f64,
+    /// Formation reference for `x_f, y_f` (3.63); `None` uses the target's x-y.
+    pub formation: Option<Vector2<f64>>,
+}
+
+impl Target {
+    /// Hold `position` at heading `yaw`, no formation.
+    pub fn hold(position: Vector3<f64>, yaw: f64) -> Self {
+        Self {
+            position,
+            yaw,
+            formation: None,
+        }
+    }
+}
+
+/// Outcome of one control step: the command and what produced it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CascadeOutput {
+    /// PWM per motor \[%\], always within the PWM range.
+    pub pwm: Pwm,
+    /// Motors the mixer clipped.
+    pub clipped: [bool; 4],
+    /// Thrust and torques sent to the mixer `[T, τ_φ, τ_θ, τ_ψ]`.
+    pub input: Input,
+    /// Position MPC inputs `[θ, φ]` before feed-forward \[rad\].
+    pub position_input: Vector2<f64>,
+    /// Feed-forward angles `[θ_ff, φ_ff]` \[rad\].
+    pub feedforward: Vector2<f64>,
+    /// Attitude references `[φ̄, θ̄, ψ]` after feed-forward and heading rotation \[rad\].
+    pub attitude_reference: Vector3<f64>,
+    /// Altitude input G and its bounds `[G, G_min, G_max]` \[m/s²\].
+    pub altitude_input: Vector3<f64>,
+    /// Torque bounds `[τ_φ, τ_θ, τ_ψ]` (symmetric) \[N m\].
+    pub torque_bounds: Vector3<f64>,
+    /// Integrator torques `[φ, θ]` \[N m\].
+    pub integrator: Vector2<f64>,
+    /// Status of the position, attitude and altitude MPC (most severe per loop).
+    pub status: [Status; 3],
+    /// Newton steps of the three loops (summed over axes).
+    pub newton_steps: [usize; 3],
+    /// `false` when the step refused its inputs (non-finite) and repeated the last command.
+    pub valid: bool,
+}
+
+type PositionSplit<H> = Split<U6, U2, U3, U1, H, 2>;
+type AttitudeSplit<H> = Split<U6, U3, U2, U1, H, 3>;
+
+/// The cascade of one vehicle. `HP`, `HA`, `HZ` are the position, attitude and altitude horizons
+/// (`ConstHorizon<T>` without heap, or `DynHorizon` for a horizon read from a file).
+#[derive(Clone, Debug)]
+pub struct Cascade<HP: Horizon, HA: Horizon, HZ: Horizon> {
+    params: Params,
+    config: CascadeConfig,
+    position: PositionSplit<HP>,
+    attitude: AttitudeSplit<HA>,
+    altitude: Fmpc<nalgebra::U2, U1, HZ>,
+    position_bounds: Bounds<U6, U2, HP>,
+    position_reference: Reference<U6, U2, HP>,
+    attitude_bounds: Bounds<U6, U3, HA>,
+    attitude_reference: Reference<U6, U3, HA>,
+    altitude_bounds: Bounds<U2, U1, HZ>,
+    altitude_reference: Reference<U2, U1, HZ>,
+    integral: Vector2<f64>,
+    last: CascadeOutput,
+}
+
+fn diagonal<const N: usize>(values: &[f64; N]) -> SMatrix<f64, N, N> {
+    SMatrix::from_diagonal(&SVector::from_column_slice(values))
+}
+
+fn solver_error(loop_name: &'static str) -> impl Fn(Error) -> CascadeError {
+    move |source| CascadeError::Solver { loop_name, source }
+}
+
+fn dare_error(loop_name: &'static str) -> impl Fn(DareError) -> CascadeError {
+    move |e| CascadeError::Solver {
+        loop_name,
+        source: Error::Dare(e),
+    }
+}
+
+fn check_horizon(field: &'static str, configured: usize, built: usize) -> Result<(), CascadeError> {
+    if configured == built {
+        Ok(())
+    } else {
+        Err(CascadeError::HorizonMismatch {
+            field,
+            configured,
+            built,
+        })
+    }
+}
+
+impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
+    /// Builds the three MPCs for a vehicle with `params`, discretised at the configured rate,
+    /// with DARE terminal costs (3.60) (discounted for the formation-augmented position model,
+    /// which has no stabilising DARE solution; `docs/deviations.md`).
+    pub fn new(
+        params: Params,
+        config: CascadeConfig,
+        horizons: (HP, HA, HZ),
+    ) -> Result<Self, CascadeError> {
+        params.validate()?;
+        config.validate()?;
+        let (hp, ha, hz) = horizons;
+        check_horizon("position", config.position.horizon, hp.len())?;
+        check_horizon("attitude", config.attitude.horizon, ha.len())?;
+        check_horizon("altitude", config.altitude.horizon, hz.len())?;
+        let dt = config.dt();
+
+        let pos: LinearModel<6, 2> = linear::formation_position(&params).discretize_euler(dt);
+        let (q, r) = (diagonal(&config.position.q), diagonal(&config.position.r));
+        let qf = dare_discounted(&pos.a, &pos.b, &q, &r, FORMATION_DISCOUNT, 1e-12, 200)
+            .map_err(dare_error("position"))?
+            .x;
+        let problem = Problem::new(pos.a, pos.b, q, r, qf, hp).map_err(solver_error("position"))?;
+        let axes = [[0usize, 1, 4], [2, 3, 5]];
+        let position = Split::new(
+            &problem,
+            config.position.settings(),
+            [&axes[0], &axes[1]],
+            [&[0], &[1]],
+            U3,
+            U1,
+        )
+        .map_err(solver_error("position"))?;
+
+        let att: LinearModel<6, 3> = linear::attitude(&params).discretize_euler(dt);
+        let (q, r) = (diagonal(&config.attitude.q), diagonal(&config.attitude.r));
+        let qf = dare(&att.a, &att.b, &q, &r, 1e-12, 200)
+            .map_err(dare_error("attitude"))?
+            .x;
+        let problem = Problem::new(att.a, att.b, q, r, qf, ha).map_err(solver_error("attitude"))?;
+        let axes = [[0usize, 1], [2, 3], [4, 5]];
+        let attitude = Split::new(
+            &problem,
+            config.attitude.settings(),
+            [&axes[0], &axes[1], &axes[2]],
+            [&[0], &[1], &[2]],
+            U2,
+            U1,
+        )
+        .map_err(solver_error("attitude"))?;
+
+        let alt: LinearModel<2, 1> = linear::altitude(&params).discretize_euler(dt);
+        let (q, r) = (diagonal(&config.altitude.q), diagonal(&config.altitude.r));
+        let qf = dare(&alt.a, &alt.b, &q, &r, 1e-12, 200)
+            .map_err(dare_error("altitude"))?
+            .x;
+        let problem = Problem::new(alt.a, alt.b, q, r, qf, hz).map_err(solver_error("altitude"))?;
+        let altitude =
+            Fmpc::new(problem, config.altitude.settings()).map_err(solver_error("altitude"))?;
+
+        let tilt = config.max_tilt_deg.to_radians();
+        let hover = mixer::mix(
+            &params,
+            &Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
+        );
+        let last = CascadeOutput {
+            pwm: hover.pwm,
+            clipped: hover.clipped,
+            input: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
+            position_input: Vector2::zeros(),
+            feedforward: Vector2::zeros(),
+            attitude_reference: Vector3::zeros(),
+            altitude_input: Vector3::zeros(),
+            torque_bounds: Vector3::zeros(),
+            integrator: Vector2::zeros(),
+            status: [Status::Converged; 3],
+            newton_steps: [0; 3],
+            valid: true,
+        };
+        Ok(Self {
+            params,
+            config,
+            position,
+            attitude,
+            altitude,
+            position_bounds: Bounds::inputs(hp, Vector2::repeat(-tilt), Vector2::repeat(tilt), U6),
+            position_reference: Reference::zero(hp, U6, U2),
+            attitude_bounds: Bounds::inputs(ha, Vector3::repeat(-0.1), Vector3::repeat(0.1), U6),
+            attitude_reference: Reference::zero(ha, U6, U3),
+            altitude_bounds: Bounds::inputs(
+                hz,
+                SVector::<f64, 1>::new(-1.0),
+                SVector::<f64, 1>::new(1.0),
+                U2,
+            ),
+            altitude_reference: Reference::zero(hz, U2, U1),
+            integral: Vector2::zeros(),
+            last,
+        })
+    }
+
+    /// The vehicle parameters.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CascadeConfig {
+        &self.config
+    }
+
+    /// The last output.
+    pub fn last_output(&self) -> &CascadeOutput {
+        &self.last
+    }
+
+    /// Predicted position-axis trajectories of the last solve: `axis` 0 is `[x, v_x, x_f]`,
+    /// 1 is `[y, v_y, y_f]`, one entry per stage `x_1 … x_T`. Shared with peers by the
+    /// distributed strategy.
+    pub fn position_prediction(&self, axis: usize) -> &[SVector<f64, 3>] {
+        self.position.axes[axis.min(1)].solution.x.as_ref()
+    }
+
+    /// Forgets warm starts and integrators (after a reset or re-arm).
+    pub fn reset(&mut self) {
+        self.position.reset();
+        self.attitude.reset();
+        self.altitude.reset();
+        self.integral = Vector2::zeros();
+    }
+
+    /// One control step for the vehicle at `state` towards `target`, with a known or estimated
+    /// external force `disturbance` \[N, world frame\] (zero when none is known). Always returns a
+    /// bounded command: non-finite inputs repeat the last command with `valid = false`.
+    pub fn step(
+        &mut self,
+        state: &State,
+        target: &Target,
+        disturbance: &Vector3<f64>,
+    ) -> &CascadeOutput {
+        let finite = state.iter().all(|v| v.is_finite())
+            && target.position.iter().all(|v| v.is_finite())
+            && target.yaw.is_finite()
+            && target
+                .formation
+                .is_none_or(|f| f.iter().all(|v| v.is_finite()))
+            && disturbance.iter().all(|v| v.is_finite());
+        if !finite {
+            self.last.valid = false;
+            return &self.last;
+        }
+        let p = self.params;
+        let dt = self.config.dt();
+        let g = p.gravity;
+        // (3.38): disturbance accelerations, gravity included in z.
+        let d_acc = disturbance / p.mass;
+        let dz = -g + d_acc.z;
+
+        // 1. Position MPC (3.64) with feed-forward (3.54) and shifted box (3.56).
+        let tilt = self.config.max_tilt_deg.to_radians();
+        let ff = if self.config.feedforward {
+            Vector2::new(-d_acc.x / g, d_acc.y / g)
+        } else {
+            Vector2::zeros()
+        };
+        for stage in self.position_bounds.stages.as_mut() {
+            stage.u_min = Vector2::new(-tilt - ff.x, -tilt - ff.y);
+            stage.u_max = Vector2::new(tilt - ff.x, tilt - ff.y);
+        }
+        let formation = target.formation.unwrap_or(target.position.xy());
+        let x_ref = SVector::<f64, 6>::new(
+            target.position.x,
+            0.0,
+            target.position.y,
+            0.0,
+            formation.x,
+            formation.y,
+        );
+        for stage in self.position_reference.stages.as_mut() {
+            stage.x = x_ref;
+        }
+        let x0 = SVector::<f64, 6>::new(state[0], state[3], state[1], state[4], state[0], state[1]);
+        let position_status =
+            self.position
+                .solve(&x0, &self.position_bounds, &self.position_reference);
+        let position_input = self.position.u0;
+        let angles = position_input + ff; // [θ, φ], inside ±tilt by construction
+
+        // 2. Heading rotation (3.49), sign from (3.14)–(3.15).
+        let (roll, pitch, yaw) = (state[6], state[7], state[8]);
+        let (s, c) = (libm::sin(yaw), libm::cos(yaw));
+        let pitch_ref = c * angles.x - s * angles.y;
+        let roll_ref = s * angles.x + c * angles.y;
+        let yaw_ref = yaw + wrap_angle(target.yaw - yaw);
+
+        // 3. Attitude MPC (3.52), torque bounds from the PWM headroom at the base thrust.
+        let tilt_factor = if self.config.tilt_compensation {
+            tilt_factor(roll, pitch)
+        } else {
+            1.0
+        };
+        let base_thrust = (p.mass * (0.0 - dz) / tilt_factor).max(0.0);
+        let torque_limit = torque_bounds(&p, base_thrust, self.config.torque_share_roll_pitch);
+        for stage in self.attitude_bounds.stages.as_mut() {
+            stage.u_min = -torque_limit;
+            stage.u_max = torque_limit;
+        }
+        let att_ref = SVector::<f64, 6>::new(roll_ref, 0.0, pitch_ref, 0.0, yaw_ref, 0.0);
+        for stage in self.attitude_reference.stages.as_mut() {
+            stage.x = att_ref;
+        }
+        let x0 = SVector::<f64, 6>::new(roll, state[9], pitch, state[10], yaw, state[11]);
+        let attitude_status =
+            self.attitude
+                .solve(&x0, &self.attitude_bounds, &self.attitude_reference);
+        // (3.55) with the sign that rejects a constant torque, anti-windup by clamping.
+        let ki = self.config.integrator_gain;
+        if ki > 0.0 {
+            let limit = self.config.integrator_limit / ki;
+            self.integral.x = (self.integral.x + (roll - roll_ref) * dt).clamp(-limit, limit);
+            self.integral.y = (self.integral.y + (pitch - pitch_ref) * dt).clamp(-limit, limit);
+        }
+        let integrator = -self.integral * ki;
+        let mut torque = self.attitude.u0;
+        torque.x = (torque.x + integrator.x).clamp(-torque_limit.x, torque_limit.x);
+        torque.y = (torque.y + integrator.y).clamp(-torque_limit.y, torque_limit.y);
+
+        // 4. Altitude MPC (3.50) with bounds (3.58) from what the torques leave.
+        let (t_min, t_max) = thrust_bounds(&p, &torque, base_thrust);
+        let g_min = tilt_factor * t_min / p.mass + dz;
+        let g_max = tilt_factor * t_max / p.mass + dz;
+        for stage in self.altitude_bounds.stages.as_mut() {
+            stage.u_min[0] = g_min;
+            stage.u_max[0] = g_max;
+        }
+        let z_ref = SVector::<f64, 2>::new(target.position.z, 0.0);
+        for stage in self.altitude_reference.stages.as_mut() {
+            stage.x = z_ref;
+        }
+        let x0 = SVector::<f64, 2>::new(state[2], state[5]);
+        let altitude = self
+            .altitude
+            .solve(&x0, &self.altitude_bounds, &self.altitude_reference);
+        let (g_cmd, altitude_status, altitude_steps) = match altitude {
+            Ok(sol) => (sol.u0[0], Ok(sol.status), sol.newton_steps),
+            Err(e) => (0.0, Err(e), 0),
+        };
+        // (3.53), clamped to the range the bounds were built from.
+        let thrust = (p.mass * (g_cmd - dz) / tilt_factor).clamp(t_min, t_max);
+
+        // 5. Mixer (3.10).
+        let input = Input::new(thrust, torque.x, torque.y, torque.z);
+        let mixed = mixer::mix(&p, &input);
+        let status_of = |s: Result<Status, Error>| s.unwrap_or(Status::Fallback);
+        let steps =
+            |axes: &[Fmpc<U3, U1, HP>]| axes.iter().map(|a| a.solution.newton_steps).sum::<usize>();
+        let attitude_steps = self
+            .attitude
+            .axes
+            .iter()
+            .map(|a| a.solution.newton_steps)
+            .sum::<usize>();
+        self.last = CascadeOutput {
+            pwm: mixed.pwm,
+            clipped: mixed.clipped,
+            input,
+            position_input,
+            feedforward: ff,
+            attitude_reference: Vector3::new(roll_ref, pitch_ref, yaw_ref),
+            altitude_input: Vector3::new(g_cmd, g_min, g_max),
+            torque_bounds: torque_limit,
+            integrator,
+            status: [
+                status_of(position_status),
+                status_of(attitude_status),
+                status_of(altitude_status),
+            ],
+            newton_steps: [steps(&self.position.axes), attitude_steps, altitude_steps],
+            valid: true,
+        };
+        &self.last
+    }
+}
+
+/// Wraps an angle to (−π, π].
+pub fn wrap_angle(angle: f64) -> f64 {
+    let two_pi = 2.0 * core::f64::consts::PI;
+    let wrapped = angle - two_pi * libm::floor((angle + core::f64::consts::PI) / two_pi);
+    if wrapped <= -core::f64::consts::PI {
+        wrapped + two_pi
+    } else {
+        wrapped
+    }
+}
+
+/// `cos φ cos θ`, kept ≥ 0.5 so that tilt compensation never asks for more than twice the thrust.
+fn tilt_factor(roll: f64, pitch: f64) -> f64 {
+    (libm::cos(roll) * libm::cos(pitch)).max(0.5)
+}
+
+/// Symmetric torque bounds `[τ_φ, τ_θ, τ_ψ]` that keep every motor inside the PWM range at total
+/// thrust `thrust` (SPEC item 5).
+///
+/// With `s₀ = T/(4 k c_m)` the squared PWM per motor and headroom `h = min(s₀ − u_min², u_max² − s₀)`,
+/// (3.10) gives `u_i² = s₀ ∓ τ_φ,θ/(2 L k c_m) ± τ_ψ/(4 b c_m)`; roll/pitch get the share `σ` of `h`
+/// and yaw the rest: `|τ_φ|, |τ_θ| ≤ 2 L k c_m σ h`, `|τ_ψ| ≤ 4 b c_m (1 − σ) h`.
+pub fn torque_bounds(params: &Params, thrust: f64, share_roll_pitch: f64) -> Vector3<f64> {
+    let kc = params.thrust_per_pwm_squared();
+    let s0 = thrust / (4.0 * kc);
+    let headroom = (s0 - params.pwm_min * params.pwm_min).min(params.pwm_max * params.pwm_max - s0);
+    // No headroom (cannot even hold the base thrust): leave a token range so the MPC stays well posed.
+    let h = headroom.max(1e-6 * params.pwm_max * params.pwm_max);
+    let roll_pitch = 2.0 * params.arm_length * kc * share_roll_pitch * h;
+    let yaw = 4.0 * params.drag_constant * params.motor_constant * (1.0 - share_roll_pitch) * h;
+    Vector3::new(roll_pitch, roll_pitch, yaw)
+}
+
+/// Total-thrust range that keeps every motor inside the PWM range with the given torques, the
+/// thrust form of (3.58): `u_i² = T/(4 k c_m) + c_i(τ)` within `[u_min², u_max²]` for all i.
+/// Falls back to `[fallback, fallback]` if the range is empty.
+pub fn thrust_bounds(params: &Params, torque: &Vector3<f64>, fallback: f64) -> (f64, f64) {
+    let kc = params.thrust_per_pwm_squared();
+    let lkc = 2.0 * params.arm_length * kc;
+    let bc = 4.0 * params.drag_constant * params.motor_constant;
+    let offsets = [
+        -torque.x / lkc + torque.z / bc,
+        -torque.y / lkc - torque.z / bc,
+        torque.x / lkc + torque.z / bc,
+        torque.y / lkc - torque.z / bc,
+    ];
+    let (lo2, hi2) = (
+        params.pwm_min * params.pwm_min,
+        params.pwm_max * params.pwm_max,
+    );
+    let t_min = offsets
+        .iter()
+        .map(|c| 4.0 * kc * (lo2 - c))
+        .fold(0.0f64, f64::max);
+    let t_max = offsets
+        .iter()
+        .map(|c| 4.0 * kc * (hi2 - c))
+        .fold(f64::INFINITY, f64::min);
+    if t_min <= t_max {
+        (t_min, t_max)
+    } else {
+        (fallback, fallback)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ConstHorizon;
+    use model::dynamics;
+
+    type ThesisCascade = Cascade<ConstHorizon<20>, ConstHorizon<20>, ConstHorizon<20>>;
+
+    fn cascade(config: CascadeConfig) -> ThesisCascade {
+        Cascade::new(
+            Params::default(),
+            config,
+            (ConstHorizon, ConstHorizon, ConstHorizon),
+        )
+        .unwrap()
+    }
+
+    /// RK4 on the nonlinear model for one control period, PWM held.
+    fn simulate(params: &Params, x: &State, pwm: &Pwm, d: &Vector3<f64>, dt: f64) -> State {
+        let u = mixer::thrust_torque(params, pwm);
+        let steps = 10;
+        let h = dt / steps as f64;
+        let mut x = *x;
+        for _ in 0..steps {
+            let k1 = dynamics::derivative(params, &x, &u, d);
+            let k2 = dynamics::derivative(params, &(x + k1 * (h / 2.0)), &u, d);
+            let k3 = dynamics::derivative(params, &(x + k2 * (h / 2.0)), &u, d);
+            let k4 = dynamics::derivative(params, &(x + k3 * h), &u, d);
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        }
+        x
+    }
+
+    fn fly(
+        c: &mut ThesisCascade,
+        x0: State,
+        target: Target,
+        d: Vector3<f64>,
+        known: Vector3<f64>,
+        seconds: f64,
+    ) -> (State, f64) {
+        let p = *c.params();
+        let dt = c.config().dt();
+        let mut x = x0;
+        let mut max_tilt = 0.0f64;
+        for _ in 0..(seconds / dt) as usize {
+            let out = *c.step(&x, &target, &known);
+            assert!(out.pwm.iter().all(|v| (0.0..=100.0).contains(v)));
+            let commanded = out.position_input + out.feedforward;
+            max_tilt = max_tilt.max(commanded.amax());
+            x = simulate(&p, &x, &out.pwm, &d, dt);
+        }
+        (x, max_tilt)
+    }
+
+    #[test]
+    fn hover_holds_with_56_7_percent() {
+        let mut c = cascade(CascadeConfig::thesis_simulation());
+        let (x, _) = dynamics::hover(c.params(), Vector3::new(0.0, 0.0, 2.0), 0.0);
+        let out = *c.step(
+            &x,
+            &Target::hold(Vector3::new(0.0, 0.0, 2.0), 0.0),
+            &Vector3::zeros(),
+        );
+        for v in out.pwm.iter() {
+            assert!((v - 56.7).abs() < 0.1, "{v}");
+        }
+    }
+
+    #[test]
+    fn steps_to_a_target_and_keeps_the_tilt_box() {
+        let mut c = cascade(CascadeConfig::thesis_simulation());
+        let (x0, _) = dynamics::hover(c.params(), Vector3::new(0.0, 0.0, 2.0), 0.0);
+        let target = Target::hold(Vector3::new(1.0, -1.0, 2.5), 0.0);
+        let (x, max_tilt) = fly(&mut c, x0, target, Vector3::zeros(), Vector3::zeros(), 6.0);
+        assert!(
+            (x.fixed_rows::<3>(0) - target.position).norm() < 0.02,
+            "{x}"
+        );
+        assert!(max_tilt <= 10f64.to_radians() + 1e-9, "{max_tilt}");
+    }
+
+    #[test]
+    fn heading_rotation_moves_the_right_way_at_any_yaw() {
+        // At ψ = 90° a +x target needs +φ (3.14); the corrected (3.49) gets there.
+        let mut c = cascade(CascadeConfig::thesis_simulation());
+        let yaw = core::f64::consts::FRAC_PI_2;
+        let (x0, _) = dynamics::hover(c.params(), Vector3::new(0.0, 0.0, 2.0), yaw);
+        let target = Target::hold(Vector3::new(1.0, 0.0, 2.0), yaw);
+        let (x, _) = fly(&mut c, x0, target, Vector3::zeros(), Vector3::zeros(), 5.0);
+        assert!(
+            (x.fixed_rows::<3>(0) - target.position).norm() < 0.02,
+            "{x}"
+        );
+    }
+
+    #[test]
+    fn feedforward_rejects_a_known_constant_push() {
+        let push = Vector3::new(0.5, -0.3, 0.0);
+        let target = Target::hold(Vector3::new(0.0, 0.0, 2.0), 0.0);
+        let mut with = cascade(CascadeConfig::thesis_simulation());
+        let (x0, _) = dynamics::hover(with.params(), target.position, 0.0);
+        let (x, _) = fly(&mut with, x0, target, push, push, 10.0);
+        let error_with = (x.fixed_rows::<3>(0) - target.position).norm();
+        let mut without = cascade(CascadeConfig {
+            feedforward: false,
+            ..CascadeConfig::thesis_simulation()
+        });
+        let (y, _) = fly(&mut without, x0, target, push, push, 10.0);
+        let error_without = (y.fixed_rows::<3>(0) - target.position).norm();
+        assert!(error_with < 0.01, "with feed-forward: {error_with}");
+        assert!(
+            error_without > 3.0 * error_with && error_without > 0.02,
+            "without: {error_without}, with: {error_with}"
+        );
+    }
+
+    #[test]
+    fn attitude_integrator_rejects_a_constant_torque() {
+        // A constant roll torque (e.g. an off-centre battery) on the linear attitude model.
+        let config = CascadeConfig {
+            integrator_gain: 0.3,
+            integrator_limit: 0.05,
+            ..CascadeConfig::thesis_simulation()
+        };
+        let final_roll = |config: CascadeConfig| {
+            let mut c = cascade(config);
+            let p = *c.params();
+            let dt = config.dt();
+            let (mut x, _) = dynamics::hover(&p, Vector3::new(0.0, 0.0, 2.0), 0.0);
+            let target = Target::hold(Vector3::new(0.0, 0.0, 2.0), 0.0);
+            for _ in 0..(20.0 / dt) as usize {
+                let out = *c.step(&x, &target, &Vector3::zeros());
+                // Attitude only: integrate the roll axis with an extra 0.002 N m.
+                let roll_acc = (out.input[1] + 0.002) / p.inertia_xx;
+                x[9] += roll_acc * dt;
+                x[6] += x[9] * dt;
+            }
+            x[6]
+        };
+        let with = final_roll(config).abs();
+        let without = final_roll(CascadeConfig {
+            integrator_gain: 0.0,
+            ..config
+        })
+        .abs();
+        assert!(with < 1e-3, "with integrator: {with} rad");
+        assert!(
+            without > 10.0 * with,
+            "without: {without} rad, with: {with} rad"
+        );
+    }
+
+    #[test]
+    fn bounds_keep_every_motor_in_range() {
+        let p = Params::default();
+        for thrust in [0.5, 2.0, 4.15, 8.0, 12.0] {
+            let tau = torque_bounds(&p, thrust, 0.8);
+            let (lo, hi) = thrust_bounds(&p, &tau, thrust);
+            assert!(
+                lo <= thrust + 1e-9 && thrust <= hi + 1e-9,
+                "thrust {thrust} outside [{lo}, {hi}]"
+            );
+            for t in [lo, hi] {
+                for sign in [-1.0, 1.0] {
+                    let out = mixer::mix(
+                        &p,
+                        &Input::new(t, sign * tau.x, -sign * tau.y, sign * tau.z),
+                    );
+                    assert!(!out.saturated() || (t - lo).abs() < 1e-9 || (t - hi).abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn non_finite_input_repeats_the_last_command() {
+        let mut c = cascade(CascadeConfig::thesis_simulation());
+        let (mut x, _) = dynamics::hover(c.params(), Vector3::new(0.0, 0.0, 2.0), 0.0);
+        let target = Target::hold(Vector3::new(0.0, 0.0, 2.0), 0.0);
+        let first = c.step(&x, &target, &Vector3::zeros()).pwm;
+        x[3] = f64::NAN;
+        let out = *c.step(&x, &target, &Vector3::zeros());
+        assert!(!out.valid);
+        assert_eq!(out.pwm, first);
+    }
+
+    #[test]
+    fn config_errors_name_the_field() {
+        let mut config = CascadeConfig::thesis_simulation();
+        config.attitude.kappa = f64::NAN;
+        assert!(matches!(
+            config.validate(),
+            Err(CascadeError::Config {
+                field: "attitude",
+                ..
+            })
+        ));
+        let config = CascadeConfig {
+            max_tilt_deg: -1.0,
+            ..CascadeConfig::thesis_simulation()
+        };
+        assert!(matches!(
+            config.validate(),
+            Err(CascadeError::Config {
+                field: "max_tilt_deg",
+                ..
+            })
+        ));
+        let mut config = CascadeConfig::thesis_simulation();
+        config.position.horizon = 10;
+        let err = Cascade::new(
+            Params::default(),
+            config,
+            (ConstHorizon::<20>, ConstHorizon::<20>, ConstHorizon::<20>),
+        )
+        .unwrap_err();
+        assert!(matches!(
+            err,
+            CascadeError::HorizonMismatch {
+                field: "position",
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn wrap_angle_is_in_range() {
+        for a in [
+            -7.0,
+            -3.2,
+            -1.0,
+            0.0,
+            1.0,
+            3.2,
+            7.0,
+            core::f64::consts::PI,
+            -core::f64::consts::PI,
+        ] {
+            let w = wrap_angle(a);
+            assert!(w > -core::f64::consts::PI - 1e-12 && w <= core::f64::consts::PI + 1e-12);
+            assert!(
+                (libm::sin(w) - libm::sin(a)).abs() < 1e-12
+                    && (libm::cos(w) - libm::cos(a)).abs() < 1e-12
+            );
+        }
+    }
+}

@@ -1,0 +1,45 @@
+//! The interface between the simulator and a vehicle's flight software.
+//!
+//! The simulator never depends on the `flight` crate: it drives anything that implements
+//! [`Autopilot`], once per control step (see the timing model in the crate docs).
+
+use nalgebra::Vector3;
+
+/// Target reference of one vehicle (piecewise constant, from the scenario).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reference {
+    /// Target position \[m\], world frame, z up.
+    pub position: Vector3<f64>,
+    /// Target heading ψ \[rad\].
+    pub yaw: f64,
+}
+
+/// What an autopilot sees at a control step. Full-state feedback for now (thesis 4.1).
+pub struct Observation<'a> {
+    /// Index of the vehicle in the scenario (and in the autopilot slice).
+    pub vehicle: usize,
+    /// Time since the start of the run \[s\].
+    pub t: f64,
+    /// The true state.
+    pub state: &'a model::State,
+    /// The reference in force at `t`.
+    pub reference: &'a Reference,
+    /// The true external force on the vehicle [N, world frame] when the scenario feeds it
+    /// forward, else None.
+    pub known_disturbance: Option<Vector3<f64>>,
+}
+
+/// A vehicle's flight software as the simulator drives it, at the controller rate.
+pub trait Autopilot {
+    /// Whatever the autopilot wants recorded each control step (setpoints, predictions …).
+    type Telemetry: Clone;
+    /// Returns the PWM command per motor \[%\] and its telemetry.
+    fn step(&mut self, observation: &Observation<'_>) -> (model::Pwm, Self::Telemetry);
+}
+
+impl<A: Autopilot + ?Sized> Autopilot for Box<A> {
+    type Telemetry = A::Telemetry;
+    fn step(&mut self, observation: &Observation<'_>) -> (model::Pwm, Self::Telemetry) {
+        (**self).step(observation)
+    }
+}

@@ -1,0 +1,433 @@
+//! Metrics of a run, as data (serde `Serialize`, e.g. to JSON), and as a plain-text table.
+//!
+//! Per vehicle and axis (x, y, z, yaw), relative to the **last** reference change of that axis
+//! (a step from `r₀` to `r₁` at `t_s`; when the reference never changes but the vehicle starts
+//! more than [`STEP_THRESHOLD`] away from it, the step is from the initial value to the first
+//! reference at t = 0). With `p(t) = (y(t) − r₀)/(r₁ − r₀)`, linearly interpolated between
+//! samples:
+//!
+//! * rise time: from `p` first reaching 0.1 to first reaching 0.9;
+//! * settling time: from `t_s` to the last entry into `|p − 1| ≤ 0.02` (staying inside to the
+//!   end; `None` when outside at the end);
+//! * overshoot: `max(0, max p − 1)` in % of the step size;
+//! * steady-state error: `|mean of y over the last 0.5 s − final reference|`;
+//! * max absolute error: `max |y − r|` after the step (over the whole run without one).
+//!
+//! Yaw errors are wrapped to (−π, π]. Per vehicle also: the largest horizontal position error,
+//! the altitude dip (largest `|z − z_ref|` from the first horizontal reference change on; `None`
+//! without one), the time with the actuators saturated, the count of out-of-range commands, ground
+//! contacts and the fastest impact; across vehicles, the smallest distance between two vehicles
+//! at the control steps (`None` for one vehicle).
+
+use crate::runner::{Event, RunResult, VehicleTrace};
+use serde::Serialize;
+use std::fmt::Write;
+
+/// Smallest initial offset from a constant reference counted as a step \[m or rad\].
+pub const STEP_THRESHOLD: f64 = 1e-3;
+/// Settling band, a fraction of the step size.
+pub const SETTLING_BAND: f64 = 0.02;
+/// Window at the end of the run for the steady-state error \[s\].
+pub const STEADY_STATE_WINDOW: f64 = 0.5;
+
+/// Metrics of one axis of one vehicle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct AxisMetrics {
+    /// Time of the last reference change \[s\], `None` without a step.
+    pub step_time: Option<f64>,
+    /// Signed size of that step \[m or rad\].
+    pub step_size: Option<f64>,
+    /// 10 % → 90 % rise time \[s\].
+    pub rise_time: Option<f64>,
+    /// ±2 % settling time after the step \[s\].
+    pub settling_time: Option<f64>,
+    /// Overshoot \[% of the step size\].
+    pub overshoot: Option<f64>,
+    /// `|mean of the last 0.5 s − final reference|` \[m or rad\].
+    pub steady_state_error: f64,
+    /// Largest `|y − r|` after the step, or over the run without one \[m or rad\].
+    pub max_abs_error: f64,
+}
+
+/// Metrics of one vehicle.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct VehicleMetrics {
+    /// Index of the vehicle.
+    pub vehicle: usize,
+    /// Along x.
+    pub x: AxisMetrics,
+    /// Along y.
+    pub y: AxisMetrics,
+    /// Along z.
+    pub z: AxisMetrics,
+    /// Heading.
+    pub yaw: AxisMetrics,
+    /// Largest horizontal distance to the reference over the run \[m\].
+    pub max_horizontal_error: f64,
+    /// Largest `|z − z_ref|` from the first horizontal reference change on \[m\].
+    pub altitude_dip: Option<f64>,
+    /// Time with the actuators saturated \[s\].
+    pub time_saturated: f64,
+    /// Commands with a motor outside `[pwm_min, pwm_max]` (or not finite) before clamping.
+    pub pwm_out_of_range: usize,
+    /// Number of ground contacts.
+    pub ground_contacts: usize,
+    /// Fastest impact speed \[m/s\].
+    pub max_impact_speed: Option<f64>,
+}
+
+/// Metrics of a run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Per vehicle.
+    pub vehicles: Vec<VehicleMetrics>,
+    /// Smallest distance between two vehicles at the control steps \[m\] (`None` for one).
+    pub min_inter_vehicle_distance: Option<f64>,
+}
+
+fn wrap_angle(a: f64) -> f64 {
+    let w =
+        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    if w == -std::f64::consts::PI {
+        std::f64::consts::PI
+    } else {
+        w
+    }
+}
+
+/// Time at which `p` first reaches `level` from index `from` on, interpolated.
+fn first_crossing(t: &[f64], p: &[f64], from: usize, level: f64) -> Option<f64> {
+    let j = (from..p.len()).find(|&j| p[j] >= level)?;
+    if j == from {
+        return Some(t[j]);
+    }
+    let (p0, p1) = (p[j - 1], p[j]);
+    Some(t[j - 1] + (level - p0) / (p1 - p0) * (t[j] - t[j - 1]))
+}
+
+/// Metrics of one signal `y` tracking the reference `r`, both sampled at times `t`.
+pub fn axis_metrics(t: &[f64], y: &[f64], r: &[f64]) -> AxisMetrics {
+    let n = t.len().min(y.len()).min(r.len());
+    if n == 0 {
+        return AxisMetrics::default();
+    }
+    let (t, y, r) = (&t[..n], &y[..n], &r[..n]);
+    let t_end = t[n - 1];
+    let window: Vec<f64> = (0..n)
+        .filter(|&j| t[j] >= t_end - STEADY_STATE_WINDOW - 1e-9)
+        .map(|j| y[j])
+        .collect();
+    let mean = window.iter().sum::<f64>() / window.len() as f64;
+    let steady_state_error = (mean - r[n - 1]).abs();
+
+    let step = match (1..n).rev().find(|&k| r[k] != r[k - 1]) {
+        Some(k) => Some((k, r[k - 1], r[k])),
+        None if (y[0] - r[0]).abs() > STEP_THRESHOLD => Some((0, y[0], r[0])),
+        None => None,
+    };
+    let Some((k0, from, to)) = step else {
+        let max_abs_error = (0..n).map(|j| (y[j] - r[j]).abs()).fold(0.0, f64::max);
+        return AxisMetrics {
+            steady_state_error,
+            max_abs_error,
+            ..AxisMetrics::default()
+        };
+    };
+    let size = to - from;
+    let t_step = t[k0];
+    let p: Vec<f64> = y.iter().map(|v| (v - from) / size).collect();
+    let rise_time = match (
+        first_crossing(t, &p, k0, 0.1),
+        first_crossing(t, &p, k0, 0.9),
+    ) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
+    let err = |j: usize| (p[j] - 1.0).abs();
+    let settling_time = match (k0..n).rev().find(|&j| err(j) > SETTLING_BAND) {
+        None => Some(0.0),
+        Some(j) if j + 1 == n => None,
+        Some(j) => {
+            let (e0, e1) = (err(j), err(j + 1));
+            let frac = (e0 - SETTLING_BAND) / (e0 - e1);
+            Some(t[j] + frac * (t[j + 1] - t[j]) - t_step)
+        }
+    };
+    let peak = p[k0..].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let overshoot = Some(((peak - 1.0) * 100.0).max(0.0));
+    let max_abs_error = (k0..n).map(|j| (y[j] - r[j]).abs()).fold(0.0, f64::max);
+    AxisMetrics {
+        step_time: Some(t_step),
+        step_size: Some(size),
+        rise_time,
+        settling_time,
+        overshoot,
+        steady_state_error,
+        max_abs_error,
+    }
+}
+
+fn vehicle_metrics<T>(
+    vehicle: usize,
+    t: &[f64],
+    trace: &VehicleTrace<T>,
+    events: &[Event],
+    control_dt: f64,
+) -> VehicleMetrics {
+    let axis = |i: usize| {
+        let y: Vec<f64> = trace.states.iter().map(|s| s[i]).collect();
+        let r: Vec<f64> = trace.references.iter().map(|r| r.position[i]).collect();
+        axis_metrics(t, &y, &r)
+    };
+    let r_yaw: Vec<f64> = trace.references.iter().map(|r| r.yaw).collect();
+    let y_yaw: Vec<f64> = trace
+        .states
+        .iter()
+        .zip(&r_yaw)
+        .map(|(s, r)| r + wrap_angle(s[8] - r))
+        .collect();
+    let n = trace.states.len().min(trace.references.len());
+    let max_horizontal_error = (0..n)
+        .map(|j| {
+            let s = &trace.states[j];
+            let r = &trace.references[j].position;
+            ((s[0] - r[0]).powi(2) + (s[1] - r[1]).powi(2)).sqrt()
+        })
+        .fold(0.0, f64::max);
+    let first_horizontal = (1..n).find(|&k| {
+        let (a, b) = (
+            &trace.references[k - 1].position,
+            &trace.references[k].position,
+        );
+        a[0] != b[0] || a[1] != b[1]
+    });
+    let altitude_dip = first_horizontal.map(|k0| {
+        (k0..n)
+            .map(|j| (trace.states[j][2] - trace.references[j].position[2]).abs())
+            .fold(0.0, f64::max)
+    });
+    // The last sample's command is never applied.
+    let applied = trace.saturated.len().saturating_sub(1);
+    let time_saturated =
+        trace.saturated[..applied].iter().filter(|&&s| s).count() as f64 * control_dt;
+    let impacts: Vec<f64> = events
+        .iter()
+        .filter_map(|e| match e {
+            Event::GroundContact(c) if c.vehicle == vehicle => Some(c.impact_speed),
+            _ => None,
+        })
+        .collect();
+    VehicleMetrics {
+        vehicle,
+        x: axis(0),
+        y: axis(1),
+        z: axis(2),
+        yaw: axis_metrics(t, &y_yaw, &r_yaw),
+        max_horizontal_error,
+        altitude_dip,
+        time_saturated,
+        pwm_out_of_range: trace.out_of_range_commands,
+        ground_contacts: impacts.len(),
+        max_impact_speed: impacts.iter().copied().reduce(f64::max),
+    }
+}
+
+impl Metrics {
+    /// Computes the metrics from the traces of a run (see the module docs).
+    pub fn compute<T>(
+        t: &[f64],
+        vehicles: &[VehicleTrace<T>],
+        events: &[Event],
+        control_dt: f64,
+    ) -> Self {
+        let per_vehicle = vehicles
+            .iter()
+            .enumerate()
+            .map(|(i, trace)| vehicle_metrics(i, t, trace, events, control_dt))
+            .collect();
+        let mut min_distance: Option<f64> = None;
+        for a in 0..vehicles.len() {
+            for b in a + 1..vehicles.len() {
+                for (sa, sb) in vehicles[a].states.iter().zip(&vehicles[b].states) {
+                    let d = (sa.fixed_rows::<3>(0) - sb.fixed_rows::<3>(0)).norm();
+                    min_distance = Some(min_distance.map_or(d, |m| m.min(d)));
+                }
+            }
+        }
+        Self {
+            vehicles: per_vehicle,
+            min_inter_vehicle_distance: min_distance,
+        }
+    }
+
+    /// Recomputes the metrics of a run.
+    pub fn from_run<T>(run: &RunResult<T>) -> Self {
+        Self::compute(&run.t, &run.vehicles, &run.events, run.control_dt)
+    }
+
+    /// The metrics as a plain-text table (for the command line).
+    pub fn table(&self) -> String {
+        fn opt(v: Option<f64>, precision: usize) -> String {
+            v.map_or_else(|| "-".to_string(), |v| format!("{v:.precision$}"))
+        }
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "{:<7} {:<4} {:>9} {:>8} {:>9} {:>10} {:>10} {:>9}",
+            "vehicle",
+            "axis",
+            "step",
+            "rise[s]",
+            "settle[s]",
+            "overshoot%",
+            "ss_error",
+            "max_error"
+        );
+        for v in &self.vehicles {
+            for (name, a) in [("x", &v.x), ("y", &v.y), ("z", &v.z), ("yaw", &v.yaw)] {
+                let _ = writeln!(
+                    out,
+                    "{:<7} {:<4} {:>9} {:>8} {:>9} {:>10} {:>10.2e} {:>9.4}",
+                    v.vehicle,
+                    name,
+                    opt(a.step_size, 3),
+                    opt(a.rise_time, 3),
+                    opt(a.settling_time, 3),
+                    opt(a.overshoot, 2),
+                    a.steady_state_error,
+                    a.max_abs_error
+                );
+            }
+        }
+        for v in &self.vehicles {
+            let _ = writeln!(
+                out,
+                "vehicle {}: max horizontal error {:.4} m, altitude dip {} m, saturated {:.3} s, \
+                 PWM out of range {}, ground contacts {} (fastest impact {} m/s)",
+                v.vehicle,
+                v.max_horizontal_error,
+                opt(v.altitude_dip, 4),
+                v.time_saturated,
+                v.pwm_out_of_range,
+                v.ground_contacts,
+                opt(v.max_impact_speed, 3)
+            );
+        }
+        let _ = writeln!(
+            out,
+            "min inter-vehicle distance: {} m",
+            opt(self.min_inter_vehicle_distance, 4)
+        );
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn first_order(tau: f64, dt: f64, t_step: f64, t_end: f64, size: f64) -> AxisMetrics {
+        let n = (t_end / dt).round() as usize;
+        let t: Vec<f64> = (0..=n).map(|k| k as f64 * dt).collect();
+        let r: Vec<f64> = t
+            .iter()
+            .map(|&t| if t >= t_step { size } else { 0.0 })
+            .collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| {
+                if t >= t_step {
+                    size * (1.0 - (-(t - t_step) / tau).exp())
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        axis_metrics(&t, &y, &r)
+    }
+
+    #[test]
+    fn first_order_step_rise_is_tau_ln9_and_settling_tau_ln50() {
+        let tau = 0.4;
+        for size in [1.0, -2.5] {
+            let m = first_order(tau, 1e-4, 1.0, 6.0, size);
+            assert_eq!(m.step_time, Some(1.0));
+            assert_eq!(m.step_size, Some(size));
+            let rise = m.rise_time.unwrap();
+            let settle = m.settling_time.unwrap();
+            assert!((rise - tau * 9f64.ln()).abs() < 1e-6, "rise {rise}");
+            assert!((settle - tau * 50f64.ln()).abs() < 1e-6, "settle {settle}");
+            assert_eq!(m.overshoot, Some(0.0));
+            assert!(m.steady_state_error < 1e-5 * size.abs());
+            assert!((m.max_abs_error - size.abs()).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn overshoot_and_unsettled_signal() {
+        // Second order, ζ = 0.5: overshoot e^{−πζ/√(1−ζ²)} = 16.3 %.
+        let (wn, zeta) = (4.0f64, 0.5f64);
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let dt = 1e-4;
+        let t: Vec<f64> = (0..=100_000).map(|k| k as f64 * dt).collect();
+        let r = vec![1.0; t.len()];
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| {
+                1.0 - (-zeta * wn * t).exp()
+                    * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin())
+            })
+            .collect();
+        let m = axis_metrics(&t, &y, &r);
+        // Constant reference, the signal starts 1 away: a step from the initial value at t = 0.
+        assert_eq!(m.step_time, Some(0.0));
+        let expected = 100.0 * (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp();
+        assert!((m.overshoot.unwrap() - expected).abs() < 1e-3, "{m:?}");
+        assert!(m.settling_time.unwrap() > 1.0);
+        // Cut it before it settles: no settling time.
+        let m = axis_metrics(&t[..3000], &y[..3000], &r[..3000]);
+        assert_eq!(m.settling_time, None);
+    }
+
+    #[test]
+    fn no_step_gives_no_step_metrics() {
+        let t: Vec<f64> = (0..100).map(|k| k as f64 * 0.025).collect();
+        let r = vec![2.0; 100];
+        let y: Vec<f64> = (0..100).map(|k| 2.0 + 1e-4 * (k as f64).sin()).collect();
+        let m = axis_metrics(&t, &y, &r);
+        assert_eq!(m.step_time, None);
+        assert_eq!(m.rise_time, None);
+        assert_eq!(m.settling_time, None);
+        assert_eq!(m.overshoot, None);
+        assert!(m.max_abs_error <= 1e-4 && m.steady_state_error < 1e-4);
+    }
+
+    #[test]
+    fn the_last_step_counts() {
+        let t: Vec<f64> = (0..=400).map(|k| k as f64 * 0.025).collect();
+        let r: Vec<f64> = t
+            .iter()
+            .map(|&t| {
+                if t < 2.0 {
+                    0.0
+                } else if t < 5.0 {
+                    1.0
+                } else {
+                    3.0
+                }
+            })
+            .collect();
+        let m = axis_metrics(&t, &r, &r);
+        assert_eq!(m.step_time, Some(5.0));
+        assert_eq!(m.step_size, Some(2.0));
+        assert_eq!(m.settling_time, Some(0.0));
+    }
+
+    #[test]
+    fn wrap_angle_is_in_minus_pi_pi() {
+        use std::f64::consts::PI;
+        assert!((wrap_angle(2.0 * PI + 0.1) - 0.1).abs() < 1e-12);
+        assert!((wrap_angle(-PI - 0.1) - (PI - 0.1)).abs() < 1e-12);
+        assert_eq!(wrap_angle(PI), PI);
+    }
+}

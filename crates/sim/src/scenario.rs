@@ -1,0 +1,772 @@
+//! Scenarios: TOML files under the workspace folder `scenarios/`, validated, every error naming
+//! the offending field path (the schema is in the crate docs and `scenarios/README.md`).
+
+use crate::SimError;
+use crate::autopilot::Reference;
+use model::{Params, State};
+use nalgebra::Vector3;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Default plant rate \[Hz\].
+pub const DEFAULT_PLANT_RATE_HZ: f64 = 400.0;
+/// Default controller rate \[Hz\] (the thesis' 40 Hz MPC).
+pub const DEFAULT_CONTROLLER_RATE_HZ: f64 = 40.0;
+/// Default controller profile (Table 4.1).
+pub const DEFAULT_CONTROLLER_PROFILE: &str = "sim";
+/// Environment variable that overrides [`scenarios_dir`].
+pub const SCENARIOS_DIR_ENV: &str = "QUAD_SCENARIOS_DIR";
+
+/// Tolerance on times when comparing sample times with schedule times \[s\].
+const TIME_EPS: f64 = 1e-9;
+
+/// One entry of a vehicle's reference schedule: `reference` holds from `t` to the next entry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedReference {
+    /// Start of this reference \[s\].
+    pub t: f64,
+    /// The reference.
+    pub reference: Reference,
+}
+
+/// One vehicle of a scenario.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VehicleSpec {
+    /// Initial position \[m\] (at rest, level).
+    pub initial_position: Vector3<f64>,
+    /// Initial heading \[rad\].
+    pub initial_yaw: f64,
+    /// Physical parameters: the defaults with the file's `[vehicles.params]` applied.
+    pub params: Params,
+    /// Piecewise-constant reference schedule, first entry at t = 0, times increasing.
+    pub references: Vec<TimedReference>,
+}
+
+/// A constant external force on one vehicle during `[start, end)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disturbance {
+    /// Index of the vehicle.
+    pub vehicle: usize,
+    /// Force \[N, world frame\].
+    pub force: Vector3<f64>,
+    /// Start \[s\].
+    pub start: f64,
+    /// End \[s\] (`f64::INFINITY`: never).
+    pub end: f64,
+    /// Pass the true force to the autopilot as [`crate::Observation::known_disturbance`].
+    pub feedforward: bool,
+}
+
+impl Disturbance {
+    /// Whether the window is active at `t`.
+    pub fn active_at(&self, t: f64) -> bool {
+        t + TIME_EPS >= self.start && t + TIME_EPS < self.end
+    }
+}
+
+/// A validated scenario.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    /// Short name.
+    pub name: String,
+    /// One line of description.
+    pub description: String,
+    /// Length of the run \[s\].
+    pub duration: f64,
+    /// Seed of the run's random models (reserved; the current models are deterministic).
+    pub seed: u64,
+    /// Controller tuning profile name, read by the flight crate ("sim": Table 4.1, "flight": Table 4.4).
+    pub controller_profile: String,
+    /// Plant integration rate \[Hz\].
+    pub plant_rate_hz: f64,
+    /// First-order motor time constant \[s\], 0 = none.
+    pub motor_time_constant: f64,
+    /// Controller (autopilot) rate \[Hz\].
+    pub controller_rate_hz: f64,
+    /// The vehicles.
+    pub vehicles: Vec<VehicleSpec>,
+    /// The external force windows.
+    pub disturbances: Vec<Disturbance>,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Raw file format.
+
+fn default_plant_rate() -> f64 {
+    DEFAULT_PLANT_RATE_HZ
+}
+fn default_controller_rate() -> f64 {
+    DEFAULT_CONTROLLER_RATE_HZ
+}
+fn default_profile() -> String {
+    DEFAULT_CONTROLLER_PROFILE.to_string()
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: String,
+    #[serde(default)]
+    description: String,
+    duration: f64,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default = "default_profile")]
+    controller_profile: String,
+    #[serde(default)]
+    plant: RawPlant,
+    #[serde(default)]
+    controller: RawController,
+    #[serde(default)]
+    vehicles: Vec<RawVehicle>,
+    #[serde(default)]
+    disturbances: Vec<RawDisturbance>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPlant {
+    #[serde(default = "default_plant_rate")]
+    rate_hz: f64,
+    #[serde(default)]
+    motor_time_constant: f64,
+}
+
+impl Default for RawPlant {
+    fn default() -> Self {
+        Self {
+            rate_hz: DEFAULT_PLANT_RATE_HZ,
+            motor_time_constant: 0.0,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawController {
+    #[serde(default = "default_controller_rate")]
+    rate_hz: f64,
+}
+
+impl Default for RawController {
+    fn default() -> Self {
+        Self {
+            rate_hz: DEFAULT_CONTROLLER_RATE_HZ,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVehicle {
+    initial_position: [f64; 3],
+    #[serde(default)]
+    initial_yaw: f64,
+    #[serde(default)]
+    params: BTreeMap<String, f64>,
+    #[serde(default)]
+    references: Vec<RawReference>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawReference {
+    t: f64,
+    position: [f64; 3],
+    #[serde(default)]
+    yaw: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDisturbance {
+    vehicle: usize,
+    force: [f64; 3],
+    #[serde(default)]
+    start: f64,
+    #[serde(default)]
+    end: Option<f64>,
+    #[serde(default)]
+    feedforward: bool,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Schema of the tables, for naming unknown keys by path and for overrides.
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kind {
+    Root,
+    Plant,
+    Controller,
+    Vehicle,
+    Params,
+    Reference,
+    Disturbance,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Child {
+    Leaf,
+    Table(Kind),
+    Array(Kind),
+}
+
+fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
+    use Child::*;
+    match kind {
+        Kind::Root => vec![
+            ("name", Leaf),
+            ("description", Leaf),
+            ("duration", Leaf),
+            ("seed", Leaf),
+            ("controller_profile", Leaf),
+            ("plant", Table(Kind::Plant)),
+            ("controller", Table(Kind::Controller)),
+            ("vehicles", Array(Kind::Vehicle)),
+            ("disturbances", Array(Kind::Disturbance)),
+        ],
+        Kind::Plant => vec![("rate_hz", Leaf), ("motor_time_constant", Leaf)],
+        Kind::Controller => vec![("rate_hz", Leaf)],
+        Kind::Vehicle => vec![
+            ("initial_position", Leaf),
+            ("initial_yaw", Leaf),
+            ("params", Table(Kind::Params)),
+            ("references", Array(Kind::Reference)),
+        ],
+        Kind::Params => Params::default()
+            .fields()
+            .iter()
+            .map(|&(name, _)| (name, Leaf))
+            .collect(),
+        Kind::Reference => vec![("t", Leaf), ("position", Leaf), ("yaw", Leaf)],
+        Kind::Disturbance => vec![
+            ("vehicle", Leaf),
+            ("force", Leaf),
+            ("start", Leaf),
+            ("end", Leaf),
+            ("feedforward", Leaf),
+        ],
+    }
+}
+
+fn child(kind: Kind, key: &str) -> Option<Child> {
+    schema(kind)
+        .into_iter()
+        .find(|(k, _)| *k == key)
+        .map(|(_, c)| c)
+}
+
+fn join(path: &str, key: &str) -> String {
+    if path.is_empty() {
+        key.to_string()
+    } else {
+        format!("{path}.{key}")
+    }
+}
+
+fn unknown_key(path: &str, key: &str, kind: Kind) -> (String, String) {
+    let names: Vec<&str> = schema(kind).into_iter().map(|(k, _)| k).collect();
+    (
+        join(path, key),
+        format!("unknown key, expected one of {}", names.join(", ")),
+    )
+}
+
+/// Refuses unknown keys anywhere in the tree, naming their path.
+fn check_keys(table: &toml::Table, kind: Kind, path: &str) -> Result<(), (String, String)> {
+    for (key, value) in table {
+        match (child(kind, key), value) {
+            (None, _) => return Err(unknown_key(path, key, kind)),
+            (Some(Child::Table(k)), toml::Value::Table(t)) => check_keys(t, k, &join(path, key))?,
+            (Some(Child::Array(k)), toml::Value::Array(items)) => {
+                for (i, item) in items.iter().enumerate() {
+                    if let toml::Value::Table(t) = item {
+                        check_keys(t, k, &format!("{}[{i}]", join(path, key)))?;
+                    }
+                }
+            }
+            _ => {} // Leaves and mistyped values: the deserialiser reports them.
+        }
+    }
+    Ok(())
+}
+
+/// Splits `vehicles[0].references.1.t` into `[("vehicles", Some(0)), ("references", Some(1)), ("t", None)]`.
+fn parse_path(path: &str) -> Option<Vec<(String, Option<usize>)>> {
+    let mut out: Vec<(String, Option<usize>)> = Vec::new();
+    for part in path.split('.') {
+        if part.is_empty() {
+            return None;
+        }
+        if let Ok(index) = part.parse::<usize>() {
+            let last = out.last_mut()?;
+            if last.1.is_some() {
+                return None;
+            }
+            last.1 = Some(index);
+            continue;
+        }
+        match part.split_once('[') {
+            None => out.push((part.to_string(), None)),
+            Some((key, rest)) => {
+                let index = rest.strip_suffix(']')?.parse().ok()?;
+                if key.is_empty() {
+                    return None;
+                }
+                out.push((key.to_string(), Some(index)));
+            }
+        }
+    }
+    Some(out)
+}
+
+/// A value given on a command line: a TOML value (`800`, `"x"`, `[1, 2, 3]`, `nan`, `true`), or
+/// else the bare text as a string.
+fn parse_value(text: &str) -> toml::Value {
+    toml::from_str::<toml::Table>(&format!("v = {text}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(text.to_string()))
+}
+
+/// Writes `value` at dotted `path` into `table`, which must be a path of the schema.
+fn apply_override(
+    table: &mut toml::Table,
+    path: &str,
+    value: toml::Value,
+) -> Result<(), (String, String)> {
+    let segments =
+        parse_path(path).ok_or_else(|| (path.to_string(), "malformed key path".to_string()))?;
+    let mut current = table;
+    let mut kind = Kind::Root;
+    let mut walked = String::new();
+    let n = segments.len();
+    for (i, (key, index)) in segments.into_iter().enumerate() {
+        let last = i + 1 == n;
+        let here = join(&walked, &key);
+        let Some(c) = child(kind, &key) else {
+            return Err(unknown_key(&walked, &key, kind));
+        };
+        match (c, index, last) {
+            (Child::Leaf, None, true) => {
+                current.insert(key, value);
+                return Ok(());
+            }
+            (Child::Leaf, _, _) => {
+                return Err((here, "is a value, not a table or an array".to_string()));
+            }
+            (Child::Table(k), None, false) => {
+                let entry = current
+                    .entry(key)
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                let toml::Value::Table(t) = entry else {
+                    return Err((here, "is not a table".to_string()));
+                };
+                current = t;
+                kind = k;
+                walked = here;
+            }
+            (Child::Array(k), Some(idx), false) => {
+                let Some(toml::Value::Array(items)) = current.get_mut(&key) else {
+                    return Err((here, "no such array in the scenario".to_string()));
+                };
+                let len = items.len();
+                let Some(toml::Value::Table(t)) = items.get_mut(idx) else {
+                    return Err((
+                        format!("{here}[{idx}]"),
+                        format!("index out of range (the array has {len} entries)"),
+                    ));
+                };
+                current = t;
+                kind = k;
+                walked = format!("{here}[{idx}]");
+            }
+            _ => {
+                return Err((
+                    here,
+                    "cannot be overridden as a whole; override one of its keys".to_string(),
+                ));
+            }
+        }
+    }
+    Err((path.to_string(), "empty key path".to_string()))
+}
+
+// ---------------------------------------------------------------------------------------------
+
+fn invalid(origin: &str, (field, message): (String, String)) -> SimError {
+    SimError::Invalid {
+        origin: origin.to_string(),
+        field,
+        message,
+    }
+}
+
+fn finite3(v: &Vector3<f64>, field: &str) -> Result<(), (String, String)> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err((
+            field.to_string(),
+            format!("is not finite ({:?})", v.as_slice()),
+        ))
+    }
+}
+
+fn finite(v: f64, field: &str) -> Result<(), (String, String)> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err((field.to_string(), format!("is not finite ({v})")))
+    }
+}
+
+fn above_ground(v: &Vector3<f64>, field: &str) -> Result<(), (String, String)> {
+    finite3(v, field)?;
+    if v[2] < 0.0 {
+        Err((
+            field.to_string(),
+            format!("z = {} is below the ground (z = 0)", v[2]),
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+fn positive(v: f64, field: &str) -> Result<(), (String, String)> {
+    finite(v, field)?;
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err((field.to_string(), format!("must be > 0 (is {v})")))
+    }
+}
+
+impl Scenario {
+    /// Parses and validates a scenario from TOML text.
+    pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
+        Self::from_text(text, "<text>", &[])
+    }
+
+    /// Loads and validates a scenario file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, SimError> {
+        Self::load_with_overrides(path, &[])
+    }
+
+    /// Loads a scenario file, then sets each dotted key path (e.g. `plant.rate_hz`,
+    /// `vehicles[0].initial_position`, `vehicles.0.references.1.t`) to its value, parsed as a
+    /// TOML value (bare text that is not TOML is taken as a string), and validates the result.
+    /// A path outside the schema, or an array index past the end, is an error.
+    pub fn load_with_overrides(
+        path: impl AsRef<Path>,
+        overrides: &[(&str, &str)],
+    ) -> Result<Self, SimError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_text(&text, &path.display().to_string(), overrides)
+    }
+
+    /// [`Scenario::load_with_overrides`] on TOML text.
+    pub fn from_toml_str_with_overrides(
+        text: &str,
+        overrides: &[(&str, &str)],
+    ) -> Result<Self, SimError> {
+        Self::from_text(text, "<text>", overrides)
+    }
+
+    fn from_text(text: &str, origin: &str, overrides: &[(&str, &str)]) -> Result<Self, SimError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| SimError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        check_keys(&table, Kind::Root, "").map_err(|e| invalid(origin, e))?;
+        for (key, value) in overrides {
+            apply_override(&mut table, key, parse_value(value)).map_err(|(field, message)| {
+                SimError::Invalid {
+                    origin: format!("{origin} (override `{key}={value}`)"),
+                    field,
+                    message,
+                }
+            })?;
+        }
+        let raw: RawScenario =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| SimError::Parse {
+                    origin: origin.to_string(),
+                    message: e.to_string(),
+                })?;
+        let scenario = Self::from_raw(raw).map_err(|e| invalid(origin, e))?;
+        scenario.check().map_err(|e| invalid(origin, e))?;
+        Ok(scenario)
+    }
+
+    fn from_raw(raw: RawScenario) -> Result<Self, (String, String)> {
+        let mut vehicles = Vec::with_capacity(raw.vehicles.len());
+        for (i, v) in raw.vehicles.into_iter().enumerate() {
+            let mut params = Params::default();
+            for (key, value) in &v.params {
+                let Some(field) = params.field_mut(key) else {
+                    return Err(unknown_key(
+                        &format!("vehicles[{i}].params"),
+                        key,
+                        Kind::Params,
+                    ));
+                };
+                *field = *value;
+            }
+            vehicles.push(VehicleSpec {
+                initial_position: Vector3::from(v.initial_position),
+                initial_yaw: v.initial_yaw,
+                params,
+                references: v
+                    .references
+                    .iter()
+                    .map(|r| TimedReference {
+                        t: r.t,
+                        reference: Reference {
+                            position: Vector3::from(r.position),
+                            yaw: r.yaw,
+                        },
+                    })
+                    .collect(),
+            });
+        }
+        Ok(Self {
+            name: raw.name,
+            description: raw.description,
+            duration: raw.duration,
+            seed: raw.seed,
+            controller_profile: raw.controller_profile,
+            plant_rate_hz: raw.plant.rate_hz,
+            motor_time_constant: raw.plant.motor_time_constant,
+            controller_rate_hz: raw.controller.rate_hz,
+            vehicles,
+            disturbances: raw
+                .disturbances
+                .iter()
+                .map(|d| Disturbance {
+                    vehicle: d.vehicle,
+                    force: Vector3::from(d.force),
+                    start: d.start,
+                    end: d.end.unwrap_or(f64::INFINITY),
+                    feedforward: d.feedforward,
+                })
+                .collect(),
+        })
+    }
+
+    /// Validates a scenario built in code (files are validated when loaded). Field paths are
+    /// those of the TOML schema.
+    pub fn validate(&self) -> Result<(), SimError> {
+        self.check()
+            .map_err(|e| invalid(&format!("`{}`", self.name), e))
+    }
+
+    fn check(&self) -> Result<(), (String, String)> {
+        positive(self.duration, "duration")?;
+        positive(self.plant_rate_hz, "plant.rate_hz")?;
+        positive(self.controller_rate_hz, "controller.rate_hz")?;
+        let ratio = self.plant_rate_hz / self.controller_rate_hz;
+        let n = ratio.round();
+        if !(n >= 1.0 && (ratio - n).abs() <= 1e-9 * n) {
+            return Err((
+                "plant.rate_hz".to_string(),
+                format!(
+                    "{} Hz is not an integer multiple of controller.rate_hz = {} Hz (ratio {ratio})",
+                    self.plant_rate_hz, self.controller_rate_hz
+                ),
+            ));
+        }
+        if self.duration * self.plant_rate_hz > 1.0e9 {
+            return Err((
+                "duration".to_string(),
+                format!(
+                    "{} s at {} Hz is more than 1e9 plant steps",
+                    self.duration, self.plant_rate_hz
+                ),
+            ));
+        }
+        finite(self.motor_time_constant, "plant.motor_time_constant")?;
+        if self.motor_time_constant < 0.0 {
+            return Err((
+                "plant.motor_time_constant".to_string(),
+                format!("must be ≥ 0 (is {})", self.motor_time_constant),
+            ));
+        }
+        if self.vehicles.is_empty() {
+            return Err((
+                "vehicles".to_string(),
+                "the scenario needs at least one vehicle ([[vehicles]])".to_string(),
+            ));
+        }
+        for (i, v) in self.vehicles.iter().enumerate() {
+            let at = format!("vehicles[{i}]");
+            above_ground(&v.initial_position, &format!("{at}.initial_position"))?;
+            finite(v.initial_yaw, &format!("{at}.initial_yaw"))?;
+            v.params.validate().map_err(|e| {
+                let field = match e {
+                    model::ParamError::NotFinite { field, .. }
+                    | model::ParamError::OutOfRange { field, .. }
+                    | model::ParamError::CannotHover { field, .. } => field,
+                };
+                (format!("{at}.params.{field}"), e.to_string())
+            })?;
+            if v.references.is_empty() {
+                return Err((
+                    format!("{at}.references"),
+                    "at least one reference is needed ([[vehicles.references]] with t = 0)"
+                        .to_string(),
+                ));
+            }
+            for (j, r) in v.references.iter().enumerate() {
+                let rat = format!("{at}.references[{j}]");
+                finite(r.t, &format!("{rat}.t"))?;
+                if j == 0 && r.t != 0.0 {
+                    return Err((
+                        format!("{rat}.t"),
+                        format!("the first reference must be at t = 0 (is {})", r.t),
+                    ));
+                }
+                if j > 0 && !(r.t > v.references[j - 1].t) {
+                    return Err((
+                        format!("{rat}.t"),
+                        format!(
+                            "reference times must increase ({} after {})",
+                            r.t,
+                            v.references[j - 1].t
+                        ),
+                    ));
+                }
+                above_ground(&r.reference.position, &format!("{rat}.position"))?;
+                finite(r.reference.yaw, &format!("{rat}.yaw"))?;
+            }
+        }
+        for (k, d) in self.disturbances.iter().enumerate() {
+            let at = format!("disturbances[{k}]");
+            if d.vehicle >= self.vehicles.len() {
+                return Err((
+                    format!("{at}.vehicle"),
+                    format!(
+                        "vehicle {} does not exist (the scenario has {})",
+                        d.vehicle,
+                        self.vehicles.len()
+                    ),
+                ));
+            }
+            finite3(&d.force, &format!("{at}.force"))?;
+            finite(d.start, &format!("{at}.start"))?;
+            if d.end.is_nan() || d.end == f64::NEG_INFINITY {
+                return Err((format!("{at}.end"), format!("is not finite ({})", d.end)));
+            }
+            if !(d.end > d.start) {
+                return Err((
+                    format!("{at}.end"),
+                    format!("must be after start = {} (is {})", d.start, d.end),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Plant step `h = 1 / plant_rate_hz` \[s\].
+    pub fn plant_dt(&self) -> f64 {
+        1.0 / self.plant_rate_hz
+    }
+
+    /// Controller period `Δ = 1 / controller_rate_hz` \[s\].
+    pub fn control_dt(&self) -> f64 {
+        1.0 / self.controller_rate_hz
+    }
+
+    /// Plant steps per control step, `n = plant_rate / controller_rate`.
+    pub fn plant_steps_per_control(&self) -> usize {
+        (self.plant_rate_hz / self.controller_rate_hz)
+            .round()
+            .max(1.0) as usize
+    }
+
+    /// Number of control intervals `K = ⌈duration / Δ⌉`; the run has `K + 1` samples.
+    pub fn control_steps(&self) -> usize {
+        (self.duration * self.controller_rate_hz - TIME_EPS)
+            .ceil()
+            .max(1.0) as usize
+    }
+
+    /// Initial state of vehicle `i`: at rest, level, at its initial position and heading.
+    pub fn initial_state(&self, i: usize) -> State {
+        let v = &self.vehicles[i];
+        model::dynamics::hover(&v.params, v.initial_position, v.initial_yaw).0
+    }
+
+    /// The reference of vehicle `i` in force at `t`.
+    pub fn reference_at(&self, i: usize, t: f64) -> Reference {
+        let refs = &self.vehicles[i].references;
+        refs.iter()
+            .rev()
+            .find(|r| r.t <= t + TIME_EPS)
+            .unwrap_or(&refs[0])
+            .reference
+    }
+
+    /// Total external force on vehicle `i` at `t` \[N, world frame\].
+    pub fn disturbance_at(&self, i: usize, t: f64) -> Vector3<f64> {
+        self.disturbances
+            .iter()
+            .filter(|d| d.vehicle == i && d.active_at(t))
+            .map(|d| d.force)
+            .sum()
+    }
+
+    /// The force fed forward to vehicle `i`'s autopilot at `t`: the sum of its active
+    /// feed-forward windows, or `None` when it has no feed-forward window at all.
+    pub fn known_disturbance_at(&self, i: usize, t: f64) -> Option<Vector3<f64>> {
+        let mut windows = self
+            .disturbances
+            .iter()
+            .filter(|d| d.vehicle == i && d.feedforward)
+            .peekable();
+        windows.peek()?;
+        Some(windows.filter(|d| d.active_at(t)).map(|d| d.force).sum())
+    }
+}
+
+/// The folder of scenario files: `$QUAD_SCENARIOS_DIR` when set, else the workspace's
+/// `scenarios/` folder (`CARGO_MANIFEST_DIR/../../scenarios`).
+pub fn scenarios_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os(SCENARIOS_DIR_ENV) {
+        return PathBuf::from(dir);
+    }
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios");
+    dir.canonicalize().unwrap_or(dir)
+}
+
+/// Every `*.toml` file in [`scenarios_dir`], sorted by path, as `(name, description, path)`.
+/// A file that does not load is listed under its file stem with the error as description.
+pub fn list_scenarios() -> Vec<(String, String, PathBuf)> {
+    let Ok(entries) = std::fs::read_dir(scenarios_dir()) else {
+        return Vec::new();
+    };
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    paths.sort();
+    paths
+        .into_iter()
+        .map(|path| match Scenario::load(&path) {
+            Ok(s) => (s.name, s.description, path),
+            Err(e) => {
+                let stem = path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                (stem, format!("invalid scenario: {e}"), path)
+            }
+        })
+        .collect()
+}
