@@ -1,5 +1,23 @@
-//! Benchmarks: thesis problems at K_max = 5 (coupled and axis-split), Clarabel on the
-//! identical QP, a horizon sweep, and a single-solve timing pass (median/p99/max).
+//! Solver benchmark: a realistic flight loop per thesis problem, timed solve by solve.
+//!
+//! Per row: ONE cold start (reported separately as "cold start"), then
+//! [`COUNT`] consecutive warm-started solves of a closed loop (linear plant, the
+//! reference steps every [`PERIOD`] solves between two setpoints that saturate the input
+//! box; never restarted). Two modes:
+//!
+//! * `shipped`: the thesis settings (early exit once `‖r‖` is below the tolerance);
+//! * `K=5 fixed`: the same with `tolerance = 0`, i.e. every solve takes K_max = 5
+//!   Newton steps (fewer only if the residual line search stalls, counted in
+//!   "Newton steps (mean)") — the fixed-worst-case mode of fast MPC.
+//!
+//! Each solve is timed individually with `Instant` (overhead ≈ 20–30 ns, included);
+//! the conversion of the state to/from the solver types is outside the timed region.
+//! Before each row the identical loop is run once on a clone of the solver (warm-up of
+//! caches and branch predictors, not recorded). Clarabel is timed (`solve()` only,
+//! setup excluded) on the identical QPs at states/references sampled from the same loop.
+//! The log-log slope of the median time vs T uses the fixed-K_max sweep (per-step cost).
+//!
+//! Writes `target/fmpc-bench.md` (printed by `cargo xtask bench`).
 #![allow(missing_docs)]
 
 #[path = "../tests/common/mod.rs"]
@@ -7,24 +25,38 @@ mod common;
 
 use std::fmt::Write as _;
 use std::hint::black_box;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use clarabel::solver::IPSolver;
-use common::{Rng, build_qp, clarabel_solver};
-use criterion::Criterion;
+use common::{build_qp, clarabel_solver};
 use fmpc::linalg::Alloc;
 use fmpc::thesis::*;
-use fmpc::{Bounds, ConstHorizon, Fmpc, Horizon, Reference, Split};
+use fmpc::{Bounds, ConstHorizon, Fmpc, Horizon, Reference, Settings, Split};
 use nalgebra::{Const, DefaultAllocator, Dim, OVector, SVector};
 
-/// A closed-loop driver: a solve step returning the first input, plus the model step.
-trait Loop {
-    fn n(&self) -> usize;
-    fn solve(&mut self, x: &[f64]) -> Vec<f64>;
+/// Timed warm-started solves per row.
+const COUNT: usize = 20_000;
+/// Warm-up solves (on a clone, not recorded).
+const WARMUP: usize = 4_000;
+/// Solves between reference steps.
+const PERIOD: usize = 200;
+/// Loop states (and references) sampled for Clarabel.
+const CLARABEL_SAMPLES: usize = 60;
+
+/// A closed loop: the solver under test plus the linear plant and the reference.
+trait Loop: Clone {
+    /// Set a constant state reference `x_ref` (input reference 0).
+    fn set_reference(&mut self, x_ref: &[f64]);
+    /// Solve for state `x`; writes `u0`; returns (time in µs, Newton steps).
+    fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize);
+    /// Linear plant `x⁺ = A x + B u`.
     fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64>;
-    fn reset(&mut self);
+    /// Input box (upper bound, symmetric or not, stage 0): (lo, hi).
+    fn input_box(&self) -> (Vec<f64>, Vec<f64>);
+    fn m(&self) -> usize;
 }
 
+#[derive(Clone)]
 struct Coupled<const N: usize, const M: usize, const T: usize> {
     f: Fmpc<Const<N>, Const<M>, ConstHorizon<T>>,
     b: Bounds<Const<N>, Const<M>, ConstHorizon<T>>,
@@ -32,28 +64,36 @@ struct Coupled<const N: usize, const M: usize, const T: usize> {
 }
 
 impl<const N: usize, const M: usize, const T: usize> Loop for Coupled<N, M, T> {
-    fn n(&self) -> usize {
-        N
+    fn set_reference(&mut self, x_ref: &[f64]) {
+        self.r = Reference::constant(
+            ConstHorizon,
+            SVector::from_column_slice(x_ref),
+            SVector::zeros(),
+        );
     }
-    fn solve(&mut self, x: &[f64]) -> Vec<f64> {
+    fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize) {
         let x = SVector::<f64, N>::from_column_slice(x);
-        self.f
-            .solve(&x, &self.b, &self.r)
-            .unwrap()
-            .u0
-            .as_slice()
-            .to_vec()
+        let t0 = Instant::now();
+        let sol = black_box(self.f.solve(black_box(&x), &self.b, &self.r).unwrap());
+        let dt = t0.elapsed();
+        u.copy_from_slice(sol.u0.as_slice());
+        (dt.as_secs_f64() * 1e6, sol.newton_steps)
     }
     fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
         let x = SVector::<f64, N>::from_column_slice(x);
         let u = SVector::<f64, M>::from_column_slice(u);
         self.f.problem.step(&x, &u).as_slice().to_vec()
     }
-    fn reset(&mut self) {
-        self.f.reset();
+    fn input_box(&self) -> (Vec<f64>, Vec<f64>) {
+        let s = &self.b.stages[0];
+        (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+    }
+    fn m(&self) -> usize {
+        M
     }
 }
 
+#[derive(Clone)]
 struct Splitted<const N: usize, const M: usize, const NS: usize, const K: usize> {
     s: Split<Const<N>, Const<M>, Const<NS>, Const<1>, ConstHorizon<20>, K>,
     full: fmpc::Problem<Const<N>, Const<M>, ConstHorizon<20>>,
@@ -64,27 +104,39 @@ struct Splitted<const N: usize, const M: usize, const NS: usize, const K: usize>
 impl<const N: usize, const M: usize, const NS: usize, const K: usize> Loop
     for Splitted<N, M, NS, K>
 {
-    fn n(&self) -> usize {
-        N
+    fn set_reference(&mut self, x_ref: &[f64]) {
+        self.r = Reference::constant(
+            ConstHorizon,
+            SVector::from_column_slice(x_ref),
+            SVector::zeros(),
+        );
     }
-    fn solve(&mut self, x: &[f64]) -> Vec<f64> {
+    fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize) {
         let x = SVector::<f64, N>::from_column_slice(x);
-        self.s.solve(&x, &self.b, &self.r).unwrap();
-        self.s.u0.as_slice().to_vec()
+        let t0 = Instant::now();
+        black_box(self.s.solve(black_box(&x), &self.b, &self.r).unwrap());
+        let dt = t0.elapsed();
+        u.copy_from_slice(self.s.u0.as_slice());
+        let steps = self.s.axes.iter().map(|a| a.solution.newton_steps).sum();
+        (dt.as_secs_f64() * 1e6, steps)
     }
     fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
         let x = SVector::<f64, N>::from_column_slice(x);
         let u = SVector::<f64, M>::from_column_slice(u);
         self.full.step(&x, &u).as_slice().to_vec()
     }
-    fn reset(&mut self) {
-        self.s.reset();
+    fn input_box(&self) -> (Vec<f64>, Vec<f64>) {
+        let s = &self.b.stages[0];
+        (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+    }
+    fn m(&self) -> usize {
+        M
     }
 }
 
 fn coupled<const N: usize, const M: usize, const T: usize>(
     p: fmpc::Problem<Const<N>, Const<M>, ConstHorizon<T>>,
-    s: fmpc::Settings,
+    s: Settings,
     b: Bounds<Const<N>, Const<M>, ConstHorizon<T>>,
 ) -> Coupled<N, M, T> {
     Coupled {
@@ -94,266 +146,260 @@ fn coupled<const N: usize, const M: usize, const T: usize>(
     }
 }
 
-/// Initial condition generator per problem: steps that saturate the inputs early.
-fn initial(name: &str, rng: &mut Rng) -> Vec<f64> {
-    let s = rng.uniform(0.5, 1.0) * if rng.below(2) == 0 { 1.0 } else { -1.0 };
-    match name {
-        "altitude" => vec![s, 0.0],
-        n if n.starts_with("position") || n.starts_with("T=") => vec![s, 0.0, -s, 0.0, s, -s],
-        _ => vec![0.3 * s, 0.0, -0.3 * s, 0.0, 0.3 * s, 0.0],
+fn fixed(s: Settings) -> Settings {
+    Settings {
+        tolerance: 0.0,
+        ..s
     }
 }
 
-/// Time `count` warm-started solves in a closed loop restarted every 200 steps.
-fn timing_pass(name: &str, l: &mut dyn Loop, count: usize, states: &mut Vec<Vec<f64>>) -> Vec<f64> {
-    let mut rng = Rng(42);
-    let mut times = Vec::with_capacity(count);
-    let mut x = initial(name, &mut rng);
-    l.reset();
-    for k in 0..count {
-        if k % 200 == 0 && k > 0 {
-            x = initial(name, &mut rng);
-            l.reset();
+/// The two setpoints of a problem (the reference alternates `+sp`, `−sp`). Position:
+/// the formation states `x_f, y_f` follow `x, y` (their difference is the
+/// uncontrollable mode, 0 here).
+fn setpoint(name: &str) -> Vec<f64> {
+    if name.starts_with("altitude") {
+        vec![1.0, 0.0]
+    } else if name.starts_with("position") {
+        vec![1.0, 0.0, -1.0, 0.0, 1.0, -1.0]
+    } else {
+        vec![0.3, 0.0, -0.3, 0.0, 0.3, 0.0]
+    }
+}
+
+/// A loop state and the sign of its setpoint (Clarabel sample).
+type Sample = (Vec<f64>, f64);
+
+/// Result of one flight loop.
+struct Run {
+    cold: f64,
+    times: Vec<f64>,
+    steps: usize,
+    saturated: usize,
+    /// `(state, setpoint sign)` samples for Clarabel.
+    samples: Vec<Sample>,
+}
+
+/// Cold start at `x = 0` (reference `+sp`), then `count` warm-started solves.
+fn flight<L: Loop>(name: &str, l: &mut L, count: usize) -> Run {
+    let sp = setpoint(name);
+    let n = sp.len();
+    let (lo, hi) = l.input_box();
+    let mut u = vec![0.0; l.m()];
+    let mut x = vec![0.0; n];
+    let mut sign = 1.0;
+    l.set_reference(&sp);
+    let (cold, _) = l.solve(&x, &mut u);
+    x = l.step(&x, &u);
+    let mut run = Run {
+        cold,
+        times: Vec::with_capacity(count),
+        steps: 0,
+        saturated: 0,
+        samples: Vec::new(),
+    };
+    let every = count / CLARABEL_SAMPLES;
+    for k in 1..=count {
+        if k % PERIOD == 0 {
+            sign = -sign;
+            let r: Vec<f64> = sp.iter().map(|v| sign * v).collect();
+            l.set_reference(&r);
         }
-        let t0 = Instant::now();
-        let u = l.solve(black_box(&x));
-        times.push(t0.elapsed().as_secs_f64() * 1e6);
-        if k % 200 < 20 && states.len() < 100 {
-            states.push(x.clone());
+        if k % every == 0 {
+            run.samples.push((x.clone(), sign));
+        }
+        let (t, s) = l.solve(&x, &mut u);
+        run.times.push(t);
+        run.steps += s;
+        if u.iter()
+            .zip(lo.iter().zip(&hi))
+            .any(|(v, (l, h))| *v <= l + 1e-3 * (h - l) || *v >= h - 1e-3 * (h - l))
+        {
+            run.saturated += 1;
         }
         x = l.step(&x, &u);
     }
-    times
+    run
 }
 
 fn pct(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+/// Median Clarabel `solve()` time over the sampled loop states (3 repetitions).
 fn clarabel_median<N: Dim, M: Dim, H: Horizon>(
     p: &fmpc::Problem<N, M, H>,
     b: &Bounds<N, M, H>,
-    r: &Reference<N, M, H>,
-    states: &[Vec<f64>],
+    name: &str,
+    samples: &[Sample],
 ) -> f64
 where
     DefaultAllocator: Alloc<N, M>,
 {
+    let (n, m) = p.dims();
+    let sp = setpoint(name);
     let mut t = Vec::new();
     for _ in 0..3 {
-        for x in states {
-            let x = OVector::<f64, N>::from_iterator_generic(
-                p.dims().0,
+        for (x, sign) in samples {
+            let x = OVector::<f64, N>::from_iterator_generic(n, nalgebra::U1, x.iter().copied());
+            let xr = OVector::<f64, N>::from_iterator_generic(
+                n,
                 nalgebra::U1,
-                x.iter().copied(),
+                sp.iter().map(|v| sign * v),
             );
-            let qp = build_qp(p, &x, b, r);
+            let r = Reference::constant(p.horizon(), xr, OVector::zeros_generic(m, nalgebra::U1));
+            let qp = build_qp(p, &x, b, &r);
             let mut s = clarabel_solver(&qp);
             let t0 = Instant::now();
             s.solve();
             t.push(t0.elapsed().as_secs_f64() * 1e6);
+            black_box(&s.solution.x);
         }
     }
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());
     pct(&t, 0.5)
 }
 
-fn criterion_groups(c: &mut Criterion) {
-    let mut g = c.benchmark_group("fmpc_kmax5");
-    let run = |g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
-               name: &str,
-               l: &mut dyn Loop| {
-        let mut rng = Rng(1);
-        let mut x = initial(name, &mut rng);
-        let mut k = 0usize;
-        g.bench_function(name, |bch| {
-            bch.iter(|| {
-                if k.is_multiple_of(200) {
-                    x = initial(name, &mut rng);
-                    l.reset();
-                }
-                k += 1;
-                let u = l.solve(black_box(&x));
-                x = l.step(&x, &u);
-            })
-        });
-    };
-    run(
-        &mut g,
-        "altitude",
-        &mut coupled(
-            altitude_problem::<20>().unwrap(),
-            altitude_settings(),
-            altitude_bounds(),
-        ),
-    );
-    run(
-        &mut g,
-        "position",
-        &mut coupled(
-            position_problem::<20>().unwrap(),
-            position_settings(),
-            position_bounds(),
-        ),
-    );
-    run(&mut g, "position_split", &mut position_splitted());
-    run(
-        &mut g,
-        "attitude",
-        &mut coupled(
-            attitude_problem::<20>().unwrap(),
-            attitude_settings(),
-            attitude_bounds(),
-        ),
-    );
-    run(&mut g, "attitude_split", &mut attitude_splitted());
-    g.finish();
-
-    let mut g = c.benchmark_group("clarabel");
-    let p = position_problem::<20>().unwrap();
-    let x = SVector::<f64, 6>::new(-1.0, 0.0, 1.0, 0.0, -1.0, 1.0);
-    let qp = build_qp(
-        &p,
-        &x,
-        &position_bounds(),
-        &Reference::zero(ConstHorizon, Const::<6>, Const::<2>),
-    );
-    g.bench_function("position", |bch| {
-        bch.iter_batched(
-            || clarabel_solver(&qp),
-            |mut s| s.solve(),
-            criterion::BatchSize::SmallInput,
-        )
-    });
-    g.finish();
-
-    let mut g = c.benchmark_group("horizon_sweep_position");
-    macro_rules! sweep {
-        ($($t:literal),*) => {$(
-            run(&mut g, concat!("T=", $t), &mut coupled(position_problem::<$t>().unwrap(), position_settings(), position_bounds()));
-        )*};
-    }
-    sweep!(10, 20, 40, 80, 160);
-    g.finish();
+struct Table {
+    out: String,
 }
 
-fn position_splitted() -> Splitted<6, 2, 3, 2> {
+impl Table {
+    /// Time both modes of one problem; returns the fixed-K_max median.
+    fn problem<L: Loop>(
+        &mut self,
+        name: &str,
+        sizes: &str,
+        shipped: L,
+        fixed_k: L,
+        clar: &dyn Fn(&str, &[Sample]) -> f64,
+    ) -> f64 {
+        let mut c = None;
+        let mut med_fixed = 0.0;
+        for (mode, l) in [("shipped", shipped), ("K=5 fixed", fixed_k)] {
+            // warm-up on a clone (same loop, not recorded)
+            flight(name, &mut l.clone(), WARMUP);
+            let mut l = l;
+            let mut run = flight(name, &mut l, COUNT);
+            let cl = *c.get_or_insert_with(|| clar(name, &run.samples));
+            run.times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            let t = &run.times;
+            let med = pct(t, 0.5);
+            med_fixed = med;
+            writeln!(
+                self.out,
+                "| {name} | {sizes} | {mode} | {:.1} | {med:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0}% | {cl:.0} | {:.0}× |",
+                run.cold,
+                pct(t, 0.99),
+                t[t.len() - 1],
+                pct(t, 0.99) / med,
+                run.steps as f64 / COUNT as f64,
+                100.0 * run.saturated as f64 / COUNT as f64,
+                cl / med
+            )
+            .unwrap();
+        }
+        med_fixed
+    }
+}
+
+fn position_splitted(s: Settings) -> Splitted<6, 2, 3, 2> {
+    let mut sp = position_split::<20>().unwrap();
+    sp.set_settings(s);
     Splitted {
-        s: position_split::<20>().unwrap(),
+        s: sp,
         full: position_problem::<20>().unwrap(),
         b: position_bounds(),
         r: Reference::zero(ConstHorizon, Const::<6>, Const::<2>),
     }
 }
 
-fn attitude_splitted() -> Splitted<6, 3, 2, 3> {
+fn attitude_splitted(s: Settings) -> Splitted<6, 3, 2, 3> {
+    let mut sp = attitude_split::<20>().unwrap();
+    sp.set_settings(s);
     Splitted {
-        s: attitude_split::<20>().unwrap(),
+        s: sp,
         full: attitude_problem::<20>().unwrap(),
         b: attitude_bounds(),
         r: Reference::zero(ConstHorizon, Const::<6>, Const::<3>),
     }
 }
 
-fn table() {
-    const COUNT: usize = 20_000;
-    let mut out = String::new();
+fn main() {
+    let started = Instant::now();
+    let mut tb = Table { out: String::new() };
     writeln!(
-        out,
-        "| problem | n×m, T | median (µs) | p99 (µs) | max (µs) | Clarabel median (µs) | ratio |"
+        tb.out,
+        "| problem | n×m, T | mode | cold start (µs) | median (µs) | p99 (µs) | max (µs) | p99/median | Newton steps (mean) | saturated | Clarabel median (µs) | ratio |"
     )
     .unwrap();
-    writeln!(out, "|---|---|---|---|---|---|---|").unwrap();
-    let mut row = |name: &str, sizes: &str, l: &mut dyn Loop, clar: &dyn Fn(&[Vec<f64>]) -> f64| {
-        let mut states = Vec::new();
-        let _ = l.n();
-        let mut t = timing_pass(name, l, COUNT, &mut states);
-        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        let med = pct(&t, 0.5);
-        let c = clar(&states);
-        writeln!(
-            out,
-            "| {name} | {sizes} | {med:.2} | {:.2} | {:.2} | {c:.1} | {:.0}× |",
-            pct(&t, 0.99),
-            t[t.len() - 1],
-            c / med
-        )
-        .unwrap();
-        med
-    };
-    let (ap, ab, ar) = (
-        altitude_problem::<20>().unwrap(),
-        altitude_bounds::<20>(),
-        Reference::zero(ConstHorizon::<20>, Const::<2>, Const::<1>),
+    writeln!(tb.out, "|---|---|---|---|---|---|---|---|---|---|---|---|").unwrap();
+
+    let (ap, ab) = (altitude_problem::<20>().unwrap(), altitude_bounds::<20>());
+    let (pp, pb) = (position_problem::<20>().unwrap(), position_bounds::<20>());
+    let (tp, tbd) = (attitude_problem::<20>().unwrap(), attitude_bounds::<20>());
+    let ca = |n: &str, s: &[Sample]| clarabel_median(&ap, &ab, n, s);
+    let cp = |n: &str, s: &[Sample]| clarabel_median(&pp, &pb, n, s);
+    let ct = |n: &str, s: &[Sample]| clarabel_median(&tp, &tbd, n, s);
+
+    let (s_alt, s_pos, s_att) = (
+        altitude_settings(),
+        position_settings(),
+        attitude_settings(),
     );
-    let (pp, pb, pr) = (
-        position_problem::<20>().unwrap(),
-        position_bounds::<20>(),
-        Reference::zero(ConstHorizon::<20>, Const::<6>, Const::<2>),
-    );
-    let (tp, tb, tr) = (
-        attitude_problem::<20>().unwrap(),
-        attitude_bounds::<20>(),
-        Reference::zero(ConstHorizon::<20>, Const::<6>, Const::<3>),
-    );
-    let ca = |s: &[Vec<f64>]| clarabel_median(&ap, &ab, &ar, s);
-    let cp = |s: &[Vec<f64>]| clarabel_median(&pp, &pb, &pr, s);
-    let ct = |s: &[Vec<f64>]| clarabel_median(&tp, &tb, &tr, s);
-    row(
+    tb.problem(
         "altitude",
         "2×1, 20",
-        &mut coupled(ap.clone(), altitude_settings(), ab.clone()),
+        coupled(ap.clone(), s_alt, ab.clone()),
+        coupled(ap.clone(), fixed(s_alt), ab.clone()),
         &ca,
     );
-    row(
+    let p20 = tb.problem(
         "position (coupled)",
         "6×2, 20",
-        &mut coupled(pp.clone(), position_settings(), pb.clone()),
+        coupled(pp.clone(), s_pos, pb.clone()),
+        coupled(pp.clone(), fixed(s_pos), pb.clone()),
         &cp,
     );
-    row(
+    tb.problem(
         "position (split 2×[3×1])",
         "6×2, 20",
-        &mut position_splitted(),
+        position_splitted(s_pos),
+        position_splitted(fixed(s_pos)),
         &cp,
     );
-    row(
+    tb.problem(
         "attitude (coupled)",
         "6×3, 20",
-        &mut coupled(tp.clone(), attitude_settings(), tb.clone()),
+        coupled(tp.clone(), s_att, tbd.clone()),
+        coupled(tp.clone(), fixed(s_att), tbd.clone()),
         &ct,
     );
-    row(
+    tb.problem(
         "attitude (split 3×[2×1])",
         "6×3, 20",
-        &mut attitude_splitted(),
+        attitude_splitted(s_att),
+        attitude_splitted(fixed(s_att)),
         &ct,
     );
 
-    // horizon sweep (coupled position problem)
-    let mut pts = Vec::new();
+    // Horizon sweep (coupled position problem); slope from the fixed-K_max medians.
+    let mut pts = vec![((20f64).ln(), p20.ln())];
     macro_rules! sweep {
         ($($t:literal),*) => {$({
             let p = position_problem::<$t>().unwrap();
             let b = position_bounds::<$t>();
-            let r = Reference::zero(ConstHorizon::<$t>, Const::<6>, Const::<2>);
-            let c = |s: &[Vec<f64>]| clarabel_median(&p, &b, &r, s);
-            let med = row(concat!("position, T=", $t), concat!("6×2, ", $t), &mut coupled(p.clone(), position_settings(), b.clone()), &c);
+            let c = |n: &str, s: &[Sample]| clarabel_median(&p, &b, n, s);
+            let med = tb.problem(
+                concat!("position, T=", $t),
+                concat!("6×2, ", $t),
+                coupled(p.clone(), s_pos, b.clone()),
+                coupled(p.clone(), fixed(s_pos), b.clone()),
+                &c,
+            );
             pts.push((($t as f64).ln(), med.ln()));
         })*};
     }
     sweep!(10, 40, 80, 160);
-    let p20 = {
-        let mut l = coupled(
-            position_problem::<20>().unwrap(),
-            position_settings(),
-            position_bounds::<20>(),
-        );
-        let mut t = timing_pass("position", &mut l, COUNT, &mut Vec::new());
-        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        pct(&t, 0.5)
-    };
-    pts.push(((20f64).ln(), p20.ln()));
     let nn = pts.len() as f64;
     let (mx, my) = (
         pts.iter().map(|p| p.0).sum::<f64>() / nn,
@@ -361,27 +407,29 @@ fn table() {
     );
     let slope = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>()
         / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
+    let out = &mut tb.out;
     writeln!(
         out,
-        "\nLog-log slope of median solve time vs T (position, coupled, T = 10…160): {slope:.3}"
+        "\nLog-log slope of the K=5-fixed median solve time vs T (position, coupled, T = 10, 20, 40, 80, 160): {slope:.3}"
     )
     .unwrap();
-    writeln!(out, "\n{COUNT} warm-started closed-loop solves per row (restart from a random saturating step every 200 steps); Clarabel: `solve()` only (setup excluded), identical QP, states from the same loops.").unwrap();
+    writeln!(
+        out,
+        "\nPer row: one cold start at x = 0 (reported separately, excluded from the statistics), then {COUNT} consecutive \
+         warm-started closed-loop solves (linear plant, reference stepping every {PERIOD} solves between ±setpoint, \
+         which saturates the input box; no restarts), each timed with `Instant`, after {WARMUP} warm-up solves of the \
+         same loop on a clone. `shipped`: thesis settings (early exit at the tolerance); `K=5 fixed`: tolerance 0, so \
+         every solve takes K_max = 5 Newton steps unless the line search stalls. Newton steps: mean per solve (split: \
+         summed over the axes). saturated: solves with some |u0| within 0.1% of a bound. Clarabel: `solve()` only \
+         (setup excluded), identical QPs at {CLARABEL_SAMPLES} states/references sampled from the same loop, ×3; \
+         ratio = Clarabel median / fmpc median. Total bench time {:.0} s.",
+        started.elapsed().as_secs_f64()
+    )
+    .unwrap();
     println!("\n{out}");
     let target = std::env::var("CARGO_TARGET_DIR")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target"));
     let _ = std::fs::create_dir_all(&target);
     let _ = std::fs::write(target.join("fmpc-bench.md"), out);
-}
-
-fn main() {
-    let mut c = Criterion::default()
-        .measurement_time(Duration::from_secs(2))
-        .warm_up_time(Duration::from_millis(500))
-        .sample_size(20)
-        .configure_from_args();
-    criterion_groups(&mut c);
-    c.final_summary();
-    table();
 }

@@ -192,3 +192,132 @@ where
     }
     libm::exp(log_scale + libm::log(nrm) / p)
 }
+
+/// In-place Cholesky `M = L Lᵀ` (column-oriented, reads only the lower triangle) that
+/// also stores the reciprocals `1/L_jj` in `dinv`, so the triangular solves below are
+/// division free. The strict upper triangle is zeroed. Returns `false` if `M` is not
+/// (numerically) positive definite.
+pub fn cholesky_inv<D: Dim>(m: &mut OMatrix<f64, D, D>, dinv: &mut OVector<f64, D>) -> bool
+where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    let n = m.nrows();
+    let a = m.as_mut_slice();
+    let dinv = dinv.as_mut_slice();
+    for j in 0..n {
+        let (left, right) = a.split_at_mut(j * n);
+        let colj = &mut right[..n];
+        // colj[j..] -= Σ_{k<j} L[j.., k] L[j, k]
+        for colk in left.chunks_exact(n) {
+            let ljk = colk[j];
+            for (c, &v) in colj[j..].iter_mut().zip(&colk[j..]) {
+                *c -= v * ljk;
+            }
+        }
+        let d = colj[j];
+        if !(d > 0.0) || !d.is_finite() {
+            return false;
+        }
+        let ljj = libm::sqrt(d);
+        let inv = 1.0 / ljj;
+        colj[j] = ljj;
+        dinv[j] = inv;
+        for v in &mut colj[j + 1..] {
+            *v *= inv;
+        }
+        for v in &mut colj[..j] {
+            *v = 0.0;
+        }
+    }
+    true
+}
+
+/// Solve `L y = v` in place with `dinv = 1/diag(L)` (from [`cholesky_inv`]).
+pub fn solve_lower_inv<D: Dim>(
+    l: &OMatrix<f64, D, D>,
+    dinv: &OVector<f64, D>,
+    v: &mut OVector<f64, D>,
+) where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    let n = l.nrows();
+    let v = v.as_mut_slice();
+    for (k, (colk, &di)) in l.as_slice().chunks_exact(n).zip(dinv.iter()).enumerate() {
+        let vk = v[k] * di;
+        v[k] = vk;
+        for (x, &c) in v[k + 1..].iter_mut().zip(&colk[k + 1..]) {
+            *x -= c * vk;
+        }
+    }
+}
+
+/// Solve `Lᵀ x = v` in place with `dinv = 1/diag(L)`.
+pub fn solve_lower_tr_inv<D: Dim>(
+    l: &OMatrix<f64, D, D>,
+    dinv: &OVector<f64, D>,
+    v: &mut OVector<f64, D>,
+) where
+    DefaultAllocator: Allocator<D, D> + Allocator<D>,
+{
+    let n = l.nrows();
+    let v = v.as_mut_slice();
+    for (i, (coli, &di)) in l
+        .as_slice()
+        .chunks_exact(n)
+        .zip(dinv.iter())
+        .enumerate()
+        .rev()
+    {
+        let dot: f64 = coli[i + 1..]
+            .iter()
+            .zip(&v[i + 1..])
+            .map(|(a, b)| a * b)
+            .sum();
+        v[i] = (v[i] - dot) * di;
+    }
+}
+
+/// `X ← X L⁻ᵀ` in place with `dinv = 1/diag(L)` (column-oriented).
+pub fn right_solve_lower_tr_inv<R: Dim, D: Dim>(
+    l: &OMatrix<f64, D, D>,
+    dinv: &OVector<f64, D>,
+    x: &mut OMatrix<f64, R, D>,
+) where
+    DefaultAllocator: Allocator<D, D> + Allocator<R, D> + Allocator<D>,
+{
+    let (r, n) = (x.nrows(), l.nrows());
+    let xs = x.as_mut_slice();
+    let ls = l.as_slice();
+    for (i, &di) in dinv.iter().enumerate() {
+        let (left, right) = xs.split_at_mut(i * r);
+        let coli = &mut right[..r];
+        // col_i −= Σ_{k<i} L[i, k] col_k
+        for (k, colk) in left.chunks_exact(r).enumerate() {
+            let lik = ls[i + k * n];
+            for (c, &v) in coli.iter_mut().zip(colk) {
+                *c -= lik * v;
+            }
+        }
+        for c in coli.iter_mut() {
+            *c *= di;
+        }
+    }
+}
+
+/// Lower triangle of `Y ← Y − X Xᵀ` (the strict upper triangle is left stale; only for
+/// use before [`cholesky_inv`], which reads the lower triangle only).
+pub fn sub_xxt_lower<D: Dim>(y: &mut OMatrix<f64, D, D>, x: &OMatrix<f64, D, D>)
+where
+    DefaultAllocator: Allocator<D, D>,
+{
+    let n = y.nrows();
+    let ys = y.as_mut_slice();
+    for colk in x.as_slice().chunks_exact(n) {
+        for (j, colj) in ys.chunks_exact_mut(n).enumerate() {
+            let xjk = colk[j];
+            for (c, &v) in colj[j..].iter_mut().zip(&colk[j..]) {
+                *c -= v * xjk;
+            }
+        }
+    }
+}

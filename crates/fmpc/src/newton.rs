@@ -4,7 +4,8 @@
 use nalgebra::{DefaultAllocator, Dim, OVector};
 
 use crate::linalg::{
-    Alloc, cholesky_in_place, inverse_spd, right_solve_lower_tr, solve_lower, solve_lower_tr,
+    Alloc, cholesky_inv, inverse_spd, right_solve_lower_tr_inv, solve_lower_inv,
+    solve_lower_tr_inv, sub_xxt_lower,
 };
 use crate::workspace::{Consts, Scratch, Stage};
 use crate::{
@@ -234,7 +235,13 @@ where
         // r_{d,u_t}
         sc.vm.copy_from(&cur.u_tr);
         sc.vm -= &refs[t].u;
-        cur.rd_u.gemv(1.0, &c.r2, &sc.vm, 0.0);
+        if c.r_diag {
+            for j in 0..sc.vm.nrows() {
+                cur.rd_u[j] = c.r2[(j, j)] * sc.vm[j];
+            }
+        } else {
+            cur.rd_u.gemv(1.0, &c.r2, &sc.vm, 0.0);
+        }
         for j in 0..cur.u_tr.nrows() {
             let (v, lo, hi) = (cur.u_tr[j], cur.u_lo[j], cur.u_hi[j]);
             let (sl, sh) = (v - lo, hi - v);
@@ -248,8 +255,18 @@ where
         // r_{d,x_{t+1}}
         sc.vn.copy_from(&cur.x_tr);
         sc.vn -= &refs[t].x;
-        let w = if t + 1 == horizon { &c.qf2 } else { &c.q2 };
-        cur.rd_x.gemv(1.0, w, &sc.vn, 0.0);
+        let (w, diag) = if t + 1 == horizon {
+            (&c.qf2, c.qf_diag)
+        } else {
+            (&c.q2, c.q_diag)
+        };
+        if diag {
+            for j in 0..sc.vn.nrows() {
+                cur.rd_x[j] = w[(j, j)] * sc.vn[j];
+            }
+        } else {
+            cur.rd_x.gemv(1.0, w, &sc.vn, 0.0);
+        }
         if cur.x_bounded {
             for j in 0..cur.x_tr.nrows() {
                 let (v, lo, hi) = (cur.x_tr[j], cur.x_lo[j], cur.x_hi[j]);
@@ -363,14 +380,23 @@ where
 
         // Y_tt = B Φ_u⁻¹ Bᵀ + Φ_{x_{t+1}}⁻¹ (+ A Φ_{x_t}⁻¹ Aᵀ below)
         cur.l_diag.copy_from(phi_x_inv);
-        sc.mnm.gemm(1.0, &p.b, &cur.phi_u_inv, 0.0);
-        for k in 0..m {
-            cur.l_diag.ger(1.0, &sc.mnm.column(k), &p.b.column(k), 1.0);
+        if c.r_diag {
+            // B diag(φ) Bᵀ = Σ_k φ_k b_k b_kᵀ; Φ_u⁻¹ r_{d,u} elementwise.
+            for k in 0..m {
+                let phi = cur.phi_u_inv[(k, k)];
+                cur.l_diag.ger(phi, &p.b.column(k), &p.b.column(k), 1.0);
+                sc.vm[k] = phi * cur.rd_u[k];
+            }
+        } else {
+            sc.mnm.gemm(1.0, &p.b, &cur.phi_u_inv, 0.0);
+            for k in 0..m {
+                cur.l_diag.ger(1.0, &sc.mnm.column(k), &p.b.column(k), 1.0);
+            }
+            sc.vm.gemv(1.0, &cur.phi_u_inv, &cur.rd_u, 0.0);
         }
 
         // w_x = Φ_{x_{t+1}}⁻¹ r_{d,x_{t+1}}, Φ_u⁻¹ r_{d,u}: β_t = r_{p,t} − (CΦ⁻¹r_d)_t
         cur.w_x.gemv(1.0, phi_x_inv, &cur.rd_x, 0.0);
-        sc.vm.gemv(1.0, &cur.phi_u_inv, &cur.rd_u, 0.0);
         cur.dnu.copy_from(&cur.rp);
         cur.dnu -= &cur.w_x;
         cur.dnu.gemv(1.0, &p.b, &sc.vm, 1.0);
@@ -386,18 +412,15 @@ where
             }
             cur.dnu.gemv(1.0, &p.a, &prev.w_x, 1.0);
             // L_{t,t−1} = Y_{t,t−1} L_{t−1,t−1}⁻ᵀ ; Y_tt − L_{t,t−1} L_{t,t−1}ᵀ
-            right_solve_lower_tr(&prev.l_diag, &mut cur.l_off);
-            for k in 0..cur.l_off.ncols() {
-                cur.l_diag
-                    .ger(-1.0, &cur.l_off.column(k), &cur.l_off.column(k), 1.0);
-            }
+            right_solve_lower_tr_inv(&prev.l_diag, &prev.l_dinv, &mut cur.l_off);
+            sub_xxt_lower(&mut cur.l_diag, &cur.l_off);
             // forward substitution: y_t = L_tt⁻¹(β_t − L_{t,t−1} y_{t−1})
             cur.dnu.gemv(-1.0, &cur.l_off, &prev.dnu, 1.0);
         }
-        if !cholesky_in_place(&mut cur.l_diag) {
+        if !cholesky_inv(&mut cur.l_diag, &mut cur.l_dinv) {
             return false;
         }
-        solve_lower(&cur.l_diag, &mut cur.dnu);
+        solve_lower_inv(&cur.l_diag, &cur.l_dinv, &mut cur.dnu);
     }
 
     // Backward pass: Δν_t = L_tt⁻ᵀ(y_t − L_{t+1,t}ᵀ Δν_{t+1}); Δz = −Φ⁻¹(r_d + CᵀΔν).
@@ -410,12 +433,18 @@ where
         if let Some(nx) = next {
             cur.dnu.gemv_tr(-1.0, &nx.l_off, &nx.dnu, 1.0);
         }
-        solve_lower_tr(&cur.l_diag, &mut cur.dnu);
+        solve_lower_tr_inv(&cur.l_diag, &cur.l_dinv, &mut cur.dnu);
 
         // Δu_t = −Φ_u⁻¹(r_{d,u} − BᵀΔν_t)
         sc.vm.copy_from(&cur.rd_u);
         sc.vm.gemv_tr(-1.0, &p.b, &cur.dnu, 1.0);
-        cur.du.gemv(-1.0, &cur.phi_u_inv, &sc.vm, 0.0);
+        if c.r_diag {
+            for k in 0..sc.vm.nrows() {
+                cur.du[k] = -cur.phi_u_inv[(k, k)] * sc.vm[k];
+            }
+        } else {
+            cur.du.gemv(-1.0, &cur.phi_u_inv, &sc.vm, 0.0);
+        }
 
         // Δx_{t+1} = −Φ_x⁻¹(r_{d,x} + Δν_t − AᵀΔν_{t+1})
         sc.vn.copy_from(&cur.rd_x);

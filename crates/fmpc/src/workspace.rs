@@ -91,6 +91,8 @@ where
     pub(crate) phi_x_inv: OMatrix<f64, N, N>,
     pub(crate) w_x: OVector<f64, N>,
     pub(crate) l_diag: OMatrix<f64, N, N>,
+    /// `1 / diag(L_tt)` (division-free triangular solves).
+    pub(crate) l_dinv: OVector<f64, N>,
     pub(crate) l_off: OMatrix<f64, N, N>,
 }
 
@@ -123,6 +125,7 @@ where
             phi_x_inv: OMatrix::zeros_generic(n, n),
             w_x: vn(),
             l_diag: OMatrix::zeros_generic(n, n),
+            l_dinv: vn(),
             l_off: OMatrix::zeros_generic(n, n),
         }
     }
