@@ -12,7 +12,7 @@ use std::process::{Command, ExitCode};
 const NO_STD_CRATES: &[&str] = &["model", "fmpc"];
 const EMBEDDED_TARGET: &str = "thumbv7em-none-eabihf";
 /// Python packages the pyquad tests need in the virtualenv.
-const PYTHON_PACKAGES: &[&str] = &["maturin>=1.9.4,<2", "numpy", "pytest"];
+const PYTHON_PACKAGES: &[&str] = &["maturin>=1.9.4,<2", "numpy", "pytest", "mcap"];
 
 #[derive(Parser)]
 #[command(about = "Project automation for the flight stack")]

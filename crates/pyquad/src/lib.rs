@@ -3,6 +3,9 @@
 //! Every array argument is converted with `numpy.asarray(..., float64)` and checked for shape and
 //! finiteness here, at the boundary; errors are `ValueError`s naming the argument.
 
+mod simulation;
+mod solver;
+
 use model::payload::{self, IkLimits, Payload, PayloadPose};
 use model::{Input, Params, State};
 use nalgebra::Vector3;
@@ -14,10 +17,20 @@ use pyo3::types::PyDict;
 
 /// Reads `obj` as a float64 array of the given shape (`None` = any length on that axis), in
 /// row-major order, refusing non-finite values.
-fn read_array(
+pub(crate) fn read_array(
     obj: &Bound<'_, PyAny>,
     name: &str,
     shape: &[Option<usize>],
+) -> PyResult<(Vec<usize>, Vec<f64>)> {
+    read_array_with(obj, name, shape, false)
+}
+
+/// As [`read_array`]; `allow_infinite` accepts ±inf (bounds), never NaN.
+pub(crate) fn read_array_with(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    shape: &[Option<usize>],
+    allow_infinite: bool,
 ) -> PyResult<(Vec<usize>, Vec<f64>)> {
     let numpy = obj.py().import("numpy")?;
     let converted = numpy
@@ -42,7 +55,10 @@ fn read_array(
         )));
     }
     let data: Vec<f64> = view.iter().copied().collect();
-    if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+    if let Some(index) = data
+        .iter()
+        .position(|v| v.is_nan() || (!allow_infinite && v.is_infinite()))
+    {
         return Err(PyValueError::new_err(format!(
             "`{name}` has a non-finite value at flat index {index}"
         )));
@@ -58,7 +74,7 @@ fn read_vector<const N: usize>(
     Ok(nalgebra::SVector::from_column_slice(&data))
 }
 
-fn read_scalar(value: f64, name: &str) -> PyResult<f64> {
+pub(crate) fn read_scalar(value: f64, name: &str) -> PyResult<f64> {
     if value.is_finite() {
         Ok(value)
     } else {
@@ -75,7 +91,7 @@ fn params_or_default(params: Option<&Bound<'_, PyParams>>) -> Params {
 /// A pair of numpy arrays returned to Python.
 type ArrayPair<'py, A, B> = (Bound<'py, A>, Bound<'py, B>);
 
-fn value_error(e: impl std::fmt::Display) -> PyErr {
+pub(crate) fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
@@ -537,5 +553,13 @@ fn _pyquad(m: &Bound<'_, PyModule>) -> PyResult<()> {
     payload.add_function(wrap_pyfunction!(attachment_points, &payload)?)?;
     payload.add_function(wrap_pyfunction!(tether_force, &payload)?)?;
     m.add_submodule(&payload)?;
+
+    m.add_function(wrap_pyfunction!(solver::py_dare, m)?)?;
+    m.add_class::<solver::PyFmpc>()?;
+
+    let sim = PyModule::new(py, "_sim")?;
+    sim.add_function(wrap_pyfunction!(simulation::run, &sim)?)?;
+    sim.add_function(wrap_pyfunction!(simulation::scenarios, &sim)?)?;
+    m.add_submodule(&sim)?;
     Ok(())
 }

@@ -6,9 +6,14 @@ bad shapes or non-finite values raise ``ValueError`` naming the argument.
 Submodules:
     model    -- 12-state dynamics, Jacobians, mixer (thesis 3.1.1)
     payload  -- hanging-payload statics: tensions, inverse kinematics (thesis 3.1.2)
+    sim      -- scenarios flown by the flight software, with metrics and MCAP logs (thesis 4.1)
+Top level:
+    Params   -- vehicle parameters
+    dare     -- discrete algebraic Riccati equation (3.60)
+    Fmpc     -- the fast MPC solver (thesis 2.1.2), sizes chosen at run time
 """
 
-from ._pyquad import Params, __version__
-from . import model, payload
+from ._pyquad import Fmpc, Params, __version__, dare
+from . import model, payload, sim
 
-__all__ = ["Params", "model", "payload", "__version__"]
+__all__ = ["Fmpc", "Params", "dare", "model", "payload", "sim", "__version__"]

@@ -1,0 +1,83 @@
+"""Scenarios of the simulator, flown by the same autopilot as the ``flight`` binary.
+
+    res = pyquad.sim.run("x_step", duration=4.0)             # top-level keys as keywords
+    res = pyquad.sim.run("hover", overrides={"vehicles[0].initial_yaw": 0.5})
+    res = pyquad.sim.run("x_step", plant__rate_hz=800)        # "__" stands for "." in keywords
+    res.t, res.x, res.pwm, res.refs, res.metrics, res.log_path
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._pyquad import _sim as _native
+
+__all__ = ["SimResult", "run", "scenarios", "toml_value"]
+
+
+@dataclass
+class SimResult:
+    """A finished run. Arrays are indexed (vehicle, sample, ...); samples at the control rate."""
+
+    scenario: str
+    description: str
+    t: np.ndarray  # (K,) s
+    x: np.ndarray  # (V, K, 12) states
+    pwm: np.ndarray  # (V, K, 4) applied PWM, %
+    refs: np.ndarray  # (V, K, 4) target x, y, z, yaw
+    disturbance: np.ndarray  # (V, K, 3) external force, N
+    metrics: dict
+    log_path: str | None
+
+
+def toml_value(value: Any) -> str:
+    """Formats a Python value as a TOML value (for scenario overrides)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return repr(float(value)) if isinstance(value, (float, np.floating)) else str(int(value))
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(toml_value(v) for v in list(value)) + "]"
+    raise ValueError(f"cannot use {value!r} as a scenario value")
+
+
+def run(
+    scenario: str,
+    *,
+    profile: str | None = None,
+    log_path: str | None = None,
+    no_log: bool = False,
+    overrides: dict[str, Any] | None = None,
+    **fields: Any,
+) -> SimResult:
+    """Runs ``scenario`` (a name in ``scenarios/`` or a path) and returns its result.
+
+    Any scenario field can be overridden: as a keyword for top-level keys (``duration=3``),
+    with ``__`` for nesting (``plant__rate_hz=800``), or by dotted path in ``overrides``.
+    Bad fields raise ``ValueError`` naming them.
+    """
+    pairs = [(key.replace("__", "."), toml_value(v)) for key, v in fields.items()]
+    pairs += [(key, toml_value(v)) for key, v in (overrides or {}).items()]
+    out = _native.run(scenario, pairs, profile, log_path, no_log)
+    return SimResult(
+        scenario=out["scenario"],
+        description=out["description"],
+        t=out["t"],
+        x=out["x"],
+        pwm=out["pwm"],
+        refs=out["refs"],
+        disturbance=out["disturbance"],
+        metrics=json.loads(out["metrics"]),
+        log_path=out["log_path"],
+    )
+
+
+def scenarios() -> list[dict]:
+    """The shipped scenarios: dicts with ``name``, ``description``, ``path``."""
+    return [dict(name=n, description=d, path=p) for n, d, p in _native.scenarios()]

@@ -1,0 +1,76 @@
+//! `pyquad.sim`: scenarios run through the same `flight` agent and `sim` world as the CLI.
+
+use crate::value_error;
+use flight::{SimOptions, run_scenario};
+use numpy::IntoPyArray;
+use numpy::ndarray::{Array1, Array3};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::path::PathBuf;
+
+/// Runs scenario `name_or_path` with `overrides` (dotted key paths and TOML values as text);
+/// returns a dict of numpy arrays: `t (K,)`, `x (V, K, 12)`, `pwm (V, K, 4)`,
+/// `refs (V, K, 4)` = target x, y, z, yaw, `disturbance (V, K, 3)`, plus `metrics` as JSON text,
+/// `log_path` (or None), `scenario`, `description`.
+#[pyfunction]
+#[pyo3(signature = (scenario, overrides = Vec::new(), profile = None, log_path = None, no_log = false))]
+pub fn run<'py>(
+    py: Python<'py>,
+    scenario: String,
+    overrides: Vec<(String, String)>,
+    profile: Option<String>,
+    log_path: Option<PathBuf>,
+    no_log: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let options = SimOptions {
+        overrides,
+        profile,
+        log_path,
+        no_log,
+    };
+    // The GIL is released while the simulation runs: only plain data crosses.
+    let outcome = py
+        .detach(|| run_scenario(&scenario, &options, &mut |_| {}))
+        .map_err(value_error)?;
+    let run = &outcome.run;
+    let (vehicles, samples) = (run.vehicles.len(), run.t.len());
+    let x = Array3::from_shape_fn((vehicles, samples, 12), |(v, k, i)| {
+        run.vehicles[v].states[k][i]
+    });
+    let pwm = Array3::from_shape_fn((vehicles, samples, 4), |(v, k, i)| {
+        run.vehicles[v].pwm[k][i]
+    });
+    let refs = Array3::from_shape_fn((vehicles, samples, 4), |(v, k, i)| {
+        let r = &run.vehicles[v].references[k];
+        if i < 3 { r.position[i] } else { r.yaw }
+    });
+    let disturbance = Array3::from_shape_fn((vehicles, samples, 3), |(v, k, i)| {
+        run.vehicles[v].disturbances[k][i]
+    });
+    let out = PyDict::new(py);
+    out.set_item("t", Array1::from_vec(run.t.clone()).into_pyarray(py))?;
+    out.set_item("x", x.into_pyarray(py))?;
+    out.set_item("pwm", pwm.into_pyarray(py))?;
+    out.set_item("refs", refs.into_pyarray(py))?;
+    out.set_item("disturbance", disturbance.into_pyarray(py))?;
+    out.set_item(
+        "metrics",
+        serde_json::to_string(&run.metrics).map_err(value_error)?,
+    )?;
+    out.set_item(
+        "log_path",
+        outcome.log_path.map(|p| p.display().to_string()),
+    )?;
+    out.set_item("scenario", outcome.scenario.name.clone())?;
+    out.set_item("description", outcome.scenario.description.clone())?;
+    Ok(out)
+}
+
+/// The shipped scenarios: list of `(name, description, path)`.
+#[pyfunction]
+pub fn scenarios() -> Vec<(String, String, String)> {
+    sim::list_scenarios()
+        .into_iter()
+        .map(|(name, description, path)| (name, description, path.display().to_string()))
+        .collect()
+}

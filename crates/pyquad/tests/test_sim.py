@@ -1,0 +1,56 @@
+"""pyquad.sim: scenarios through Python, and their MCAP logs read back by the mcap package."""
+
+import json
+
+import numpy as np
+import pytest
+
+import pyquad
+
+
+def test_scenarios_are_listed():
+    names = {s["name"] for s in pyquad.sim.scenarios()}
+    assert {"hover", "x_step", "y_step", "yaw_step", "formation_transit"} <= names
+
+
+def test_hover_run_returns_arrays_and_metrics(tmp_path):
+    log = tmp_path / "hover.mcap"
+    res = pyquad.sim.run("hover", log_path=str(log))
+    k = res.t.shape[0]
+    assert res.x.shape == (1, k, 12) and res.pwm.shape == (1, k, 4) and res.refs.shape == (1, k, 4)
+    assert np.all((res.pwm >= 0) & (res.pwm <= 100))
+    after = res.t >= 3.0
+    assert np.all(np.abs(res.x[0, after, 2] - 2.0) < 0.02)
+    assert res.metrics["vehicles"][0]["z"]["steady_state_error"] < 0.01
+    assert res.log_path == str(log)
+
+    from mcap.reader import make_reader
+
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        topics = {}
+        for schema, channel, message in reader.iter_messages():
+            topics.setdefault(channel.topic, (schema.name, 0))
+            topics[channel.topic] = (schema.name, topics[channel.topic][1] + 1)
+            json.loads(message.data)
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert topics["/vehicle0/pose"] == ("foxglove.PoseInFrame", k)
+    assert topics["/vehicle0/setpoint"][0] == "quad.Setpoint"
+    assert "scenario" in metadata["run"] and "metrics" in metadata["metrics"]
+
+
+def test_overrides_reach_the_scenario():
+    res = pyquad.sim.run("x_step", no_log=True, duration=2.0, overrides={"vehicles[0].initial_yaw": 0.5})
+    assert res.t[-1] == pytest.approx(2.0)
+    assert res.x[0, 0, 8] == pytest.approx(0.5)
+    res = pyquad.sim.run("x_step", no_log=True, duration=1.0, plant__rate_hz=800.0)
+    assert res.t[-1] == pytest.approx(1.0)
+
+
+def test_bad_overrides_name_the_field():
+    with pytest.raises(ValueError, match="no_such_key"):
+        pyquad.sim.run("hover", no_log=True, no_such_key=1)
+    with pytest.raises(ValueError, match="duration"):
+        pyquad.sim.run("hover", no_log=True, duration=float("nan"))
+    with pytest.raises(ValueError):
+        pyquad.sim.run("no_such_scenario", no_log=True)
