@@ -207,11 +207,24 @@ fn python_env() -> Result<PathBuf, String> {
     Ok(python)
 }
 
+/// Benchmarks and the summary tables they write under `target/`.
+const BENCHES: &[(&str, &str, &str)] = &[
+    ("fmpc", "solver", "fmpc-bench.md"),
+    ("flight", "control_step", "flight-bench.md"),
+];
+
 fn bench() -> Result<(), String> {
-    run("solver benchmarks", cargo().args(["bench", "-p", "fmpc"]))?;
-    let table = root().join("target").join("fmpc-bench.md");
-    let text = std::fs::read_to_string(&table)
-        .map_err(|e| format!("no benchmark table at {}: {e}", table.display()))?;
-    println!("\n{text}");
+    for (krate, name, _) in BENCHES {
+        run(
+            &format!("benchmark {krate}/{name}"),
+            cargo().args(["bench", "-p", krate, "--bench", name]),
+        )?;
+    }
+    for (krate, name, table) in BENCHES {
+        let path = root().join("target").join(table);
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| format!("no table at {}: {e}", path.display()))?;
+        println!("\n## {krate}/{name}\n\n{text}");
+    }
     Ok(())
 }

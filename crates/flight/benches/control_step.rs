@@ -1,0 +1,142 @@
+//! One full control step of the agent (three MPCs, feed-forward, bounds, mixer) in a closed loop
+//! on the nonlinear plant, and the hover scenario's speed against real time.
+//!
+//! Prints a markdown table and writes it to `target/flight-bench.md` (`cargo xtask bench` shows it).
+
+use criterion::Criterion;
+use flight::{Agent, SimOptions, run_scenario};
+use fmpc::cascade::CascadeConfig;
+use model::{Params, dynamics};
+use nalgebra::Vector3;
+use sim::{Autopilot, Observation, Reference};
+use std::hint::black_box;
+use std::time::Instant;
+
+fn profile() -> CascadeConfig {
+    flight::config::load_profile("sim")
+        .expect("shipped sim profile")
+        .0
+}
+
+/// Times `samples` consecutive agent steps in a closed loop that keeps the MPCs busy: the target
+/// jumps between two points 1 m apart every 4 s; the plant is integrated with RK4 between steps.
+fn control_step_times(samples: usize) -> Vec<f64> {
+    let params = Params::default();
+    let config = profile();
+    let mut agent = Agent::new(params, config).expect("agent");
+    let dt = config.dt();
+    let (mut x, _) = dynamics::hover(&params, Vector3::new(0.0, 0.0, 2.0), 0.0);
+    let mut times = Vec::with_capacity(samples);
+    for k in 0..samples + 400 {
+        let phase = (k / 160) % 2;
+        let reference = Reference {
+            position: Vector3::new(phase as f64, -(phase as f64), 2.0),
+            yaw: 0.3 * phase as f64,
+        };
+        let observation = Observation {
+            vehicle: 0,
+            t: k as f64 * dt,
+            state: &x,
+            reference: &reference,
+            known_disturbance: None,
+        };
+        let start = Instant::now();
+        let (pwm, _) = black_box(agent.step(black_box(&observation)));
+        let elapsed = start.elapsed().as_secs_f64() * 1e6;
+        if k >= 400 {
+            times.push(elapsed);
+        }
+        let u = model::mixer::thrust_torque(&params, &pwm);
+        let h = dt / 10.0;
+        for _ in 0..10 {
+            let f = |x: &model::State| dynamics::derivative(&params, x, &u, &Vector3::zeros());
+            let k1 = f(&x);
+            let k2 = f(&(x + k1 * (h / 2.0)));
+            let k3 = f(&(x + k2 * (h / 2.0)));
+            let k4 = f(&(x + k3 * h));
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        }
+    }
+    times
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn main() {
+    let mut criterion = Criterion::default()
+        .configure_from_args()
+        .measurement_time(std::time::Duration::from_secs(2))
+        .sample_size(20);
+    let params = Params::default();
+    let mut agent = Agent::new(params, profile()).expect("agent");
+    let (x, _) = dynamics::hover(&params, Vector3::new(0.2, -0.1, 1.9), 0.1);
+    let reference = Reference {
+        position: Vector3::new(0.0, 0.0, 2.0),
+        yaw: 0.0,
+    };
+    criterion.bench_function("agent step (hover, warm)", |b| {
+        b.iter(|| {
+            let observation = Observation {
+                vehicle: 0,
+                t: 0.0,
+                state: &x,
+                reference: &reference,
+                known_disturbance: None,
+            };
+            black_box(agent.step(black_box(&observation)))
+        })
+    });
+    criterion.final_summary();
+
+    let mut times = control_step_times(20_000);
+    times.sort_by(f64::total_cmp);
+    let (median, p99, max) = (
+        percentile(&times, 0.5),
+        percentile(&times, 0.99),
+        *times.last().unwrap_or(&0.0),
+    );
+
+    // Hover scenario without the log, best of three runs.
+    let options = SimOptions {
+        no_log: true,
+        ..SimOptions::default()
+    };
+    let mut best = f64::INFINITY;
+    let mut simulated = 0.0;
+    for _ in 0..3 {
+        let start = Instant::now();
+        let outcome = run_scenario("hover", &options, &mut |_| {}).expect("hover scenario");
+        best = best.min(start.elapsed().as_secs_f64());
+        simulated = outcome.run.t.last().copied().unwrap_or(0.0);
+    }
+    let with_log = {
+        let path = std::env::temp_dir().join("flight-bench-hover.mcap");
+        let options = SimOptions {
+            log_path: Some(path.clone()),
+            ..SimOptions::default()
+        };
+        let start = Instant::now();
+        run_scenario("hover", &options, &mut |_| {}).expect("hover scenario");
+        let wall = start.elapsed().as_secs_f64();
+        let _ = std::fs::remove_file(path);
+        wall
+    };
+    let table = format!(
+        "| measurement | median | p99 | max |\n|---|---|---|---|\n\
+         | full control step, sim profile (µs, {} closed-loop steps) | {median:.2} | {p99:.2} | {max:.2} |\n\n\
+         | scenario | simulated | wall (best of 3) | × real time |\n|---|---|---|---|\n\
+         | hover, no log | {simulated:.1} s | {:.4} s | {:.0} |\n\
+         | hover, with MCAP log | {simulated:.1} s | {with_log:.4} s | {:.0} |\n",
+        times.len(),
+        best,
+        simulated / best,
+        simulated / with_log,
+    );
+    println!("\n{table}");
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target"));
+    let _ = std::fs::write(target.join("flight-bench.md"), table);
+}
