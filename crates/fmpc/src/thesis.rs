@@ -3,24 +3,15 @@
 
 use nalgebra::{Const, SMatrix, SVector, U1, U2, U3, U6};
 
+use crate::cascade::CascadeConfig;
 use crate::dare::{dare, dare_discounted};
 use crate::{Bounds, ConstHorizon, Error, Problem, Settings, Split, StageBounds};
+use model::Params;
+use model::linear;
 
-/// Sample time [s].
+/// Sample time [s] (3.2.7).
 pub const DT: f64 = 0.025;
-/// Linear drag coefficient [kg/s].
-pub const KD: f64 = 0.05;
-/// Mass [kg].
-pub const MASS: f64 = 0.4234;
-/// Gravity [m/s²].
-pub const G: f64 = 9.81;
-/// Roll inertia [kg m²].
-pub const IXX: f64 = 0.001692037;
-/// Pitch inertia [kg m²].
-pub const IYY: f64 = 0.001463176;
-/// Yaw inertia [kg m²].
-pub const IZZ: f64 = 0.0023;
-/// Maximum total thrust [N].
+/// Maximum total thrust [N] (4 motors at 100 %, default parameters).
 pub const THRUST_MAX: f64 = 12.9;
 /// Tilt limit of the position controller [rad] (10°).
 pub const TILT_MAX: f64 = 0.174_532_925_199_432_95;
@@ -29,7 +20,7 @@ pub const TORQUE_RP_MAX: f64 = 0.2;
 /// Yaw torque limit [N m].
 pub const TORQUE_YAW_MAX: f64 = 0.02;
 /// Discount used for the position terminal cost (see [`dare_discounted`]).
-pub const FORMATION_DISCOUNT: f64 = 0.9999;
+pub use crate::cascade::FORMATION_DISCOUNT;
 
 const DARE_TOL: f64 = 1e-12;
 const DARE_ITER: usize = 200;
@@ -42,48 +33,30 @@ pub type Model<const N: usize, const M: usize> = (
     SMatrix<f64, M, M>,
 );
 
-/// Altitude model (3.50): `x = [z, v_z]`, input `G` (net vertical acceleration).
+fn diagonal<const N: usize>(values: [f64; N]) -> SMatrix<f64, N, N> {
+    SMatrix::from_diagonal(&SVector::from(values))
+}
+
+/// Altitude model (3.50): `x = [z, v_z]`, input `G` (net vertical acceleration), default
+/// parameters, Table 4.1 weights.
 pub fn altitude_model() -> Model<2, 1> {
-    let a = SMatrix::<f64, 2, 2>::new(1.0, DT, 0.0, 1.0 - DT * KD / MASS);
-    let b = SMatrix::<f64, 2, 1>::new(0.0, DT);
-    let q = SMatrix::<f64, 2, 2>::from_diagonal(&SVector::from([1e5, 100.0]));
-    let r = SMatrix::<f64, 1, 1>::new(0.1);
-    (a, b, q, r)
+    let m = linear::altitude(&Params::default()).discretize_euler(DT);
+    let w = CascadeConfig::thesis_simulation().altitude;
+    (m.a, m.b, diagonal(w.q), diagonal(w.r))
 }
 
 /// Position model (3.64): `x = [x, v_x, y, v_y, x_f, y_f]`, inputs `[θ, φ]`.
 pub fn position_model() -> Model<6, 2> {
-    let c = 1.0 - DT * KD / MASS;
-    #[rustfmt::skip]
-    let a = SMatrix::<f64, 6, 6>::from_row_slice(&[
-        1.0, DT, 0.0, 0.0, 0.0, 0.0,
-        0.0, c, 0.0, 0.0, 0.0, 0.0,
-        0.0, 0.0, 1.0, DT, 0.0, 0.0,
-        0.0, 0.0, 0.0, c, 0.0, 0.0,
-        0.0, DT, 0.0, 0.0, 1.0, 0.0,
-        0.0, 0.0, 0.0, DT, 0.0, 1.0,
-    ]);
-    let mut b = SMatrix::<f64, 6, 2>::zeros();
-    b[(1, 0)] = G * DT;
-    b[(3, 1)] = -G * DT;
-    let q = SMatrix::<f64, 6, 6>::from_diagonal(&SVector::from([1e4, 1.0, 1e4, 1.0, 1e4, 1e4]));
-    let r = SMatrix::<f64, 2, 2>::from_diagonal(&SVector::from([100.0, 100.0]));
-    (a, b, q, r)
+    let m = linear::formation_position(&Params::default()).discretize_euler(DT);
+    let w = CascadeConfig::thesis_simulation().position;
+    (m.a, m.b, diagonal(w.q), diagonal(w.r))
 }
 
 /// Attitude model (3.52): `x = [φ, ω_φ, θ, ω_θ, ψ, ω_ψ]`, inputs `[τ_φ, τ_θ, τ_ψ]`.
 pub fn attitude_model() -> Model<6, 3> {
-    let mut a = SMatrix::<f64, 6, 6>::identity();
-    let mut b = SMatrix::<f64, 6, 3>::zeros();
-    for (k, inertia) in [IXX, IYY, IZZ].into_iter().enumerate() {
-        a[(2 * k, 2 * k + 1)] = DT;
-        b[(2 * k + 1, k)] = DT / inertia;
-    }
-    let q = SMatrix::<f64, 6, 6>::from_diagonal(&SVector::from([
-        1000.0, 1.0, 1000.0, 1.0, 1000.0, 1.0,
-    ]));
-    let r = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::from([1000.0, 1000.0, 1000.0]));
-    (a, b, q, r)
+    let m = linear::attitude(&Params::default()).discretize_euler(DT);
+    let w = CascadeConfig::thesis_simulation().attitude;
+    (m.a, m.b, diagonal(w.q), diagonal(w.r))
 }
 
 /// Altitude problem with `Q_f` from (3.60).
@@ -123,8 +96,9 @@ pub fn attitude_settings() -> Settings {
 
 /// Altitude input box: thrust `0 … THRUST_MAX` expressed as net acceleration.
 pub fn altitude_bounds<const T: usize>() -> Bounds<U2, U1, ConstHorizon<T>> {
-    let lo = SVector::<f64, 1>::new(-G);
-    let hi = SVector::<f64, 1>::new(THRUST_MAX / MASS - G);
+    let p = Params::default();
+    let lo = SVector::<f64, 1>::new(-p.gravity);
+    let hi = SVector::<f64, 1>::new(THRUST_MAX / p.mass - p.gravity);
     Bounds::constant(ConstHorizon, StageBounds::inputs(lo, hi, Const::<2>))
 }
 /// Position input box `±10°`.
