@@ -35,11 +35,17 @@ pub trait Autopilot {
     type Telemetry: Clone;
     /// Returns the PWM command per motor \[%\] and its telemetry.
     fn step(&mut self, observation: &Observation<'_>) -> (model::Pwm, Self::Telemetry);
+    /// Receives a simulated measurement at its sensor's rate (between control steps). The
+    /// default ignores it (full-state feedback).
+    fn sense(&mut self, _measurement: &crate::sensors::Measurement) {}
 }
 
 impl<A: Autopilot + ?Sized> Autopilot for Box<A> {
     type Telemetry = A::Telemetry;
     fn step(&mut self, observation: &Observation<'_>) -> (model::Pwm, Self::Telemetry) {
         (**self).step(observation)
+    }
+    fn sense(&mut self, measurement: &crate::sensors::Measurement) {
+        (**self).sense(measurement)
     }
 }

@@ -80,6 +80,7 @@ pub mod metrics;
 pub mod plant;
 pub mod runner;
 pub mod scenario;
+pub mod sensors;
 
 pub use autopilot::{Autopilot, Observation, Reference};
 pub use metrics::{AxisMetrics, Metrics, VehicleMetrics};
@@ -88,6 +89,7 @@ pub use runner::{Event, RunResult, VehicleTrace, run};
 pub use scenario::{
     Disturbance, Scenario, TimedReference, VehicleSpec, list_scenarios, scenarios_dir,
 };
+pub use sensors::{ImuSample, Measurement, RangeSample, SensorConfig};
 
 /// Everything that can go wrong loading a scenario or running it.
 #[derive(Debug, thiserror::Error)]

@@ -5,6 +5,7 @@ use crate::autopilot::{Autopilot, Observation, Reference};
 use crate::metrics::Metrics;
 use crate::plant::{GroundContact, Plant};
 use crate::scenario::Scenario;
+use crate::sensors::{Measurement, Sensors};
 use model::{Params, Pwm, State};
 use nalgebra::Vector3;
 
@@ -59,6 +60,10 @@ pub struct VehicleTrace<T> {
     pub telemetry: Vec<T>,
     /// Commands with at least one motor outside `[pwm_min, pwm_max]` or not finite.
     pub out_of_range_commands: usize,
+    /// IMU samples delivered to the autopilot.
+    pub imu_samples: usize,
+    /// UWB fixes delivered to the autopilot.
+    pub range_fixes: usize,
 }
 
 /// The record of a run.
@@ -124,8 +129,18 @@ pub fn run<A: Autopilot>(
             disturbances: Vec::with_capacity(steps + 1),
             telemetry: Vec::with_capacity(steps + 1),
             out_of_range_commands: 0,
+            imu_samples: 0,
+            range_fixes: 0,
         })
         .collect();
+    let mut sensors: Vec<Sensors> = (0..n)
+        .map(|i| Sensors::new(scenario.sensors.clone(), scenario.seed, i))
+        .collect();
+    // Sensor periods in plant steps (validated to be whole numbers).
+    let every =
+        |rate: Option<f64>| rate.map(|r| (scenario.plant_rate_hz / r).round().max(1.0) as usize);
+    let imu_every = every(scenario.sensors.imu.as_ref().map(|c| c.rate_hz));
+    let uwb_every = every(scenario.sensors.uwb.as_ref().map(|c| c.rate_hz));
     let mut times = Vec::with_capacity(steps + 1);
     let mut events = Vec::new();
     let mut saturated_since: Vec<Option<f64>> = vec![None; n];
@@ -178,11 +193,35 @@ pub fn run<A: Autopilot>(
             break;
         }
         for s in 0..sub {
-            let tp = (k * sub + s) as f64 * h;
+            let step = k * sub + s;
+            let tp = step as f64 * h;
             for (i, plant) in plants.iter_mut().enumerate() {
                 let d = scenario.disturbance_at(i, tp);
                 if let Some(contact) = plant.step(&d)? {
                     events.push(Event::GroundContact(contact));
+                }
+                // Sensors sample the state reached at the end of this plant step.
+                let t_end = (step + 1) as f64 * h;
+                if imu_every.is_some_and(|e| (step + 1).is_multiple_of(e)) {
+                    let state = *plant.state();
+                    let params = *plant.params();
+                    let input = model::mixer::thrust_torque(&params, &plant.motor_pwm());
+                    let d = scenario.disturbance_at(i, t_end);
+                    let derivative = model::dynamics::derivative(&params, &state, &input, &d);
+                    let acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
+                    if let Some(sample) =
+                        sensors[i].imu(t_end, &state, &acceleration, params.gravity)
+                    {
+                        autopilots[i].sense(&Measurement::Imu(sample));
+                        traces[i].imu_samples += 1;
+                    }
+                }
+                if uwb_every.is_some_and(|e| (step + 1).is_multiple_of(e)) {
+                    let position = plant.state().fixed_rows::<3>(0).into_owned();
+                    if let Some(fix) = sensors[i].ranges(t_end, &position) {
+                        autopilots[i].sense(&Measurement::Ranges(fix));
+                        traces[i].range_fixes += 1;
+                    }
                 }
             }
         }

@@ -88,6 +88,8 @@ pub struct Scenario {
     pub vehicles: Vec<VehicleSpec>,
     /// The external force windows.
     pub disturbances: Vec<Disturbance>,
+    /// Simulated sensors (none by default: full-state feedback, as thesis 4.1).
+    pub sensors: crate::sensors::SensorConfig,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -122,6 +124,8 @@ struct RawScenario {
     vehicles: Vec<RawVehicle>,
     #[serde(default)]
     disturbances: Vec<RawDisturbance>,
+    #[serde(default)]
+    sensors: crate::sensors::SensorConfig,
 }
 
 #[derive(Deserialize)]
@@ -203,6 +207,9 @@ enum Kind {
     Params,
     Reference,
     Disturbance,
+    Sensors,
+    Imu,
+    Uwb,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -225,6 +232,24 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("controller", Table(Kind::Controller)),
             ("vehicles", Array(Kind::Vehicle)),
             ("disturbances", Array(Kind::Disturbance)),
+            ("sensors", Table(Kind::Sensors)),
+        ],
+        Kind::Sensors => vec![("imu", Table(Kind::Imu)), ("uwb", Table(Kind::Uwb))],
+        Kind::Imu => vec![
+            ("rate_hz", Leaf),
+            ("gyro_noise_std", Leaf),
+            ("gyro_bias", Leaf),
+            ("accel_noise_std", Leaf),
+            ("accel_bias", Leaf),
+            ("accel_range_g", Leaf),
+        ],
+        Kind::Uwb => vec![
+            ("rate_hz", Leaf),
+            ("anchors", Leaf),
+            ("range_noise_std", Leaf),
+            ("dropout_probability", Leaf),
+            ("outlier_probability", Leaf),
+            ("outlier_magnitude", Leaf),
         ],
         Kind::Plant => vec![("rate_hz", Leaf), ("motor_time_constant", Leaf)],
         Kind::Controller => vec![("rate_hz", Leaf)],
@@ -557,6 +582,7 @@ impl Scenario {
                     feedforward: d.feedforward,
                 })
                 .collect(),
+            sensors: raw.sensors,
         })
     }
 
@@ -571,6 +597,7 @@ impl Scenario {
         positive(self.duration, "duration")?;
         positive(self.plant_rate_hz, "plant.rate_hz")?;
         positive(self.controller_rate_hz, "controller.rate_hz")?;
+        self.sensors.check(self.plant_rate_hz)?;
         let ratio = self.plant_rate_hz / self.controller_rate_hz;
         let n = ratio.round();
         if !(n >= 1.0 && (ratio - n).abs() <= 1e-9 * n) {

@@ -1,0 +1,479 @@
+//! Sensor models: the MPU9250-like IMU of thesis 3.5 (Tables 3.7/3.8) and UWB ranging to fixed
+//! anchors (4.2.1, Table 4.3), deterministic for a given seed.
+//!
+//! * IMU at `imu.rate_hz` (default 100 Hz, the thesis' sensor task): body rates plus bias and
+//!   white noise; the accelerometer measures the specific force in the body frame,
+//!   `f_b = Rᵀ (v̇ + g e₃)`, plus bias and noise, saturated at ±`accel_range_g`·g per axis
+//!   (flagged).
+//! * UWB at `uwb.rate_hz` (default 10 Hz): the distances to every anchor plus white noise, a
+//!   whole fix dropped with `dropout_probability`, one range corrupted by `outlier_magnitude`
+//!   with `outlier_probability`.
+//!
+//! Gaussian samples come from a seeded `SmallRng` by the Box–Muller transform, one generator per
+//! vehicle (seed = scenario seed, vehicle index), so runs repeat exactly.
+
+use nalgebra::Vector3;
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use serde::Deserialize;
+
+/// Largest number of UWB anchors.
+pub const MAX_ANCHORS: usize = 8;
+
+/// Table 3.7: gyroscope noise standard deviations √var \[rad/s\].
+pub const GYRO_NOISE_STD: [f64; 3] = [1.929268e-3, 2.903465e-3, 2.883161e-3];
+/// Table 3.7: gyroscope means at rest (its bias) \[rad/s\].
+pub const GYRO_BIAS: [f64; 3] = [-0.000851, 0.000795, 0.000706];
+/// Table 3.7: accelerometer noise standard deviations √var, converted from g to m/s².
+pub const ACCEL_NOISE_STD: [f64; 3] = [1.6918e-3 * 9.81, 1.7116e-3 * 9.81, 1.9966e-3 * 9.81];
+
+/// IMU model settings (`[sensors.imu]`).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuConfig {
+    /// Sample rate \[Hz\]; the plant rate must be an integer multiple.
+    pub rate_hz: f64,
+    /// Gyro white-noise standard deviation per axis \[rad/s\].
+    pub gyro_noise_std: [f64; 3],
+    /// Gyro bias per axis \[rad/s\].
+    pub gyro_bias: [f64; 3],
+    /// Accelerometer white-noise standard deviation per axis \[m/s²\].
+    pub accel_noise_std: [f64; 3],
+    /// Accelerometer bias per axis \[m/s²\].
+    pub accel_bias: [f64; 3],
+    /// Accelerometer range ±g·this per axis (the MPU9250's ±2 g setting).
+    pub accel_range_g: f64,
+}
+
+impl Default for ImuConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            gyro_noise_std: GYRO_NOISE_STD,
+            gyro_bias: GYRO_BIAS,
+            accel_noise_std: ACCEL_NOISE_STD,
+            // Table 3.7's accelerometer means are the board's tilt on the table, not a bias.
+            accel_bias: [0.0; 3],
+            accel_range_g: 2.0,
+        }
+    }
+}
+
+/// UWB ranging settings (`[sensors.uwb]`).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UwbConfig {
+    /// Fix rate \[Hz\]; the plant rate must be an integer multiple.
+    pub rate_hz: f64,
+    /// Anchor positions \[m\], 3 to 8.
+    pub anchors: Vec<[f64; 3]>,
+    /// Range white-noise standard deviation \[m\].
+    pub range_noise_std: f64,
+    /// Probability that a whole fix is lost.
+    pub dropout_probability: f64,
+    /// Probability that one range of a fix is an outlier.
+    pub outlier_probability: f64,
+    /// Error added to an outlier range \[m\].
+    pub outlier_magnitude: f64,
+}
+
+impl Default for UwbConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 10.0,
+            // Four anchors around a 13 m × 11 m flight area, at two heights so z is observable.
+            anchors: vec![
+                [-5.0, -5.0, 0.5],
+                [8.0, -5.0, 2.5],
+                [8.0, 6.0, 0.5],
+                [-5.0, 6.0, 2.5],
+            ],
+            // With this geometry the fixes scatter by about the raw variances of Table 4.3.
+            range_noise_std: 0.1,
+            dropout_probability: 0.0,
+            outlier_probability: 0.0,
+            outlier_magnitude: 2.0,
+        }
+    }
+}
+
+/// Which sensors a scenario simulates (`[sensors]`); absent tables mean "not simulated".
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    /// The IMU.
+    pub imu: Option<ImuConfig>,
+    /// UWB ranging.
+    pub uwb: Option<UwbConfig>,
+}
+
+impl SensorConfig {
+    /// Checks every value; errors name the field path.
+    pub fn check(&self, plant_rate_hz: f64) -> Result<(), (String, String)> {
+        let rate = |rate: f64, field: &str| -> Result<(), (String, String)> {
+            let ratio = plant_rate_hz / rate;
+            if !(rate.is_finite()
+                && rate > 0.0
+                && ratio >= 1.0
+                && (ratio - ratio.round()).abs() < 1e-9 * ratio)
+            {
+                return Err((
+                    field.to_string(),
+                    format!("{rate} Hz must divide plant.rate_hz = {plant_rate_hz} Hz"),
+                ));
+            }
+            Ok(())
+        };
+        let non_negative = |values: &[f64], field: &str| -> Result<(), (String, String)> {
+            match values.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+                Some(v) => Err((
+                    field.to_string(),
+                    format!("must be finite and ≥ 0 (is {v})"),
+                )),
+                None => Ok(()),
+            }
+        };
+        let finite = |values: &[f64], field: &str| -> Result<(), (String, String)> {
+            match values.iter().find(|v| !v.is_finite()) {
+                Some(v) => Err((field.to_string(), format!("must be finite (is {v})"))),
+                None => Ok(()),
+            }
+        };
+        if let Some(imu) = &self.imu {
+            rate(imu.rate_hz, "sensors.imu.rate_hz")?;
+            non_negative(&imu.gyro_noise_std, "sensors.imu.gyro_noise_std")?;
+            non_negative(&imu.accel_noise_std, "sensors.imu.accel_noise_std")?;
+            finite(&imu.gyro_bias, "sensors.imu.gyro_bias")?;
+            finite(&imu.accel_bias, "sensors.imu.accel_bias")?;
+            if !(imu.accel_range_g.is_finite() && imu.accel_range_g > 0.0) {
+                return Err((
+                    "sensors.imu.accel_range_g".into(),
+                    format!("must be > 0 (is {})", imu.accel_range_g),
+                ));
+            }
+        }
+        if let Some(uwb) = &self.uwb {
+            rate(uwb.rate_hz, "sensors.uwb.rate_hz")?;
+            if !(3..=MAX_ANCHORS).contains(&uwb.anchors.len()) {
+                return Err((
+                    "sensors.uwb.anchors".into(),
+                    format!("3 to {MAX_ANCHORS} anchors, got {}", uwb.anchors.len()),
+                ));
+            }
+            for (i, a) in uwb.anchors.iter().enumerate() {
+                finite(a, &format!("sensors.uwb.anchors[{i}]"))?;
+            }
+            non_negative(&[uwb.range_noise_std, uwb.outlier_magnitude], "sensors.uwb")?;
+            for (p, field) in [
+                (uwb.dropout_probability, "dropout_probability"),
+                (uwb.outlier_probability, "outlier_probability"),
+            ] {
+                if !(0.0..=1.0).contains(&p) {
+                    return Err((
+                        format!("sensors.uwb.{field}"),
+                        format!("must be in [0, 1] (is {p})"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One IMU sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImuSample {
+    /// Time \[s\].
+    pub t: f64,
+    /// Body angular rates \[rad/s\].
+    pub gyro: Vector3<f64>,
+    /// Specific force in the body frame \[m/s²\] (≈ (0, 0, g) at hover).
+    pub accel: Vector3<f64>,
+    /// Accelerometer axes at their range limit.
+    pub accel_saturated: [bool; 3],
+}
+
+/// One UWB fix: ranges to the anchors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangeSample {
+    /// Time \[s\].
+    pub t: f64,
+    /// Number of anchors used.
+    pub count: usize,
+    /// Anchor positions \[m\] (first `count`).
+    pub anchors: [Vector3<f64>; MAX_ANCHORS],
+    /// Measured ranges \[m\] (first `count`).
+    pub ranges: [f64; MAX_ANCHORS],
+}
+
+/// A measurement delivered to [`crate::Autopilot::sense`].
+// Passed by reference and never stored in bulk: boxing the fix would only add an allocation.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Measurement {
+    /// An IMU sample.
+    Imu(ImuSample),
+    /// A UWB fix.
+    Ranges(RangeSample),
+}
+
+/// The sensors of one vehicle with their random generator.
+#[derive(Clone, Debug)]
+pub struct Sensors {
+    config: SensorConfig,
+    rng: SmallRng,
+    /// IMU samples produced.
+    pub imu_samples: usize,
+    /// UWB fixes produced (dropped ones not counted).
+    pub range_fixes: usize,
+    /// UWB fixes dropped.
+    pub dropped_fixes: usize,
+}
+
+impl Sensors {
+    /// Sensors of vehicle `vehicle` in a run seeded with `seed`.
+    pub fn new(config: SensorConfig, seed: u64, vehicle: usize) -> Self {
+        let stream = seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(vehicle as u64 + 1);
+        Self {
+            config,
+            rng: SmallRng::seed_from_u64(stream),
+            imu_samples: 0,
+            range_fixes: 0,
+            dropped_fixes: 0,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SensorConfig {
+        &self.config
+    }
+
+    fn gaussian(&mut self) -> f64 {
+        // Box–Muller; u1 in (0, 1] so the logarithm is finite.
+        let u1: f64 = 1.0 - self.rng.random::<f64>();
+        let u2: f64 = self.rng.random::<f64>();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
+    }
+
+    /// An IMU sample for a vehicle at `state` whose world acceleration is `acceleration`.
+    pub fn imu(
+        &mut self,
+        t: f64,
+        state: &model::State,
+        acceleration: &Vector3<f64>,
+        gravity: f64,
+    ) -> Option<ImuSample> {
+        let imu = self.config.imu.clone()?;
+        let r = model::rotation::zyx(state[6], state[7], state[8]);
+        let specific = r.transpose() * (acceleration + Vector3::new(0.0, 0.0, gravity));
+        let limit = imu.accel_range_g * gravity;
+        let mut gyro = Vector3::zeros();
+        let mut accel = Vector3::zeros();
+        let mut accel_saturated = [false; 3];
+        for i in 0..3 {
+            gyro[i] = state[9 + i] + imu.gyro_bias[i] + imu.gyro_noise_std[i] * self.gaussian();
+            let a = specific[i] + imu.accel_bias[i] + imu.accel_noise_std[i] * self.gaussian();
+            accel_saturated[i] = a.abs() >= limit;
+            accel[i] = a.clamp(-limit, limit);
+        }
+        self.imu_samples += 1;
+        Some(ImuSample {
+            t,
+            gyro,
+            accel,
+            accel_saturated,
+        })
+    }
+
+    /// A UWB fix for a vehicle at `position`, or `None` (no UWB, or the fix was dropped).
+    pub fn ranges(&mut self, t: f64, position: &Vector3<f64>) -> Option<RangeSample> {
+        let uwb = self.config.uwb.clone()?;
+        if self.rng.random::<f64>() < uwb.dropout_probability {
+            self.dropped_fixes += 1;
+            return None;
+        }
+        let count = uwb.anchors.len().min(MAX_ANCHORS);
+        let mut sample = RangeSample {
+            t,
+            count,
+            anchors: [Vector3::zeros(); MAX_ANCHORS],
+            ranges: [0.0; MAX_ANCHORS],
+        };
+        for i in 0..count {
+            let anchor = Vector3::from(uwb.anchors[i]);
+            sample.anchors[i] = anchor;
+            sample.ranges[i] =
+                ((position - anchor).norm() + uwb.range_noise_std * self.gaussian()).max(0.0);
+        }
+        if self.rng.random::<f64>() < uwb.outlier_probability {
+            let which = self.rng.random_range(0..count);
+            sample.ranges[which] += uwb.outlier_magnitude;
+        }
+        self.range_fixes += 1;
+        Some(sample)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn std_of(samples: &[f64]) -> f64 {
+        let mean = samples.iter().sum::<f64>() / samples.len() as f64;
+        (samples.iter().map(|s| (s - mean) * (s - mean)).sum::<f64>() / (samples.len() - 1) as f64)
+            .sqrt()
+    }
+
+    #[test]
+    fn imu_at_hover_measures_gravity_with_table_3_7_noise_and_bias() {
+        let mut sensors = Sensors::new(
+            SensorConfig {
+                imu: Some(ImuConfig::default()),
+                uwb: None,
+            },
+            3,
+            0,
+        );
+        let state = model::State::zeros();
+        let samples: Vec<ImuSample> = (0..20_000)
+            .map(|k| {
+                sensors
+                    .imu(k as f64 * 0.01, &state, &Vector3::zeros(), 9.81)
+                    .unwrap()
+            })
+            .collect();
+        for i in 0..3 {
+            let gyro: Vec<f64> = samples.iter().map(|s| s.gyro[i]).collect();
+            let accel: Vec<f64> = samples.iter().map(|s| s.accel[i]).collect();
+            assert!(
+                (std_of(&gyro) / GYRO_NOISE_STD[i] - 1.0).abs() < 0.03,
+                "gyro {i}"
+            );
+            assert!(
+                (std_of(&accel) / ACCEL_NOISE_STD[i] - 1.0).abs() < 0.03,
+                "accel {i}"
+            );
+            let gyro_mean = gyro.iter().sum::<f64>() / gyro.len() as f64;
+            assert!((gyro_mean - GYRO_BIAS[i]).abs() < 1e-4);
+        }
+        let az = samples.iter().map(|s| s.accel.z).sum::<f64>() / samples.len() as f64;
+        assert!((az - 9.81).abs() < 1e-3);
+    }
+
+    #[test]
+    fn accelerometer_saturates_at_two_g() {
+        let mut sensors = Sensors::new(
+            SensorConfig {
+                imu: Some(ImuConfig::default()),
+                uwb: None,
+            },
+            0,
+            0,
+        );
+        let s = sensors
+            .imu(
+                0.0,
+                &model::State::zeros(),
+                &Vector3::new(30.0, 0.0, 0.0),
+                9.81,
+            )
+            .unwrap();
+        assert!(s.accel_saturated[0] && !s.accel_saturated[2]);
+        assert_eq!(s.accel.x, 2.0 * 9.81);
+    }
+
+    #[test]
+    fn ranges_have_the_configured_noise_dropouts_and_outliers() {
+        let config = UwbConfig {
+            dropout_probability: 0.2,
+            ..UwbConfig::default()
+        };
+        let mut sensors = Sensors::new(
+            SensorConfig {
+                imu: None,
+                uwb: Some(config.clone()),
+            },
+            1,
+            2,
+        );
+        let p = Vector3::new(1.0, 2.0, 1.5);
+        let fixes: Vec<RangeSample> = (0..5000)
+            .filter_map(|k| sensors.ranges(k as f64 * 0.1, &p))
+            .collect();
+        let dropped = sensors.dropped_fixes as f64 / 5000.0;
+        assert!((dropped - 0.2).abs() < 0.02, "dropout rate {dropped}");
+        let errors: Vec<f64> = fixes
+            .iter()
+            .map(|f| f.ranges[0] - (p - Vector3::from(config.anchors[0])).norm())
+            .collect();
+        assert!((std_of(&errors) / config.range_noise_std - 1.0).abs() < 0.05);
+        let with_outliers = UwbConfig {
+            outlier_probability: 1.0,
+            range_noise_std: 0.0,
+            ..UwbConfig::default()
+        };
+        let mut sensors = Sensors::new(
+            SensorConfig {
+                imu: None,
+                uwb: Some(with_outliers),
+            },
+            1,
+            0,
+        );
+        let fix = sensors.ranges(0.0, &p).unwrap();
+        let shifted = (0..fix.count)
+            .filter(|&i| (fix.ranges[i] - (p - fix.anchors[i]).norm()).abs() > 1.0)
+            .count();
+        assert_eq!(shifted, 1);
+    }
+
+    #[test]
+    fn same_seed_same_samples_other_vehicle_other_samples() {
+        let config = SensorConfig {
+            imu: Some(ImuConfig::default()),
+            uwb: Some(UwbConfig::default()),
+        };
+        let take = |vehicle| {
+            let mut s = Sensors::new(config.clone(), 7, vehicle);
+            (
+                s.imu(0.0, &model::State::zeros(), &Vector3::zeros(), 9.81),
+                s.ranges(0.0, &Vector3::zeros()),
+            )
+        };
+        assert_eq!(take(0), take(0));
+        assert_ne!(take(0), take(1));
+    }
+
+    #[test]
+    fn bad_sensor_settings_name_the_field() {
+        let config = SensorConfig {
+            imu: Some(ImuConfig {
+                rate_hz: 300.0,
+                ..ImuConfig::default()
+            }),
+            uwb: None,
+        };
+        assert_eq!(config.check(400.0).unwrap_err().0, "sensors.imu.rate_hz");
+        let config = SensorConfig {
+            imu: None,
+            uwb: Some(UwbConfig {
+                anchors: vec![[0.0; 3]; 2],
+                ..UwbConfig::default()
+            }),
+        };
+        assert_eq!(config.check(400.0).unwrap_err().0, "sensors.uwb.anchors");
+        let config = SensorConfig {
+            imu: None,
+            uwb: Some(UwbConfig {
+                dropout_probability: 1.5,
+                ..UwbConfig::default()
+            }),
+        };
+        assert_eq!(
+            config.check(400.0).unwrap_err().0,
+            "sensors.uwb.dropout_probability"
+        );
+    }
+}
