@@ -3,6 +3,7 @@
 //! Every array argument is converted with `numpy.asarray(..., float64)` and checked for shape and
 //! finiteness here, at the boundary; errors are `ValueError`s naming the argument.
 
+mod planning;
 mod simulation;
 mod solver;
 
@@ -556,6 +557,12 @@ fn _pyquad(m: &Bound<'_, PyModule>) -> PyResult<()> {
 
     m.add_function(wrap_pyfunction!(solver::py_dare, m)?)?;
     m.add_class::<solver::PyFmpc>()?;
+
+    let planner = PyModule::new(py, "_planner")?;
+    planner.add_function(wrap_pyfunction!(planning::formation_reference, &planner)?)?;
+    planner.add_function(wrap_pyfunction!(planning::ramp, &planner)?)?;
+    planner.add_class::<planning::PyAvoidance>()?;
+    m.add_submodule(&planner)?;
 
     let sim = PyModule::new(py, "_sim")?;
     sim.add_function(wrap_pyfunction!(simulation::run, &sim)?)?;

@@ -6,6 +6,7 @@ bad shapes or non-finite values raise ``ValueError`` naming the argument.
 Submodules:
     model    -- 12-state dynamics, Jacobians, mixer (thesis 3.1.1)
     payload  -- hanging-payload statics: tensions, inverse kinematics (thesis 3.1.2)
+    planner  -- formation, collision avoidance, reference ramp (thesis 3.3)
     sim      -- scenarios flown by the flight software, with metrics and MCAP logs (thesis 4.1)
 Top level:
     Params   -- vehicle parameters
@@ -14,6 +15,6 @@ Top level:
 """
 
 from ._pyquad import Fmpc, Params, __version__, dare
-from . import model, payload, sim
+from . import model, payload, planner, sim
 
-__all__ = ["Fmpc", "Params", "dare", "model", "payload", "sim", "__version__"]
+__all__ = ["Fmpc", "Params", "dare", "model", "payload", "planner", "sim", "__version__"]
