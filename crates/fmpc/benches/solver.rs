@@ -7,15 +7,20 @@
 //!
 //! * `shipped`: the thesis settings (early exit once `‖r‖` is below the tolerance);
 //! * `K=5 fixed`: the same with `tolerance = 0`, i.e. every solve takes K_max = 5
-//!   Newton steps (fewer only if the residual line search stalls, counted in
-//!   "Newton steps (mean)") — the fixed-worst-case mode of fast MPC.
+//!   Newton steps unless the residual reaches its roundoff floor first
+//!   (`Settings::residual_floor`; counted in "Newton steps (mean)") — the
+//!   fixed-K_max mode of fast MPC.
 //!
 //! Each solve is timed individually with `Instant` (overhead ≈ 20–30 ns, included);
 //! the conversion of the state to/from the solver types is outside the timed region.
 //! Before each row the identical loop is run once on a clone of the solver (warm-up of
 //! caches and branch predictors, not recorded). Clarabel is timed (`solve()` only,
 //! setup excluded) on the identical QPs at states/references sampled from the same loop.
-//! The log-log slope of the median time vs T uses the fixed-K_max sweep (per-step cost).
+//! The T sweep reports two log-log slopes of the fixed-K_max rows: of the median solve
+//! time, and of the median time divided by the mean Newton steps (cost per step; the
+//! step count falls with T because longer horizons reach the floor sooner).
+//!
+//! A short criterion group of single warm solves is in `benches/criterion.rs`.
 //!
 //! Writes `target/fmpc-bench.md` (printed by `cargo xtask bench`).
 #![allow(missing_docs)]
@@ -264,7 +269,7 @@ struct Table {
 }
 
 impl Table {
-    /// Time both modes of one problem; returns the fixed-K_max median.
+    /// Time both modes of one problem; returns the fixed-K_max (median, mean steps).
     fn problem<L: Loop>(
         &mut self,
         name: &str,
@@ -272,9 +277,9 @@ impl Table {
         shipped: L,
         fixed_k: L,
         clar: &dyn Fn(&str, &[Sample]) -> f64,
-    ) -> f64 {
+    ) -> (f64, f64) {
         let mut c = None;
-        let mut med_fixed = 0.0;
+        let mut fixed = (0.0, 0.0);
         for (mode, l) in [("shipped", shipped), ("K=5 fixed", fixed_k)] {
             // warm-up on a clone (same loop, not recorded)
             flight(name, &mut l.clone(), WARMUP);
@@ -284,7 +289,7 @@ impl Table {
             run.times.sort_by(|a, b| a.partial_cmp(b).unwrap());
             let t = &run.times;
             let med = pct(t, 0.5);
-            med_fixed = med;
+            fixed = (med, run.steps as f64 / COUNT as f64);
             writeln!(
                 self.out,
                 "| {name} | {sizes} | {mode} | {:.1} | {med:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0}% | {cl:.0} | {:.0}× |",
@@ -298,7 +303,7 @@ impl Table {
             )
             .unwrap();
         }
-        med_fixed
+        fixed
     }
 }
 
@@ -383,7 +388,7 @@ fn main() {
     );
 
     // Horizon sweep (coupled position problem); slope from the fixed-K_max medians.
-    let mut pts = vec![((20f64).ln(), p20.ln())];
+    let mut pts = vec![((20f64).ln(), p20.0.ln(), (p20.0 / p20.1).ln())];
     macro_rules! sweep {
         ($($t:literal),*) => {$({
             let p = position_problem::<$t>().unwrap();
@@ -396,21 +401,23 @@ fn main() {
                 coupled(p.clone(), fixed(s_pos), b.clone()),
                 &c,
             );
-            pts.push((($t as f64).ln(), med.ln()));
+            pts.push((($t as f64).ln(), med.0.ln(), (med.0 / med.1).ln()));
         })*};
     }
     sweep!(10, 40, 80, 160);
-    let nn = pts.len() as f64;
-    let (mx, my) = (
-        pts.iter().map(|p| p.0).sum::<f64>() / nn,
-        pts.iter().map(|p| p.1).sum::<f64>() / nn,
-    );
-    let slope = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>()
-        / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
+    let slope = |y: &dyn Fn(&(f64, f64, f64)) -> f64| {
+        let nn = pts.len() as f64;
+        let mx = pts.iter().map(|p| p.0).sum::<f64>() / nn;
+        let my = pts.iter().map(y).sum::<f64>() / nn;
+        pts.iter().map(|p| (p.0 - mx) * (y(p) - my)).sum::<f64>()
+            / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>()
+    };
+    let (s_time, s_step) = (slope(&|p| p.1), slope(&|p| p.2));
     let out = &mut tb.out;
     writeln!(
         out,
-        "\nLog-log slope of the K=5-fixed median solve time vs T (position, coupled, T = 10, 20, 40, 80, 160): {slope:.3}"
+        "\nLog-log slope vs T (position, coupled, K=5 fixed rows, T = 10, 20, 40, 80, 160): \
+         median solve time {s_time:.3}; median time / mean Newton steps (time per Newton step) {s_step:.3}"
     )
     .unwrap();
     writeln!(
@@ -419,7 +426,8 @@ fn main() {
          warm-started closed-loop solves (linear plant, reference stepping every {PERIOD} solves between ±setpoint, \
          which saturates the input box; no restarts), each timed with `Instant`, after {WARMUP} warm-up solves of the \
          same loop on a clone. `shipped`: thesis settings (early exit at the tolerance); `K=5 fixed`: tolerance 0, so \
-         every solve takes K_max = 5 Newton steps unless the line search stalls. Newton steps: mean per solve (split: \
+         every solve takes K_max = 5 Newton steps unless the residual reaches its roundoff floor first \
+         (then it stops early, reported converged). Newton steps: mean per solve (split: \
          summed over the axes). saturated: solves with some |u0| within 0.1% of a bound. Clarabel: `solve()` only \
          (setup excluded), identical QPs at {CLARABEL_SAMPLES} states/references sampled from the same loop, ×3; \
          ratio = Clarabel median / fmpc median. Total bench time {:.0} s.",

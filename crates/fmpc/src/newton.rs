@@ -16,6 +16,10 @@ use crate::{
 /// Step fraction kept away from the boundary of the inequality constraints.
 const BOUNDARY_FRACTION: f64 = 0.99;
 
+/// A Newton step with `‖Δ‖∞ ≤ NEGLIGIBLE_STEP·(1 + ‖(z, ν)‖∞)` whose full length gives
+/// no residual decrease means the residual is at its roundoff floor.
+const NEGLIGIBLE_STEP: f64 = 1e-9;
+
 /// Fast MPC solver: problem data, settings, preallocated workspace and last solution as
 /// separate plain structs.
 #[derive(Clone, Debug)]
@@ -248,7 +252,9 @@ where
             if !(sl > 0.0 && sh > 0.0) {
                 return f64::INFINITY;
             }
-            cur.rd_u[j] += kappa * (1.0 / sh - 1.0 / sl);
+            let bar = kappa * (1.0 / sh - 1.0 / sl);
+            cur.bar_u[j] = bar;
+            cur.rd_u[j] += bar;
         }
         cur.rd_u.gemv_tr(-1.0, &p.b, &cur.nu_tr, 1.0);
 
@@ -274,7 +280,9 @@ where
                 if !(sl > 0.0 && sh > 0.0) {
                     return f64::INFINITY;
                 }
-                cur.rd_x[j] += kappa * (1.0 / sh - 1.0 / sl);
+                let bar = kappa * (1.0 / sh - 1.0 / sl);
+                cur.bar_x[j] = bar;
+                cur.rd_x[j] += bar;
             }
         }
         cur.rd_x += &cur.nu_tr;
@@ -290,6 +298,23 @@ where
         sum += cur.rd_u.norm_squared() + cur.rd_x.norm_squared() + cur.rp.norm_squared();
     }
     libm::sqrt(sum)
+}
+
+/// Diagonal of `Φ_{x_{t+1}}⁻¹` when it is the constant diagonal `(2Q)⁻¹`/`(2Q_f)⁻¹`.
+#[inline(always)]
+fn diag_inv<'a, N: Dim, M: Dim>(
+    st: &Stage<N, M>,
+    c: &'a Consts<N, M>,
+    last: bool,
+) -> Option<&'a OVector<f64, N>>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    match (st.x_bounded, last) {
+        (false, false) if c.q_diag => Some(&c.q2_inv_d),
+        (false, true) if c.qf_diag => Some(&c.qf2_inv_d),
+        _ => None,
+    }
 }
 
 /// Newton direction of (2.4) from the KKT system
@@ -378,8 +403,15 @@ where
             &c.q2_inv
         };
 
-        // Y_tt = B Φ_u⁻¹ Bᵀ + Φ_{x_{t+1}}⁻¹ (+ A Φ_{x_t}⁻¹ Aᵀ below)
-        cur.l_diag.copy_from(phi_x_inv);
+        // Y_tt = B Φ_u⁻¹ Bᵀ + Φ_{x_{t+1}}⁻¹ (+ A Φ_{x_t}⁻¹ Aᵀ below); the barrier-free
+        // part is a precomputed constant when neither x_t nor x_{t+1} is bounded.
+        let const_y = !cur.x_bounded && prev.is_some_and(|pv| !pv.x_bounded);
+        if const_y {
+            cur.l_diag
+                .copy_from(if last { &c.y_last } else { &c.y_mid });
+        } else {
+            cur.l_diag.copy_from(phi_x_inv);
+        }
         if c.r_diag {
             // B diag(φ) Bᵀ = Σ_k φ_k b_k b_kᵀ; Φ_u⁻¹ r_{d,u} elementwise.
             for k in 0..m {
@@ -396,7 +428,10 @@ where
         }
 
         // w_x = Φ_{x_{t+1}}⁻¹ r_{d,x_{t+1}}, Φ_u⁻¹ r_{d,u}: β_t = r_{p,t} − (CΦ⁻¹r_d)_t
-        cur.w_x.gemv(1.0, phi_x_inv, &cur.rd_x, 0.0);
+        match diag_inv(cur, c, last) {
+            Some(d) => cur.w_x.zip_zip_apply(d, &cur.rd_x, |w, d, r| *w = d * r),
+            None => cur.w_x.gemv(1.0, phi_x_inv, &cur.rd_x, 0.0),
+        }
         cur.dnu.copy_from(&cur.rp);
         cur.dnu -= &cur.w_x;
         cur.dnu.gemv(1.0, &p.b, &sc.vm, 1.0);
@@ -408,7 +443,9 @@ where
                 cur.l_diag.gemm(-1.0, &cur.l_off, &p.a.transpose(), 1.0);
             } else {
                 cur.l_off.copy_from(&c.neg_a_q2inv);
-                cur.l_diag += &c.a_q2inv_at;
+                if !const_y {
+                    cur.l_diag += &c.a_q2inv_at;
+                }
             }
             cur.dnu.gemv(1.0, &p.a, &prev.w_x, 1.0);
             // L_{t,t−1} = Y_{t,t−1} L_{t−1,t−1}⁻ᵀ ; Y_tt − L_{t,t−1} L_{t,t−1}ᵀ
@@ -459,16 +496,160 @@ where
         } else {
             &c.q2_inv
         };
-        cur.dx.gemv(-1.0, phi_x_inv, &sc.vn, 0.0);
+        match diag_inv(cur, c, last) {
+            Some(d) => cur.dx.zip_zip_apply(d, &sc.vn, |x, d, v| *x = -d * v),
+            None => cur.dx.gemv(-1.0, phi_x_inv, &sc.vn, 0.0),
+        }
         finite += cur.du.sum() + cur.dx.sum() + cur.dnu.sum();
     }
     finite.is_finite()
+}
+
+/// Change of the affine part of the residual along the Newton direction, per stage:
+/// `gd_u = 2RΔu_t − BᵀΔν_t`, `gd_x = 2QΔx_{t+1} + Δν_t − AᵀΔν_{t+1}` (Q_f, no `Δν_T`
+/// at the last stage), `gp = Δx_{t+1} − AΔx_t − BΔu_t` (`Δx_0 = 0`). With them,
+/// `r(z + sΔz, ν + sΔν) = r + s·(gd, gp) + κPᵀ(d(z + sΔz) − d(z))` exactly (the
+/// residual is affine except for the barrier gradient), so a line-search trial costs
+/// `O(T(n + m))` without matrix products. Once per direction, `O(T(n + m)²)`.
+fn direction_residual<N: Dim, M: Dim, H: Horizon>(
+    stages: &mut [Stage<N, M>],
+    c: &Consts<N, M>,
+    p: &Problem<N, M, H>,
+) where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let horizon = stages.len();
+    for t in 0..horizon {
+        let (head, tail) = stages.split_at_mut(t);
+        let Some((cur, next)) = tail.split_first_mut() else {
+            break;
+        };
+        let last = t + 1 == horizon;
+        if c.r_diag {
+            for j in 0..cur.du.nrows() {
+                cur.gd_u[j] = c.r2[(j, j)] * cur.du[j];
+            }
+        } else {
+            cur.gd_u.gemv(1.0, &c.r2, &cur.du, 0.0);
+        }
+        cur.gd_u.gemv_tr(-1.0, &p.b, &cur.dnu, 1.0);
+
+        let (w, diag) = if last {
+            (&c.qf2, c.qf_diag)
+        } else {
+            (&c.q2, c.q_diag)
+        };
+        if diag {
+            for j in 0..cur.dx.nrows() {
+                cur.gd_x[j] = w[(j, j)] * cur.dx[j] + cur.dnu[j];
+            }
+        } else {
+            cur.gd_x.gemv(1.0, w, &cur.dx, 0.0);
+            cur.gd_x += &cur.dnu;
+        }
+        if let Some(nx) = next.first() {
+            cur.gd_x.gemv_tr(-1.0, &p.a, &nx.dnu, 1.0);
+        }
+
+        cur.gp.copy_from(&cur.dx);
+        if let Some(prev) = head.last() {
+            cur.gp.gemv(-1.0, &p.a, &prev.dx, 1.0);
+        }
+        cur.gp.gemv(-1.0, &p.b, &cur.du, 1.0);
+    }
+}
+
+/// Barrier gradient `κ(1/(hi − v) − 1/(v − lo))`, or `None` outside the open box.
+#[inline(always)]
+fn barrier_grad(v: f64, lo: f64, hi: f64, kappa: f64) -> Option<f64> {
+    let (sl, sh) = (v - lo, hi - v);
+    if sl > 0.0 && sh > 0.0 {
+        Some(kappa * (1.0 / sh - 1.0 / sl))
+    } else {
+        None
+    }
+}
+
+/// `‖r(z + sΔz, ν + sΔν)‖₂` from the stored residual, its direction change and the
+/// barrier terms (`+∞` outside the box); `O(T(n + m))`.
+fn trial_norm<N: Dim, M: Dim>(stages: &[Stage<N, M>], kappa: f64, step: f64) -> f64
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let mut sum = 0.0;
+    for st in stages {
+        for j in 0..st.u.nrows() {
+            let v = st.u[j] + step * st.du[j];
+            let Some(bar) = barrier_grad(v, st.u_lo[j], st.u_hi[j], kappa) else {
+                return f64::INFINITY;
+            };
+            let r = st.rd_u[j] + step * st.gd_u[j] + (bar - st.bar_u[j]);
+            sum += r * r;
+        }
+        if st.x_bounded {
+            for j in 0..st.x.nrows() {
+                let v = st.x[j] + step * st.dx[j];
+                let Some(bar) = barrier_grad(v, st.x_lo[j], st.x_hi[j], kappa) else {
+                    return f64::INFINITY;
+                };
+                let r = st.rd_x[j] + step * st.gd_x[j] + (bar - st.bar_x[j]);
+                sum += r * r;
+            }
+        } else {
+            for j in 0..st.x.nrows() {
+                let r = st.rd_x[j] + step * st.gd_x[j];
+                sum += r * r;
+            }
+        }
+        for j in 0..st.rp.nrows() {
+            let r = st.rp[j] + step * st.gp[j];
+            sum += r * r;
+        }
+    }
+    libm::sqrt(sum)
+}
+
+/// Take the step `s` (checked feasible by [`trial_norm`]): variables, residual blocks
+/// and barrier terms are updated in place, exactly as [`trial_norm`] evaluated them.
+fn accept_step<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, step: f64)
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    for st in stages {
+        for j in 0..st.u.nrows() {
+            let v = st.u[j] + step * st.du[j];
+            let bar = barrier_grad(v, st.u_lo[j], st.u_hi[j], kappa).unwrap_or(0.0);
+            st.rd_u[j] = st.rd_u[j] + step * st.gd_u[j] + (bar - st.bar_u[j]);
+            st.bar_u[j] = bar;
+            st.u[j] = v;
+        }
+        if st.x_bounded {
+            for j in 0..st.x.nrows() {
+                let v = st.x[j] + step * st.dx[j];
+                let bar = barrier_grad(v, st.x_lo[j], st.x_hi[j], kappa).unwrap_or(0.0);
+                st.rd_x[j] = st.rd_x[j] + step * st.gd_x[j] + (bar - st.bar_x[j]);
+                st.bar_x[j] = bar;
+                st.x[j] = v;
+            }
+        } else {
+            for j in 0..st.x.nrows() {
+                st.rd_x[j] += step * st.gd_x[j];
+                st.x[j] += step * st.dx[j];
+            }
+        }
+        for j in 0..st.rp.nrows() {
+            st.rp[j] += step * st.gp[j];
+            st.nu[j] += step * st.dnu[j];
+        }
+    }
 }
 
 /// Result of one run of Newton iterations.
 struct Outcome {
     res: f64,
     stalled: bool,
+    /// Stopped at the roundoff floor of the residual (reported as converged).
+    at_floor: bool,
     fallback: bool,
 }
 
@@ -495,10 +676,18 @@ where
         st.x_tr.copy_from(&st.x);
         st.nu_tr.copy_from(&st.nu);
     }
+    // Residual at the current point (the trial copies above); from here on the residual
+    // blocks are kept current by `accept_step`.
     let mut res = residual(stages, c, p, x0, refs, kappa, sc);
     let mut stalled = false;
+    let mut at_floor = false;
     let mut fallback = !res.is_finite();
+    let floor = s.residual_floor * c.scale;
     while !fallback && taken < max_steps && res > s.tolerance * c.scale {
+        if res <= floor {
+            at_floor = true;
+            break;
+        }
         if !newton_direction(stages, c, p, kappa, sc) {
             fallback = true;
             break;
@@ -507,14 +696,21 @@ where
         *total_steps += 1;
         // Strict feasibility: shrink s until every slack stays positive.
         let mut s_max = f64::INFINITY;
+        let (mut d_max, mut v_max) = (0.0f64, 0.0f64);
         for st in stages.iter() {
             for j in 0..st.u.nrows() {
                 s_max = s_max.min(max_step(st.u[j], st.du[j], st.u_lo[j], st.u_hi[j]));
+                d_max = d_max.max(st.du[j].abs());
+                v_max = v_max.max(st.u[j].abs());
             }
             if st.x_bounded {
                 for j in 0..st.x.nrows() {
                     s_max = s_max.min(max_step(st.x[j], st.dx[j], st.x_lo[j], st.x_hi[j]));
                 }
+            }
+            for j in 0..st.x.nrows() {
+                d_max = d_max.max(st.dx[j].abs()).max(st.dnu[j].abs());
+                v_max = v_max.max(st.x[j].abs()).max(st.nu[j].abs());
             }
         }
         // (closed form of "shrink until every slack stays positive": no trials needed)
@@ -523,29 +719,26 @@ where
             stalled = true;
             break;
         }
+        direction_residual(stages, c, p);
         // Residual decrease: ‖r(z + sΔz, ν + sΔν)‖ ≤ (1 − αs)‖r(z, ν)‖.
         let mut accepted = false;
-        for _ in 0..=s.max_line_search {
-            for st in stages.iter_mut() {
-                st.u_tr.copy_from(&st.u);
-                st.u_tr.axpy(step, &st.du, 1.0);
-                st.x_tr.copy_from(&st.x);
-                st.x_tr.axpy(step, &st.dx, 1.0);
-                st.nu_tr.copy_from(&st.nu);
-                st.nu_tr.axpy(step, &st.dnu, 1.0);
-            }
-            let r_new = residual(stages, c, p, x0, refs, kappa, sc);
+        for trial in 0..=s.max_line_search {
+            let r_new = trial_norm(stages, kappa, step);
             if r_new <= (1.0 - s.alpha * step) * res {
-                for st in stages.iter_mut() {
-                    core::mem::swap(&mut st.u, &mut st.u_tr);
-                    core::mem::swap(&mut st.x, &mut st.x_tr);
-                    core::mem::swap(&mut st.nu, &mut st.nu_tr);
-                }
+                accept_step(stages, kappa, step);
                 res = r_new;
                 accepted = true;
                 break;
             }
+            if trial == 0 && d_max <= NEGLIGIBLE_STEP * (1.0 + v_max) {
+                // A negligible Newton step that does not decrease ‖r‖: roundoff floor.
+                at_floor = true;
+                break;
+            }
             step *= s.beta;
+        }
+        if at_floor {
+            break;
         }
         if !accepted {
             stalled = true;
@@ -556,6 +749,7 @@ where
     Outcome {
         res,
         stalled,
+        at_floor,
         fallback,
     }
 }
@@ -703,6 +897,7 @@ where
         let mut outcome = Outcome {
             res: f64::INFINITY,
             stalled: false,
+            at_floor: false,
             fallback: false,
         };
         if !warm {
@@ -744,6 +939,7 @@ where
         let Outcome {
             res,
             stalled,
+            at_floor,
             mut fallback,
         } = outcome;
 
@@ -783,7 +979,7 @@ where
         sol.u0.copy_from(&sol.u.as_ref()[0]);
         sol.newton_steps = steps;
         sol.residual_norm = if res.is_finite() { res } else { f64::MAX };
-        let mut status = if res <= s.tolerance * c.scale {
+        let mut status = if res <= s.tolerance * c.scale || at_floor {
             Status::Converged
         } else if stalled {
             Status::LineSearchStalled

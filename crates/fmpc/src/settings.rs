@@ -23,7 +23,19 @@ pub struct Settings {
     pub max_newton_steps: usize,
     /// Stop early when the residual norm `‖(r_d, r_p)‖₂` falls below this times
     /// `max(1, max|2Q|, max|2R|, max|2Q_f|)`.
+    ///
+    /// `tolerance = 0` is the fixed-K_max mode of fast MPC: every solve takes K_max
+    /// Newton steps **unless the residual reaches its roundoff floor first** (see
+    /// [`residual_floor`](Self::residual_floor)); then it stops early with
+    /// [`Status::Converged`](crate::Status::Converged) instead of spending the line
+    /// search's trial budget on a residual that cannot decrease any more.
     pub tolerance: f64,
+    /// Roundoff floor of the residual, relative to the same scale as `tolerance`: a
+    /// residual norm at or below `residual_floor · scale` counts as converged even when
+    /// `tolerance` is smaller, and so does a Newton step whose full length gives no
+    /// decrease while being negligible (`‖Δ‖∞ ≤ 1e-9 (1 + ‖(z, ν)‖∞)`). Default `1e-12`;
+    /// `0` disables the first test (the second always applies).
+    pub residual_floor: f64,
     /// Sufficient-decrease parameter α ∈ (0, ½) of the residual line search.
     pub alpha: f64,
     /// Backtracking factor β ∈ (0, 1).
@@ -47,6 +59,7 @@ impl Default for Settings {
             kappa: 1e-3,
             max_newton_steps: 5,
             tolerance: 1e-9,
+            residual_floor: 1e-12,
             alpha: 0.01,
             beta: 0.5,
             max_line_search: 12,
@@ -75,6 +88,9 @@ impl Settings {
         }
         if !(self.tolerance >= 0.0) {
             return Err(Error::InvalidSettings("tolerance must be >= 0"));
+        }
+        if !(self.residual_floor >= 0.0) {
+            return Err(Error::InvalidSettings("residual_floor must be >= 0"));
         }
         if !(self.alpha > 0.0 && self.alpha < 0.5) {
             return Err(Error::InvalidSettings("alpha must lie in (0, 0.5)"));

@@ -82,6 +82,14 @@ where
     pub(crate) rd_u: OVector<f64, M>,
     pub(crate) rd_x: OVector<f64, N>,
     pub(crate) rp: OVector<f64, N>,
+    /// Barrier part `κ∇φ(u_t)` of `rd_u` (and `κ∇φ(x_{t+1})` of `rd_x` when bounded).
+    pub(crate) bar_u: OVector<f64, M>,
+    pub(crate) bar_x: OVector<f64, N>,
+    /// Change of the affine part of the residual along the Newton direction:
+    /// `(2HΔz + CᵀΔν)_t` and `(CΔz)_t` (line-search trials without matrix products).
+    pub(crate) gd_u: OVector<f64, M>,
+    pub(crate) gd_x: OVector<f64, N>,
+    pub(crate) gp: OVector<f64, N>,
     pub(crate) u_lo: OVector<f64, M>,
     pub(crate) u_hi: OVector<f64, M>,
     pub(crate) x_lo: OVector<f64, N>,
@@ -116,6 +124,11 @@ where
             rd_u: vm(),
             rd_x: vn(),
             rp: vn(),
+            bar_u: vm(),
+            bar_x: vn(),
+            gd_u: vm(),
+            gd_x: vn(),
+            gp: vn(),
             u_lo: vm(),
             u_hi: vm(),
             x_lo: vn(),
@@ -152,6 +165,13 @@ where
     pub(crate) a_q2inv_at: OMatrix<f64, N, N>,
     /// `−A (2Q)⁻¹` (= `Y_{t,t−1}` for unbounded `x_t`).
     pub(crate) neg_a_q2inv: OMatrix<f64, N, N>,
+    /// `diag((2Q)⁻¹)` and `diag((2Q_f)⁻¹)` (used when `q_diag`/`qf_diag`).
+    pub(crate) q2_inv_d: OVector<f64, N>,
+    pub(crate) qf2_inv_d: OVector<f64, N>,
+    /// Barrier-independent part of `Y_tt` for `t ≥ 1` when neither `x_t` nor `x_{t+1}`
+    /// is bounded: `(2Q)⁻¹ + A(2Q)⁻¹Aᵀ` (and with `(2Q_f)⁻¹` at the last stage).
+    pub(crate) y_mid: OMatrix<f64, N, N>,
+    pub(crate) y_last: OMatrix<f64, N, N>,
     /// Scale of the residual: `max(1, max |2Q|, |2R|, |2Q_f|)`.
     pub(crate) scale: f64,
 }
@@ -217,7 +237,13 @@ where
         let scale = amax(&mut problem.q.iter())
             .max(amax(&mut problem.r.iter()))
             .max(amax(&mut problem.qf.iter()));
+        let y_mid = &q2_inv + &a_q2inv_at;
+        let y_last = &qf2_inv + &a_q2inv_at;
         let consts = Consts {
+            q2_inv_d: q2_inv.diagonal(),
+            qf2_inv_d: qf2_inv.diagonal(),
+            y_mid,
+            y_last,
             scale,
             r2: &problem.r * 2.0,
             r_diag: is_diagonal(&problem.r),
