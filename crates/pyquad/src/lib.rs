@@ -3,6 +3,7 @@
 //! Every array argument is converted with `numpy.asarray(..., float64)` and checked for shape and
 //! finiteness here, at the boundary; errors are `ValueError`s naming the argument.
 
+mod estimation;
 mod planning;
 mod simulation;
 mod solver;
@@ -67,7 +68,7 @@ pub(crate) fn read_array_with(
     Ok((actual, data))
 }
 
-fn read_vector<const N: usize>(
+pub(crate) fn read_vector<const N: usize>(
     obj: &Bound<'_, PyAny>,
     name: &str,
 ) -> PyResult<nalgebra::SVector<f64, N>> {
@@ -85,7 +86,7 @@ pub(crate) fn read_scalar(value: f64, name: &str) -> PyResult<f64> {
     }
 }
 
-fn params_or_default(params: Option<&Bound<'_, PyParams>>) -> Params {
+pub(crate) fn params_or_default(params: Option<&Bound<'_, PyParams>>) -> Params {
     params.map_or_else(Params::default, |p| p.get().inner)
 }
 
@@ -103,7 +104,7 @@ pub(crate) fn value_error(e: impl std::fmt::Display) -> PyErr {
 /// as attributes: `Params.default().mass`.
 #[pyclass(name = "Params", module = "pyquad", frozen, eq)]
 #[derive(Clone, PartialEq)]
-struct PyParams {
+pub(crate) struct PyParams {
     inner: Params,
 }
 
@@ -556,6 +557,12 @@ fn _pyquad(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_submodule(&payload)?;
 
     m.add_function(wrap_pyfunction!(solver::py_dare, m)?)?;
+    m.add_class::<estimation::PyMadgwick>()?;
+    m.add_class::<estimation::PyPositionKf>()?;
+    m.add_class::<estimation::PyEkf>()?;
+    m.add_function(wrap_pyfunction!(estimation::quat_to_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(estimation::multilaterate, m)?)?;
+    m.add_function(wrap_pyfunction!(estimation::identify_inertia, m)?)?;
     m.add_class::<solver::PyFmpc>()?;
 
     let planner = PyModule::new(py, "_planner")?;

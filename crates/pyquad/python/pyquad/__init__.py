@@ -12,9 +12,36 @@ Top level:
     Params   -- vehicle parameters
     dare     -- discrete algebraic Riccati equation (3.60)
     Fmpc     -- the fast MPC solver (thesis 2.1.2), sizes chosen at run time
+    Madgwick, quat_to_euler, PositionKf, Ekf, multilaterate, identify_inertia -- estimation (3.4-3.6)
 """
 
-from ._pyquad import Fmpc, Params, __version__, dare
+from ._pyquad import (
+    Ekf,
+    Fmpc,
+    Madgwick,
+    Params,
+    PositionKf,
+    __version__,
+    dare,
+    identify_inertia,
+    multilaterate,
+    quat_to_euler,
+)
 from . import model, payload, planner, sim
 
-__all__ = ["Fmpc", "Params", "dare", "model", "payload", "planner", "sim", "__version__"]
+__all__ = [
+    "Ekf",
+    "Fmpc",
+    "Madgwick",
+    "Params",
+    "PositionKf",
+    "dare",
+    "identify_inertia",
+    "model",
+    "multilaterate",
+    "payload",
+    "planner",
+    "quat_to_euler",
+    "sim",
+    "__version__",
+]

@@ -1,0 +1,92 @@
+"""Estimators from Python: Madgwick, position KF, EKF, multilateration, identification."""
+
+import numpy as np
+import pytest
+
+import pyquad
+
+
+def test_madgwick_converges_from_a_30_degree_tilt_at_rest():
+    roll = np.radians(30.0)
+    # At rest the accelerometer sees gravity in the body frame of a vehicle rolled by 30°.
+    acc = np.array([0.0, np.sin(roll), np.cos(roll)])
+    f = pyquad.Madgwick(beta=0.05, dt=0.01)
+    q = f.run(np.zeros((500, 3)), np.tile(acc, (500, 1)))
+    assert q.shape == (500, 4)
+    r, p, _ = pyquad.quat_to_euler(q[-1])
+    assert abs(np.degrees(r) - 30.0) < 3.0 and abs(np.degrees(p)) < 3.0
+
+
+def test_madgwick_refuses_nan_and_survives_zero_acceleration():
+    f = pyquad.Madgwick()
+    q0 = f.q.copy()
+    with pytest.raises(ValueError, match="`gyr`"):
+        f.update([np.nan, 0, 0], [0, 0, 1])
+    np.testing.assert_array_equal(f.q, q0)
+    q = f.update([0.1, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert np.all(np.isfinite(q))
+
+
+def test_quat_to_euler_of_a_yaw():
+    yaw = 0.7
+    assert pyquad.quat_to_euler([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]) == pytest.approx((0.0, 0.0, yaw))
+
+
+def test_ca_kf_lags_less_than_cv_on_a_ramp():
+    rng = np.random.default_rng(1)
+    dt, a = 0.1, 0.5
+    lags = {}
+    for model in ("cv", "ca"):
+        kf = pyquad.PositionKf(model=model, dt=dt, q=0.05, r=0.01)
+        errs = []
+        for k in range(300):
+            t = k * dt
+            truth = 0.5 * a * t * t
+            z = np.array([truth, 0.0, 1.0]) + rng.normal(0.0, 0.1, 3)
+            x = kf.step(z if k % 7 else None)  # every 7th fix missing
+            if k > 100:
+                errs.append(truth - x[0])
+        lags[model] = np.mean(errs)
+    assert abs(lags["ca"]) < abs(lags["cv"])
+
+
+def test_ekf_estimates_a_constant_push():
+    p = pyquad.Params.default()
+    dt = 0.01
+    ekf = pyquad.Ekf(decoupled=False)
+    x = np.zeros(12)
+    x[2] = 1.0
+    hover = [p.mass * p.gravity, 0, 0, 0]
+    push = np.array([0.5, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    out = None
+    for k in range(400):
+        # Truth: the hovering vehicle accelerates under the push (Euler steps).
+        dx = pyquad.model.dynamics(x, hover, d=push)
+        x = x + dt * dx
+        pos = x[:3] + rng.normal(0, 0.05, 3) if k % 10 == 0 else None
+        out = ekf.step(hover, position=pos, attitude=x[6:9], rates=x[9:12])
+    assert out["disturbance_force"][0] == pytest.approx(0.5, rel=0.2)
+
+
+def test_multilateration_reproduces_norrdine():
+    anchors = np.array([[27.297, -4.953, 1.47], [25.475, -6.124, 2.36], [22.590, 0.524, 1.2]])
+    sols = pyquad.multilaterate(anchors, [3.851, 3.875, 3.514])
+    assert sols.shape == (2, 3)
+    expected = np.array([[24.3506, -2.4811, 1.6667], [24.3123, -2.5205, 1.5365]])
+    for e in expected:
+        assert np.min(np.linalg.norm(sols - e, axis=1)) < 1e-3
+    four = np.array([[0, 0, 0], [5, 0, 1], [0, 5, 2], [5, 5, 0.5]], dtype=float)
+    point = np.array([1.0, 2.0, 1.5])
+    fix = pyquad.multilaterate(four, np.linalg.norm(four - point, axis=1))
+    np.testing.assert_allclose(fix[0], point, atol=1e-6)
+    with pytest.raises(ValueError):
+        pyquad.multilaterate(four, [-1.0, 1.0, 1.0, 1.0])
+
+
+def test_identify_inertia_from_a_sine_torque():
+    dt, inertia = 0.01, 0.001692037
+    t = np.arange(0, 20, dt)
+    tau = 0.002 * np.sin(2 * np.pi * 0.5 * t)
+    omega = np.concatenate([[0.0], np.cumsum(tau[:-1] / inertia * dt)])
+    assert pyquad.identify_inertia(omega, tau, dt) == pytest.approx(inertia, rel=0.02)
