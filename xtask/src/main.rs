@@ -207,10 +207,13 @@ fn python_env() -> Result<PathBuf, String> {
     Ok(python)
 }
 
-/// Benchmarks and the summary tables they write under `target/`.
-const BENCHES: &[(&str, &str, &str)] = &[
-    ("fmpc", "solver", "fmpc-bench.md"),
-    ("flight", "control_step", "flight-bench.md"),
+/// Benchmarks and the summary tables they write under `target/` (criterion-only benches print
+/// their medians as they run).
+const BENCHES: &[(&str, &str, Option<&str>)] = &[
+    ("fmpc", "criterion", None),
+    ("estimator", "estimator", None),
+    ("fmpc", "solver", Some("fmpc-bench.md")),
+    ("flight", "control_step", Some("flight-bench.md")),
 ];
 
 fn bench() -> Result<(), String> {
@@ -220,7 +223,7 @@ fn bench() -> Result<(), String> {
             cargo().args(["bench", "-p", krate, "--bench", name]),
         )?;
     }
-    for (krate, name, table) in BENCHES {
+    for (krate, name, table) in BENCHES.iter().filter_map(|(k, n, t)| t.map(|t| (k, n, t))) {
         let path = root().join("target").join(table);
         let text = std::fs::read_to_string(&path)
             .map_err(|e| format!("no table at {}: {e}", path.display()))?;
