@@ -197,42 +197,45 @@ where
 /// also stores the reciprocals `1/L_jj` in `dinv`, so the triangular solves below are
 /// division free. The strict upper triangle is zeroed. Returns `false` if `M` is not
 /// (numerically) positive definite.
+///
+/// The kernels below are plain index loops, always inlined: for `Const` dimensions the
+/// sizes are compile-time constants, so the loops unroll and the bounds checks vanish.
+#[inline(always)]
 pub fn cholesky_inv<D: Dim>(m: &mut OMatrix<f64, D, D>, dinv: &mut OVector<f64, D>) -> bool
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     let n = m.nrows();
-    let a = m.as_mut_slice();
-    let dinv = dinv.as_mut_slice();
+    let a = &mut m.as_mut_slice()[..n * n];
+    let dinv = &mut dinv.as_mut_slice()[..n];
     for j in 0..n {
-        let (left, right) = a.split_at_mut(j * n);
-        let colj = &mut right[..n];
-        // colj[j..] -= Σ_{k<j} L[j.., k] L[j, k]
-        for colk in left.chunks_exact(n) {
-            let ljk = colk[j];
-            for (c, &v) in colj[j..].iter_mut().zip(&colk[j..]) {
-                *c -= v * ljk;
+        // col_j[j..] −= Σ_{k<j} L[j.., k] L[j, k]
+        for k in 0..j {
+            let ljk = a[j + k * n];
+            for i in j..n {
+                a[i + j * n] -= a[i + k * n] * ljk;
             }
         }
-        let d = colj[j];
+        let d = a[j + j * n];
         if !(d > 0.0) || !d.is_finite() {
             return false;
         }
         let ljj = libm::sqrt(d);
         let inv = 1.0 / ljj;
-        colj[j] = ljj;
+        a[j + j * n] = ljj;
         dinv[j] = inv;
-        for v in &mut colj[j + 1..] {
-            *v *= inv;
+        for i in (j + 1)..n {
+            a[i + j * n] *= inv;
         }
-        for v in &mut colj[..j] {
-            *v = 0.0;
+        for i in 0..j {
+            a[i + j * n] = 0.0;
         }
     }
     true
 }
 
 /// Solve `L y = v` in place with `dinv = 1/diag(L)` (from [`cholesky_inv`]).
+#[inline(always)]
 pub fn solve_lower_inv<D: Dim>(
     l: &OMatrix<f64, D, D>,
     dinv: &OVector<f64, D>,
@@ -241,17 +244,20 @@ pub fn solve_lower_inv<D: Dim>(
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     let n = l.nrows();
-    let v = v.as_mut_slice();
-    for (k, (colk, &di)) in l.as_slice().chunks_exact(n).zip(dinv.iter()).enumerate() {
-        let vk = v[k] * di;
+    let l = &l.as_slice()[..n * n];
+    let dinv = &dinv.as_slice()[..n];
+    let v = &mut v.as_mut_slice()[..n];
+    for k in 0..n {
+        let vk = v[k] * dinv[k];
         v[k] = vk;
-        for (x, &c) in v[k + 1..].iter_mut().zip(&colk[k + 1..]) {
-            *x -= c * vk;
+        for i in (k + 1)..n {
+            v[i] -= l[i + k * n] * vk;
         }
     }
 }
 
 /// Solve `Lᵀ x = v` in place with `dinv = 1/diag(L)`.
+#[inline(always)]
 pub fn solve_lower_tr_inv<D: Dim>(
     l: &OMatrix<f64, D, D>,
     dinv: &OVector<f64, D>,
@@ -260,24 +266,20 @@ pub fn solve_lower_tr_inv<D: Dim>(
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     let n = l.nrows();
-    let v = v.as_mut_slice();
-    for (i, (coli, &di)) in l
-        .as_slice()
-        .chunks_exact(n)
-        .zip(dinv.iter())
-        .enumerate()
-        .rev()
-    {
-        let dot: f64 = coli[i + 1..]
-            .iter()
-            .zip(&v[i + 1..])
-            .map(|(a, b)| a * b)
-            .sum();
-        v[i] = (v[i] - dot) * di;
+    let l = &l.as_slice()[..n * n];
+    let dinv = &dinv.as_slice()[..n];
+    let v = &mut v.as_mut_slice()[..n];
+    for i in (0..n).rev() {
+        let mut s = v[i];
+        for k in (i + 1)..n {
+            s -= l[k + i * n] * v[k];
+        }
+        v[i] = s * dinv[i];
     }
 }
 
 /// `X ← X L⁻ᵀ` in place with `dinv = 1/diag(L)` (column-oriented).
+#[inline(always)]
 pub fn right_solve_lower_tr_inv<R: Dim, D: Dim>(
     l: &OMatrix<f64, D, D>,
     dinv: &OVector<f64, D>,
@@ -286,38 +288,169 @@ pub fn right_solve_lower_tr_inv<R: Dim, D: Dim>(
     DefaultAllocator: Allocator<D, D> + Allocator<R, D> + Allocator<D>,
 {
     let (r, n) = (x.nrows(), l.nrows());
-    let xs = x.as_mut_slice();
-    let ls = l.as_slice();
-    for (i, &di) in dinv.iter().enumerate() {
-        let (left, right) = xs.split_at_mut(i * r);
-        let coli = &mut right[..r];
+    let ls = &l.as_slice()[..n * n];
+    let dinv = &dinv.as_slice()[..n];
+    let xs = &mut x.as_mut_slice()[..r * n];
+    for i in 0..n {
         // col_i −= Σ_{k<i} L[i, k] col_k
-        for (k, colk) in left.chunks_exact(r).enumerate() {
+        for k in 0..i {
             let lik = ls[i + k * n];
-            for (c, &v) in coli.iter_mut().zip(colk) {
-                *c -= lik * v;
+            for q in 0..r {
+                xs[q + i * r] -= lik * xs[q + k * r];
             }
         }
-        for c in coli.iter_mut() {
-            *c *= di;
+        let di = dinv[i];
+        for q in 0..r {
+            xs[q + i * r] *= di;
         }
     }
 }
 
 /// Lower triangle of `Y ← Y − X Xᵀ` (the strict upper triangle is left stale; only for
 /// use before [`cholesky_inv`], which reads the lower triangle only).
+#[inline(always)]
 pub fn sub_xxt_lower<D: Dim>(y: &mut OMatrix<f64, D, D>, x: &OMatrix<f64, D, D>)
 where
     DefaultAllocator: Allocator<D, D>,
 {
     let n = y.nrows();
-    let ys = y.as_mut_slice();
-    for colk in x.as_slice().chunks_exact(n) {
-        for (j, colj) in ys.chunks_exact_mut(n).enumerate() {
-            let xjk = colk[j];
-            for (c, &v) in colj[j..].iter_mut().zip(&colk[j..]) {
-                *c -= v * xjk;
+    let ys = &mut y.as_mut_slice()[..n * n];
+    let xs = &x.as_slice()[..n * n];
+    for k in 0..n {
+        for j in 0..n {
+            let xjk = xs[j + k * n];
+            for i in j..n {
+                ys[i + j * n] -= xs[i + k * n] * xjk;
             }
+        }
+    }
+}
+
+/// `y ← α·A·x + β·y` (`β = 0` overwrites `y`, ignoring its content), `A` is `R×C`.
+/// Plain inlined loops (unrolled for `Const` sizes).
+#[inline(always)]
+pub fn gemv<R: Dim, C: Dim>(
+    y: &mut OVector<f64, R>,
+    alpha: f64,
+    a: &OMatrix<f64, R, C>,
+    x: &OVector<f64, C>,
+    beta: f64,
+) where
+    DefaultAllocator: Allocator<R, C> + Allocator<R> + Allocator<C>,
+{
+    let (r, c) = (a.nrows(), a.ncols());
+    let a = &a.as_slice()[..r * c];
+    let x = &x.as_slice()[..c];
+    let y = &mut y.as_mut_slice()[..r];
+    if beta == 0.0 {
+        y.fill(0.0);
+    } else if beta != 1.0 {
+        for v in y.iter_mut() {
+            *v *= beta;
+        }
+    }
+    for j in 0..c {
+        let xj = alpha * x[j];
+        for i in 0..r {
+            y[i] += a[i + j * r] * xj;
+        }
+    }
+}
+
+/// `y ← α·Aᵀ·x + β·y` (`β = 0` overwrites `y`), `A` is `R×C`.
+#[inline(always)]
+pub fn gemv_tr<R: Dim, C: Dim>(
+    y: &mut OVector<f64, C>,
+    alpha: f64,
+    a: &OMatrix<f64, R, C>,
+    x: &OVector<f64, R>,
+    beta: f64,
+) where
+    DefaultAllocator: Allocator<R, C> + Allocator<R> + Allocator<C>,
+{
+    let (r, c) = (a.nrows(), a.ncols());
+    let a = &a.as_slice()[..r * c];
+    let x = &x.as_slice()[..r];
+    let y = &mut y.as_mut_slice()[..c];
+    for j in 0..c {
+        let mut s = 0.0;
+        for i in 0..r {
+            s += a[i + j * r] * x[i];
+        }
+        y[j] = if beta == 0.0 {
+            alpha * s
+        } else {
+            alpha * s + beta * y[j]
+        };
+    }
+}
+
+/// Lower triangle of `Y ← Y + α·b bᵀ` for column `k` of `B` (`N×M`).
+#[inline(always)]
+pub fn syr_lower_col<N: Dim, M: Dim>(
+    y: &mut OMatrix<f64, N, N>,
+    alpha: f64,
+    b: &OMatrix<f64, N, M>,
+    k: usize,
+) where
+    DefaultAllocator: Allocator<N, N> + Allocator<N, M>,
+{
+    let n = y.nrows();
+    let ys = &mut y.as_mut_slice()[..n * n];
+    let bk = &b.as_slice()[k * n..(k + 1) * n];
+    for j in 0..n {
+        let s = alpha * bk[j];
+        for i in j..n {
+            ys[i + j * n] += bk[i] * s;
+        }
+    }
+}
+
+/// Lower triangle (diagonal included) of `dst ← src`; the strict upper triangle of
+/// `dst` is left as is.
+#[inline(always)]
+pub fn copy_lower<D: Dim>(dst: &mut OMatrix<f64, D, D>, src: &OMatrix<f64, D, D>)
+where
+    DefaultAllocator: Allocator<D, D>,
+{
+    let n = dst.nrows();
+    let d = &mut dst.as_mut_slice()[..n * n];
+    let s = &src.as_slice()[..n * n];
+    for j in 0..n {
+        for i in j..n {
+            d[i + j * n] = s[i + j * n];
+        }
+    }
+}
+
+/// `X ← S L⁻ᵀ` with `dinv = 1/diag(L)` (out-of-place [`right_solve_lower_tr_inv`]).
+#[inline(always)]
+pub fn right_solve_lower_tr_inv_from<R: Dim, D: Dim>(
+    s: &OMatrix<f64, R, D>,
+    l: &OMatrix<f64, D, D>,
+    dinv: &OVector<f64, D>,
+    x: &mut OMatrix<f64, R, D>,
+) where
+    DefaultAllocator: Allocator<D, D> + Allocator<R, D> + Allocator<D>,
+{
+    let (r, n) = (x.nrows(), l.nrows());
+    let ls = &l.as_slice()[..n * n];
+    let dinv = &dinv.as_slice()[..n];
+    let ss = &s.as_slice()[..r * n];
+    let xs = &mut x.as_mut_slice()[..r * n];
+    for i in 0..n {
+        for q in 0..r {
+            xs[q + i * r] = ss[q + i * r];
+        }
+        for k in 0..i {
+            let lik = ls[i + k * n];
+            for q in 0..r {
+                xs[q + i * r] -= lik * xs[q + k * r];
+            }
+        }
+        let di = dinv[i];
+        for q in 0..r {
+            xs[q + i * r] *= di;
         }
     }
 }

@@ -4,8 +4,9 @@
 use nalgebra::{DefaultAllocator, Dim, OVector};
 
 use crate::linalg::{
-    Alloc, cholesky_inv, inverse_spd, right_solve_lower_tr_inv, solve_lower_inv,
-    solve_lower_tr_inv, sub_xxt_lower,
+    Alloc, cholesky_inv, copy_lower, gemv, gemv_tr, inverse_spd, right_solve_lower_tr_inv,
+    right_solve_lower_tr_inv_from, solve_lower_inv, solve_lower_tr_inv, sub_xxt_lower,
+    syr_lower_col,
 };
 use crate::workspace::{Consts, Scratch, Stage};
 use crate::{
@@ -83,6 +84,7 @@ fn max_step(v: f64, d: f64, lo: f64, hi: f64) -> f64 {
     }
 }
 
+#[inline(always)]
 fn check_box<D: Dim>(
     lo: &OVector<f64, D>,
     hi: &OVector<f64, D>,
@@ -92,16 +94,37 @@ fn check_box<D: Dim>(
 where
     DefaultAllocator: nalgebra::allocator::Allocator<D>,
 {
-    for (index, (l, h)) in lo.iter().zip(hi.iter()).enumerate() {
-        if !(l <= h) || *l == f64::INFINITY || *h == f64::NEG_INFINITY {
-            return Err(Error::InvalidBounds {
-                field,
-                stage,
-                index,
-            });
-        }
+    let (lo, hi) = (lo.as_slice(), hi.as_slice());
+    let mut bad = false;
+    for (l, h) in lo.iter().zip(hi) {
+        bad |= !(l <= h) | (*l == f64::INFINITY) | (*h == f64::NEG_INFINITY);
+    }
+    if bad {
+        let index = lo
+            .iter()
+            .zip(hi)
+            .position(|(l, h)| !(l <= h) || *l == f64::INFINITY || *h == f64::NEG_INFINITY)
+            .unwrap_or(0);
+        return Err(Error::InvalidBounds {
+            field,
+            stage,
+            index,
+        });
     }
     Ok(())
+}
+
+/// `true` when every entry is finite (branch-free scan).
+#[inline(always)]
+fn finite<D: Dim>(v: &OVector<f64, D>) -> bool
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<D>,
+{
+    let mut ok = true;
+    for x in v.as_slice() {
+        ok &= x.is_finite();
+    }
+    ok
 }
 
 /// Check sizes and finiteness of the per-solve data.
@@ -119,7 +142,7 @@ where
     if x0.nrows() != n {
         return Err(Error::DimensionMismatch(Field::InitialState));
     }
-    if !x0.iter().all(|v| v.is_finite()) {
+    if !finite(x0) {
         return Err(Error::NonFinite(Field::InitialState));
     }
     let bs = bounds.stages.as_ref();
@@ -142,10 +165,10 @@ where
         }
         check_box(&b.u_min, &b.u_max, Field::InputBounds, t)?;
         check_box(&b.x_min, &b.x_max, Field::StateBounds, t)?;
-        if !r.u.iter().all(|v| v.is_finite()) {
+        if !finite(&r.u) {
             return Err(Error::NonFinite(Field::InputReference));
         }
-        if !r.x.iter().all(|v| v.is_finite()) {
+        if !finite(&r.x) {
             return Err(Error::NonFinite(Field::StateReference));
         }
     }
@@ -200,8 +223,8 @@ fn rollout<N: Dim, M: Dim, H: Horizon>(
         } else {
             (&st.u, &mut st.x)
         };
-        x.gemv(1.0, &p.a, &sc.vn, 0.0);
-        x.gemv(1.0, &p.b, u, 1.0);
+        gemv(x, 1.0, &p.a, &sc.vn, 0.0);
+        gemv(x, 1.0, &p.b, u, 1.0);
         sc.vn.copy_from(x);
     }
 }
@@ -244,7 +267,7 @@ where
                 cur.rd_u[j] = c.r2[(j, j)] * sc.vm[j];
             }
         } else {
-            cur.rd_u.gemv(1.0, &c.r2, &sc.vm, 0.0);
+            gemv(&mut cur.rd_u, 1.0, &c.r2, &sc.vm, 0.0);
         }
         for j in 0..cur.u_tr.nrows() {
             let (v, lo, hi) = (cur.u_tr[j], cur.u_lo[j], cur.u_hi[j]);
@@ -256,7 +279,7 @@ where
             cur.bar_u[j] = bar;
             cur.rd_u[j] += bar;
         }
-        cur.rd_u.gemv_tr(-1.0, &p.b, &cur.nu_tr, 1.0);
+        gemv(&mut cur.rd_u, -1.0, &c.bt, &cur.nu_tr, 1.0);
 
         // r_{d,x_{t+1}}
         sc.vn.copy_from(&cur.x_tr);
@@ -271,7 +294,7 @@ where
                 cur.rd_x[j] = w[(j, j)] * sc.vn[j];
             }
         } else {
-            cur.rd_x.gemv(1.0, w, &sc.vn, 0.0);
+            gemv(&mut cur.rd_x, 1.0, w, &sc.vn, 0.0);
         }
         if cur.x_bounded {
             for j in 0..cur.x_tr.nrows() {
@@ -287,13 +310,13 @@ where
         }
         cur.rd_x += &cur.nu_tr;
         if let Some(nx) = next.first() {
-            cur.rd_x.gemv_tr(-1.0, &p.a, &nx.nu_tr, 1.0);
+            gemv(&mut cur.rd_x, -1.0, &c.at, &nx.nu_tr, 1.0);
         }
 
         // r_{p,t}
         cur.rp.copy_from(&cur.x_tr);
-        cur.rp.gemv(-1.0, &p.a, x_prev, 1.0);
-        cur.rp.gemv(-1.0, &p.b, &cur.u_tr, 1.0);
+        gemv(&mut cur.rp, -1.0, &p.a, x_prev, 1.0);
+        gemv(&mut cur.rp, -1.0, &p.b, &cur.u_tr, 1.0);
 
         sum += cur.rd_u.norm_squared() + cur.rd_x.norm_squared() + cur.rp.norm_squared();
     }
@@ -406,17 +429,17 @@ where
         // Y_tt = B Φ_u⁻¹ Bᵀ + Φ_{x_{t+1}}⁻¹ (+ A Φ_{x_t}⁻¹ Aᵀ below); the barrier-free
         // part is a precomputed constant when neither x_t nor x_{t+1} is bounded.
         let const_y = !cur.x_bounded && prev.is_some_and(|pv| !pv.x_bounded);
+        // (lower triangles only: `cholesky_inv` never reads the strict upper one)
         if const_y {
-            cur.l_diag
-                .copy_from(if last { &c.y_last } else { &c.y_mid });
+            copy_lower(&mut cur.l_diag, if last { &c.y_last } else { &c.y_mid });
         } else {
-            cur.l_diag.copy_from(phi_x_inv);
+            copy_lower(&mut cur.l_diag, phi_x_inv);
         }
         if c.r_diag {
             // B diag(φ) Bᵀ = Σ_k φ_k b_k b_kᵀ; Φ_u⁻¹ r_{d,u} elementwise.
             for k in 0..m {
                 let phi = cur.phi_u_inv[(k, k)];
-                cur.l_diag.ger(phi, &p.b.column(k), &p.b.column(k), 1.0);
+                syr_lower_col(&mut cur.l_diag, phi, &p.b, k);
                 sc.vm[k] = phi * cur.rd_u[k];
             }
         } else {
@@ -424,35 +447,40 @@ where
             for k in 0..m {
                 cur.l_diag.ger(1.0, &sc.mnm.column(k), &p.b.column(k), 1.0);
             }
-            sc.vm.gemv(1.0, &cur.phi_u_inv, &cur.rd_u, 0.0);
+            gemv(&mut sc.vm, 1.0, &cur.phi_u_inv, &cur.rd_u, 0.0);
         }
 
         // w_x = Φ_{x_{t+1}}⁻¹ r_{d,x_{t+1}}, Φ_u⁻¹ r_{d,u}: β_t = r_{p,t} − (CΦ⁻¹r_d)_t
         match diag_inv(cur, c, last) {
             Some(d) => cur.w_x.zip_zip_apply(d, &cur.rd_x, |w, d, r| *w = d * r),
-            None => cur.w_x.gemv(1.0, phi_x_inv, &cur.rd_x, 0.0),
+            None => gemv(&mut cur.w_x, 1.0, phi_x_inv, &cur.rd_x, 0.0),
         }
         cur.dnu.copy_from(&cur.rp);
         cur.dnu -= &cur.w_x;
-        cur.dnu.gemv(1.0, &p.b, &sc.vm, 1.0);
+        gemv(&mut cur.dnu, 1.0, &p.b, &sc.vm, 1.0);
 
         if let Some(prev) = prev {
             // Blocks coupling to x_t (owned by the previous stage).
+            // L_{t,t−1} = Y_{t,t−1} L_{t−1,t−1}⁻ᵀ ; Y_tt − L_{t,t−1} L_{t,t−1}ᵀ
             if prev.x_bounded {
                 cur.l_off.gemm(-1.0, &p.a, &prev.phi_x_inv, 0.0);
-                cur.l_diag.gemm(-1.0, &cur.l_off, &p.a.transpose(), 1.0);
+                cur.l_diag.gemm(-1.0, &cur.l_off, &c.at, 1.0);
+                right_solve_lower_tr_inv(&prev.l_diag, &prev.l_dinv, &mut cur.l_off);
             } else {
-                cur.l_off.copy_from(&c.neg_a_q2inv);
                 if !const_y {
                     cur.l_diag += &c.a_q2inv_at;
                 }
+                right_solve_lower_tr_inv_from(
+                    &c.neg_a_q2inv,
+                    &prev.l_diag,
+                    &prev.l_dinv,
+                    &mut cur.l_off,
+                );
             }
-            cur.dnu.gemv(1.0, &p.a, &prev.w_x, 1.0);
-            // L_{t,t−1} = Y_{t,t−1} L_{t−1,t−1}⁻ᵀ ; Y_tt − L_{t,t−1} L_{t,t−1}ᵀ
-            right_solve_lower_tr_inv(&prev.l_diag, &prev.l_dinv, &mut cur.l_off);
+            gemv(&mut cur.dnu, 1.0, &p.a, &prev.w_x, 1.0);
             sub_xxt_lower(&mut cur.l_diag, &cur.l_off);
             // forward substitution: y_t = L_tt⁻¹(β_t − L_{t,t−1} y_{t−1})
-            cur.dnu.gemv(-1.0, &cur.l_off, &prev.dnu, 1.0);
+            gemv(&mut cur.dnu, -1.0, &cur.l_off, &prev.dnu, 1.0);
         }
         if !cholesky_inv(&mut cur.l_diag, &mut cur.l_dinv) {
             return false;
@@ -468,26 +496,26 @@ where
         let next = tail.first();
         let last = next.is_none();
         if let Some(nx) = next {
-            cur.dnu.gemv_tr(-1.0, &nx.l_off, &nx.dnu, 1.0);
+            gemv_tr(&mut cur.dnu, -1.0, &nx.l_off, &nx.dnu, 1.0);
         }
         solve_lower_tr_inv(&cur.l_diag, &cur.l_dinv, &mut cur.dnu);
 
         // Δu_t = −Φ_u⁻¹(r_{d,u} − BᵀΔν_t)
         sc.vm.copy_from(&cur.rd_u);
-        sc.vm.gemv_tr(-1.0, &p.b, &cur.dnu, 1.0);
+        gemv(&mut sc.vm, -1.0, &c.bt, &cur.dnu, 1.0);
         if c.r_diag {
             for k in 0..sc.vm.nrows() {
                 cur.du[k] = -cur.phi_u_inv[(k, k)] * sc.vm[k];
             }
         } else {
-            cur.du.gemv(-1.0, &cur.phi_u_inv, &sc.vm, 0.0);
+            gemv(&mut cur.du, -1.0, &cur.phi_u_inv, &sc.vm, 0.0);
         }
 
         // Δx_{t+1} = −Φ_x⁻¹(r_{d,x} + Δν_t − AᵀΔν_{t+1})
         sc.vn.copy_from(&cur.rd_x);
         sc.vn += &cur.dnu;
         if let Some(nx) = next {
-            sc.vn.gemv_tr(-1.0, &p.a, &nx.dnu, 1.0);
+            gemv(&mut sc.vn, -1.0, &c.at, &nx.dnu, 1.0);
         }
         let phi_x_inv = if cur.x_bounded {
             &cur.phi_x_inv
@@ -498,7 +526,7 @@ where
         };
         match diag_inv(cur, c, last) {
             Some(d) => cur.dx.zip_zip_apply(d, &sc.vn, |x, d, v| *x = -d * v),
-            None => cur.dx.gemv(-1.0, phi_x_inv, &sc.vn, 0.0),
+            None => gemv(&mut cur.dx, -1.0, phi_x_inv, &sc.vn, 0.0),
         }
         finite += cur.du.sum() + cur.dx.sum() + cur.dnu.sum();
     }
@@ -530,9 +558,9 @@ fn direction_residual<N: Dim, M: Dim, H: Horizon>(
                 cur.gd_u[j] = c.r2[(j, j)] * cur.du[j];
             }
         } else {
-            cur.gd_u.gemv(1.0, &c.r2, &cur.du, 0.0);
+            gemv(&mut cur.gd_u, 1.0, &c.r2, &cur.du, 0.0);
         }
-        cur.gd_u.gemv_tr(-1.0, &p.b, &cur.dnu, 1.0);
+        gemv(&mut cur.gd_u, -1.0, &c.bt, &cur.dnu, 1.0);
 
         let (w, diag) = if last {
             (&c.qf2, c.qf_diag)
@@ -544,18 +572,18 @@ fn direction_residual<N: Dim, M: Dim, H: Horizon>(
                 cur.gd_x[j] = w[(j, j)] * cur.dx[j] + cur.dnu[j];
             }
         } else {
-            cur.gd_x.gemv(1.0, w, &cur.dx, 0.0);
+            gemv(&mut cur.gd_x, 1.0, w, &cur.dx, 0.0);
             cur.gd_x += &cur.dnu;
         }
         if let Some(nx) = next.first() {
-            cur.gd_x.gemv_tr(-1.0, &p.a, &nx.dnu, 1.0);
+            gemv(&mut cur.gd_x, -1.0, &c.at, &nx.dnu, 1.0);
         }
 
         cur.gp.copy_from(&cur.dx);
         if let Some(prev) = head.last() {
-            cur.gp.gemv(-1.0, &p.a, &prev.dx, 1.0);
+            gemv(&mut cur.gp, -1.0, &p.a, &prev.dx, 1.0);
         }
-        cur.gp.gemv(-1.0, &p.b, &cur.du, 1.0);
+        gemv(&mut cur.gp, -1.0, &p.b, &cur.du, 1.0);
     }
 }
 
@@ -828,8 +856,8 @@ where
             }
             // last stage: input repeated, state propagated, dual repeated
             let st = &mut stages[horizon - 1];
-            sc.vn.gemv(1.0, &p.a, &st.x, 0.0);
-            sc.vn.gemv(1.0, &p.b, &st.u, 1.0);
+            gemv(&mut sc.vn, 1.0, &p.a, &st.x, 0.0);
+            gemv(&mut sc.vn, 1.0, &p.b, &st.u, 1.0);
             st.x.copy_from(&sc.vn);
         }
         if !warm {

@@ -168,10 +168,11 @@ where
     }
     /// `true` when some state bound is finite.
     pub fn has_state_bounds(&self) -> bool {
-        self.x_min
-            .iter()
-            .chain(self.x_max.iter())
-            .any(|v| v.is_finite())
+        let mut any = false;
+        for (lo, hi) in self.x_min.as_slice().iter().zip(self.x_max.as_slice()) {
+            any |= lo.is_finite() | hi.is_finite();
+        }
+        any
     }
 }
 

@@ -152,6 +152,9 @@ where
     DefaultAllocator: Alloc<N, M>,
 {
     pub(crate) r2: OMatrix<f64, M, M>,
+    /// `Aᵀ` and `Bᵀ` (the transposed products become column-oriented `gemv`s).
+    pub(crate) at: OMatrix<f64, N, N>,
+    pub(crate) bt: OMatrix<f64, M, N>,
     pub(crate) q2: OMatrix<f64, N, N>,
     pub(crate) qf2: OMatrix<f64, N, N>,
     pub(crate) r_diag: bool,
@@ -246,6 +249,8 @@ where
             y_last,
             scale,
             r2: &problem.r * 2.0,
+            at: problem.a.transpose(),
+            bt: problem.b.transpose(),
             r_diag: is_diagonal(&problem.r),
             q_diag: is_diagonal(&problem.q),
             qf_diag: is_diagonal(&problem.qf),
