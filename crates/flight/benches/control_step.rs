@@ -39,6 +39,8 @@ fn control_step_times(samples: usize) -> Vec<f64> {
             state: &x,
             reference: &reference,
             known_disturbance: None,
+            peers: &[],
+            coordination: &sim::Coordination::NONE,
         };
         let start = Instant::now();
         let (pwm, _) = black_box(agent.step(black_box(&observation)));
@@ -84,6 +86,8 @@ fn main() {
                 state: &x,
                 reference: &reference,
                 known_disturbance: None,
+                peers: &[],
+                coordination: &sim::Coordination::NONE,
             };
             black_box(agent.step(black_box(&observation)))
         })

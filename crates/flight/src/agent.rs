@@ -3,20 +3,49 @@
 //!
 //! For now full-state feedback, as the thesis' simulations (4.1): the estimator plugs in between
 //! the measurements and [`Cascade::step`] later.
+//!
+//! # Planner (thesis 2.3, 3.2.6, 3.3.1, 3.3.3)
+//!
+//! Each step, when the observation carries peers and the scenario a formation
+//! ([`sim::Coordination`]), the agent computes its formation reference x_i,ref with
+//! [`planner::formation_reference`] from the peers' positions, chosen by the strategy:
+//!
+//! * decentralized: each peer's delayed packet state `x_{j, k − t_z}` (2.3.2, Fig. 4.2);
+//! * distributed: the peer's delayed prediction at the index matching the measured delay,
+//!   `p = t_z` or `p = t_z − 1` ([`planner::select_prediction`], 3.2.6, Fig. 4.5);
+//! * centralized: the peer's current state (the runner delivers it with zero delay, 2.3.1).
+//!
+//! A peer that has not delivered yet is left out (its position is NaN, which the formation
+//! skips). The formation point becomes [`Target::formation`] (the x_f, y_f reference of (3.63)).
+//! With `[planner] ramp = true` the x-y target is ramped (3.68) by α = `ramp_step` ahead of the
+//! vehicle. Formations of 2 … [`MAX_FORMATION`] vehicles are supported; larger ones fly without
+//! formation reference. Avoidance is not wired in yet (no obstacles in these scenarios).
+//!
+//! The agent's [`Autopilot::packet`] shares its state and the position MPC's predicted
+//! `[x, v_x, y, v_y]` of the last solve (x_1 … x_T, [`Cascade::position_prediction`]).
 
 use fmpc::DynHorizon;
 use fmpc::cascade::{Cascade, CascadeConfig, CascadeError, CascadeOutput, Target};
 use model::{Params, Pwm};
-use nalgebra::Vector3;
-use sim::{Autopilot, Observation, Reference};
+use nalgebra::{SVector, Vector2, Vector3};
+use planner::{
+    DesiredDistances, FormationParams, PeerInfo, Point, PredictionParams, PredictionShift,
+    RampParams,
+};
+use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference, Strategy};
 
 /// The cascade with horizons read from the controller profile.
 pub type FlightCascade = Cascade<DynHorizon, DynHorizon, DynHorizon>;
+
+/// Largest formation the agent plans (the planner is generic over a compile-time N).
+pub const MAX_FORMATION: usize = 8;
 
 /// One vehicle's autopilot.
 #[derive(Clone, Debug)]
 pub struct Agent {
     cascade: FlightCascade,
+    formation: Option<[f64; 2]>,
+    packet: Option<Packet>,
 }
 
 /// What the agent records each control step.
@@ -24,10 +53,16 @@ pub struct Agent {
 pub struct AgentTelemetry {
     /// The cascade's output (command, references, bounds, solver statuses).
     pub output: CascadeOutput,
-    /// The target it flew to.
+    /// The target it flew to (the scenario reference, ramped (3.68) when the planner ramps).
     pub target: Reference,
     /// Predicted x-y positions of the position MPC, `x_1 … x_T`.
     pub prediction: Vec<[f64; 2]>,
+    /// The scenario's reference (the final target of the ramp).
+    pub final_target: Reference,
+    /// The formation reference x_i,ref (x-y) given to the position MPC, if any.
+    pub formation: Option<[f64; 2]>,
+    /// The peers' positions the formation was computed from (sender index, x, y).
+    pub peer_positions: Vec<(usize, [f64; 2])>,
 }
 
 impl Agent {
@@ -40,6 +75,8 @@ impl Agent {
         );
         Ok(Self {
             cascade: Cascade::new(params, config, horizons)?,
+            formation: None,
+            packet: None,
         })
     }
 
@@ -49,26 +86,164 @@ impl Agent {
     }
 }
 
+fn us(t: f64) -> u64 {
+    (t.max(0.0) * 1e6).round() as u64
+}
+
+/// The position the agent uses for `peer` now, by strategy.
+fn peer_position(peer: &Packet, now: f64, coordination: &Coordination, ts: f64) -> Option<Point> {
+    let p = match coordination.network.strategy {
+        Strategy::None => return None,
+        Strategy::Decentralized | Strategy::Centralized => Point::new(peer.state[0], peer.state[1]),
+        Strategy::Distributed => {
+            let state =
+                SVector::<f64, 4>::new(peer.state[0], peer.state[3], peer.state[1], peer.state[4]);
+            let mut prediction = [SVector::<f64, 4>::zeros(); PREDICTION_CAPACITY];
+            for (slot, entry) in prediction.iter_mut().zip(peer.predicted()) {
+                *slot = SVector::<f64, 4>::from(*entry);
+            }
+            let info = PeerInfo::<4, PREDICTION_CAPACITY> {
+                id: peer.sender as u32,
+                timestamp_us: us(peer.t),
+                state,
+                prediction,
+                len: peer.len.min(PREDICTION_CAPACITY),
+            };
+            let params = PredictionParams {
+                ts,
+                shift: match coordination.network.prediction_index {
+                    sim::PredictionIndex::Delay => PredictionShift::Delay,
+                    sim::PredictionIndex::DelayMinusOne => PredictionShift::DelayMinusOne,
+                },
+            };
+            let selected = planner::select_prediction(&info, us(now), &params);
+            Point::new(selected.state[0], selected.state[2])
+        }
+    };
+    p.iter().all(|v| v.is_finite()).then_some(p)
+}
+
+fn formation_n<const N: usize>(i: usize, positions: &[Point], distances: &[Vec<f64>]) -> Point {
+    let mut p = [Point::new(f64::NAN, f64::NAN); N];
+    let mut d = [[0.0; N]; N];
+    for a in 0..N {
+        p[a] = positions[a];
+        for b in 0..N {
+            d[a][b] = distances[a][b];
+        }
+    }
+    planner::formation_reference::<N>(
+        i,
+        &p,
+        &DesiredDistances::new(d),
+        &FormationParams::default(),
+    )
+    .point
+}
+
+/// Formation reference of vehicle `i` (positions of all vehicles, NaN = unknown).
+fn formation_point(i: usize, positions: &[Point], distances: &[Vec<f64>]) -> Option<Point> {
+    let n = positions.len();
+    if distances.len() != n || distances.iter().any(|r| r.len() != n) {
+        return None;
+    }
+    Some(match n {
+        2 => formation_n::<2>(i, positions, distances),
+        3 => formation_n::<3>(i, positions, distances),
+        4 => formation_n::<4>(i, positions, distances),
+        5 => formation_n::<5>(i, positions, distances),
+        6 => formation_n::<6>(i, positions, distances),
+        7 => formation_n::<7>(i, positions, distances),
+        8 => formation_n::<8>(i, positions, distances),
+        _ => return None,
+    })
+}
+
 impl Autopilot for Agent {
     type Telemetry = AgentTelemetry;
 
     fn step(&mut self, observation: &Observation<'_>) -> (Pwm, AgentTelemetry) {
-        let reference = *observation.reference;
-        let target = Target::hold(reference.position, reference.yaw);
+        let final_target = *observation.reference;
+        let coordination = observation.coordination;
+        let state = observation.state;
+        let here = Vector2::new(state[0], state[1]);
+        let ts = self.cascade.config().dt();
+
+        // Formation reference (3.61)–(3.62) from the peers, by strategy.
+        let mut peer_positions = Vec::with_capacity(observation.peers.len());
+        let mut formation = None;
+        if let Some(distances) = &coordination.formation {
+            let n = distances.len();
+            let mut positions = vec![Point::new(f64::NAN, f64::NAN); n];
+            if observation.vehicle < n {
+                positions[observation.vehicle] = here;
+            }
+            for peer in observation.peers {
+                if peer.sender >= n || peer.sender == observation.vehicle {
+                    continue;
+                }
+                if let Some(p) = peer_position(peer, observation.t, coordination, ts) {
+                    positions[peer.sender] = p;
+                    peer_positions.push((peer.sender, [p.x, p.y]));
+                }
+            }
+            if !peer_positions.is_empty() && observation.vehicle < n {
+                formation = formation_point(observation.vehicle, &positions, distances);
+            }
+        }
+
+        // Reference ramp (3.68).
+        let mut target_xy = final_target.position.xy();
+        if coordination.planner.ramp {
+            let params = RampParams {
+                alpha: coordination.planner.ramp_step,
+            };
+            target_xy = planner::ramp_xy(&here, &target_xy, &params).reference;
+        }
+        let target = Reference {
+            position: Vector3::new(target_xy.x, target_xy.y, final_target.position.z),
+            yaw: final_target.yaw,
+        };
+        let cascade_target = Target {
+            position: target.position,
+            yaw: target.yaw,
+            formation,
+        };
         let disturbance = observation.known_disturbance.unwrap_or_else(Vector3::zeros);
-        let output = *self.cascade.step(observation.state, &target, &disturbance);
+        let output = *self.cascade.step(state, &cascade_target, &disturbance);
         let (xs, ys) = (
             self.cascade.position_prediction(0),
             self.cascade.position_prediction(1),
         );
         let prediction = xs.iter().zip(ys).map(|(x, y)| [x[0], y[0]]).collect();
+
+        // The packet for the peers: state and predicted [x, v_x, y, v_y].
+        let mut packet = Packet::new(observation.vehicle, 0, observation.t, *state);
+        for (slot, (x, y)) in packet.prediction.iter_mut().zip(xs.iter().zip(ys)) {
+            *slot = [x[0], x[1], y[0], y[1]];
+        }
+        packet.len = xs.len().min(ys.len()).min(PREDICTION_CAPACITY);
+        self.packet = Some(packet);
+        self.formation = formation.map(|f| [f.x, f.y]);
+
         (
             output.pwm,
             AgentTelemetry {
                 output,
-                target: reference,
+                target,
                 prediction,
+                final_target,
+                formation: self.formation,
+                peer_positions,
             },
         )
+    }
+
+    fn packet(&self) -> Option<Packet> {
+        self.packet
+    }
+
+    fn formation_reference(&self) -> Option<[f64; 2]> {
+        self.formation
     }
 }

@@ -3,6 +3,7 @@
 //! The simulator never depends on the `flight` crate: it drives anything that implements
 //! [`Autopilot`], once per control step (see the timing model in the crate docs).
 
+use crate::network::{Coordination, Packet};
 use nalgebra::Vector3;
 
 /// Target reference of one vehicle (piecewise constant, from the scenario).
@@ -27,6 +28,12 @@ pub struct Observation<'a> {
     /// The true external force on the vehicle [N, world frame] when the scenario feeds it
     /// forward, else None.
     pub known_disturbance: Option<Vector3<f64>>,
+    /// The newest delivered packet of each peer (by sender index; peers that have not delivered
+    /// yet are absent), or the current packets for the centralized strategy; empty without a
+    /// network (see [`crate::network`]).
+    pub peers: &'a [Packet],
+    /// The scenario's strategy, formation, planner and schedule settings.
+    pub coordination: &'a Coordination,
 }
 
 /// A vehicle's flight software as the simulator drives it, at the controller rate.
@@ -38,6 +45,17 @@ pub trait Autopilot {
     /// Receives a simulated measurement at its sensor's rate (between control steps). The
     /// default ignores it (full-state feedback).
     fn sense(&mut self, _measurement: &crate::sensors::Measurement) {}
+    /// The packet to send to the peers, asked after each [`Autopilot::step`]. The default sends
+    /// nothing (then the runner sends the true state without a prediction when a network is
+    /// configured).
+    fn packet(&self) -> Option<Packet> {
+        None
+    }
+    /// The formation reference x_i,ref (x-y) of the last step, when the autopilot flies one;
+    /// recorded for the formation error e_f (4.1).
+    fn formation_reference(&self) -> Option<[f64; 2]> {
+        None
+    }
 }
 
 impl<A: Autopilot + ?Sized> Autopilot for Box<A> {
@@ -47,5 +65,11 @@ impl<A: Autopilot + ?Sized> Autopilot for Box<A> {
     }
     fn sense(&mut self, measurement: &crate::sensors::Measurement) {
         (**self).sense(measurement)
+    }
+    fn packet(&self) -> Option<Packet> {
+        (**self).packet()
+    }
+    fn formation_reference(&self) -> Option<[f64; 2]> {
+        (**self).formation_reference()
     }
 }

@@ -72,11 +72,34 @@
 //! feedforward = true              # default false: pass the true force to the autopilot
 //! ```
 //!
+//! Coordination of several vehicles ([`network`]; all tables optional):
+//!
+//! ```toml
+//! [network]
+//! strategy = "distributed"        # none (default) | decentralized | distributed | centralized
+//! delay_steps = 5                 # t_z [control steps], ≥ 1 (decentralized, distributed)
+//! jitter_steps = 0                # ± uniform jitter per packet [steps]
+//! loss_probability = 0.0          # per packet and link, [0, 1)
+//! prediction_index = "delay"      # p = t_z | "delay_minus_one": p = t_z − 1
+//! [formation]                     # desired pair distances, read by the autopilot
+//! side = 3.4641                   # regular N-gon, vehicles in order around it; or
+//! # distances = [[0, d01, d02], [d01, 0, d12], [d02, d12, 0]]   # N × N, symmetric, 0 = free
+//! [planner]
+//! ramp = true                     # target ramp (3.68), default false
+//! ramp_step = 0.2                 # α [m]
+//! [schedule]
+//! advance = "on_arrival"          # default "time"; "on_arrival": reference set m + 1 (entry m + 1
+//!                                 # of every vehicle) once all are within `vicinity` of set m
+//!                                 # and its `t` has passed
+//! vicinity = 0.02                 # m, also the TOA vicinity of the metrics
+//! ```
+//!
 //! When several feed-forward windows of a vehicle overlap, the known disturbance is their sum;
 //! a vehicle with at least one feed-forward window sees `Some(force)` (zero outside the windows).
 
 pub mod autopilot;
 pub mod metrics;
+pub mod network;
 pub mod plant;
 pub mod runner;
 pub mod scenario;
@@ -84,6 +107,10 @@ pub mod sensors;
 
 pub use autopilot::{Autopilot, Observation, Reference};
 pub use metrics::{AxisMetrics, Metrics, VehicleMetrics};
+pub use network::{
+    Advance, Coordination, Network, NetworkConfig, PREDICTION_CAPACITY, Packet, PlannerConfig,
+    PredictionIndex, ScheduleConfig, Strategy,
+};
 pub use plant::{CommandReport, GroundContact, Plant};
 pub use runner::{Event, RunResult, VehicleTrace, run};
 pub use scenario::{

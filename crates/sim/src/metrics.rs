@@ -18,6 +18,23 @@
 //! without one), the time with the actuators saturated, the count of out-of-range commands, ground
 //! contacts and the fastest impact; across vehicles, the smallest distance between two vehicles
 //! at the control steps (`None` for one vehicle).
+//!
+//! Formation and target tracking (thesis 4.1.2–4.1.3):
+//!
+//! * `e_f` (4.1): the thesis writes `e_f = 1/N Σ_k Σ_i (x̂_i,k − x_i,ref,k)`, a sum of signed
+//!   vectors; we use their Euclidean norms, `e_f = Σ_i e_f,i` with
+//!   `e_f,i = 1/K_i Σ_k ‖x̂^{xy}_i,k − x_i,ref,k‖` over the `K_i` steps at which vehicle i reported a
+//!   formation reference x_i,ref ([`crate::Autopilot::formation_reference`]; the reference it
+//!   computed from the information it had, as in the thesis). `None` without formation references.
+//! * `formation_distance_error`: strategy-independent check from the true positions, the mean over
+//!   steps and constrained pairs of `|‖x_i − x_j‖ − d_ij|` (x-y), when the scenario has a `[formation]`.
+//! * Target sets: a new set begins at each control step where any vehicle's x-y reference changes.
+//!   `toa[s]`: time from the start of set `s` to the first step within that set (or the first
+//!   step of the next set, when an arrival schedule switched there) at which every
+//!   vehicle is within the vicinity (0.02 m by default, `[schedule] vicinity`) of its x-y reference;
+//!   `toa_final`: the run time at which that happens for the last set (the TOA of Fig. 4.6).
+//! * `position_variance` per vehicle: variance of x, y, z over the second half of the run
+//!   (Table 4.2's stationary-formation measure).
 
 use crate::runner::{Event, RunResult, VehicleTrace};
 use serde::Serialize;
@@ -74,6 +91,8 @@ pub struct VehicleMetrics {
     pub ground_contacts: usize,
     /// Fastest impact speed \[m/s\].
     pub max_impact_speed: Option<f64>,
+    /// Variance of x, y, z over the second half of the run \[m²\] (Table 4.2).
+    pub position_variance: [f64; 3],
 }
 
 /// Metrics of a run.
@@ -83,6 +102,45 @@ pub struct Metrics {
     pub vehicles: Vec<VehicleMetrics>,
     /// Smallest distance between two vehicles at the control steps \[m\] (`None` for one).
     pub min_inter_vehicle_distance: Option<f64>,
+    /// The same as `min_inter_vehicle_distance` (the name the Python side uses) \[m\].
+    pub min_distance: Option<f64>,
+    /// Formation error (4.1) with norms, summed over the vehicles \[m\] (module docs).
+    pub e_f: Option<f64>,
+    /// Per vehicle `e_f,i` \[m\] (serialised with NaN for `None`: `null` in JSON, `nan` in TOML).
+    #[serde(serialize_with = "options_as_nan")]
+    pub e_f_per_vehicle: Vec<Option<f64>>,
+    /// Mean `|‖x_i − x_j‖ − d_ij|` over steps and pairs \[m\], with a scenario formation.
+    pub formation_distance_error: Option<f64>,
+    /// Start times of the target sets \[s\].
+    pub target_sets: Vec<f64>,
+    /// Per target set, time from its start until all vehicles are within the vicinity \[s\]
+    /// (serialised with NaN for `None`).
+    #[serde(serialize_with = "options_as_nan")]
+    pub toa: Vec<Option<f64>>,
+    /// Run time at which all vehicles are first within the vicinity of the last target set \[s\].
+    pub toa_final: Option<f64>,
+    /// Vicinity used for `toa` \[m\].
+    pub toa_vicinity: f64,
+}
+
+fn options_as_nan<S: serde::Serializer>(v: &[Option<f64>], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(v.iter().map(|x| x.unwrap_or(f64::NAN)))
+}
+
+/// Default TOA vicinity \[m\] (4.1.2).
+pub const TOA_VICINITY: f64 = 0.02;
+
+fn xy_distance(s: &model::State, r: &nalgebra::Vector3<f64>) -> f64 {
+    ((s[0] - r[0]).powi(2) + (s[1] - r[1]).powi(2)).sqrt()
+}
+
+fn variance(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let n = values.clone().count();
+    if n == 0 {
+        return 0.0;
+    }
+    let mean = values.clone().sum::<f64>() / n as f64;
+    values.map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64
 }
 
 fn wrap_angle(a: f64) -> f64 {
@@ -217,7 +275,22 @@ fn vehicle_metrics<T>(
             _ => None,
         })
         .collect();
+    let half = t.last().copied().unwrap_or(0.0) / 2.0;
+    let second_half = |i: usize| {
+        trace
+            .states
+            .iter()
+            .zip(t)
+            .filter(move |(_, t)| **t >= half - 1e-9)
+            .map(move |(s, _)| s[i])
+    };
+    let position_variance = [
+        variance(second_half(0)),
+        variance(second_half(1)),
+        variance(second_half(2)),
+    ];
     VehicleMetrics {
+        position_variance,
         vehicle,
         x: axis(0),
         y: axis(1),
@@ -233,12 +306,25 @@ fn vehicle_metrics<T>(
 }
 
 impl Metrics {
-    /// Computes the metrics from the traces of a run (see the module docs).
+    /// Computes the metrics from the traces of a run (see the module docs), with the default TOA
+    /// vicinity and no desired formation distances.
     pub fn compute<T>(
         t: &[f64],
         vehicles: &[VehicleTrace<T>],
         events: &[Event],
         control_dt: f64,
+    ) -> Self {
+        Self::compute_with(t, vehicles, events, control_dt, TOA_VICINITY, None)
+    }
+
+    /// [`Metrics::compute`] with the TOA `vicinity` \[m\] and the desired pair distances.
+    pub fn compute_with<T>(
+        t: &[f64],
+        vehicles: &[VehicleTrace<T>],
+        events: &[Event],
+        control_dt: f64,
+        vicinity: f64,
+        distances: Option<&[Vec<f64>]>,
     ) -> Self {
         let per_vehicle = vehicles
             .iter()
@@ -254,9 +340,93 @@ impl Metrics {
                 }
             }
         }
+        // e_f (4.1), with norms.
+        let e_f_per_vehicle: Vec<Option<f64>> = vehicles
+            .iter()
+            .map(|trace| {
+                let errors: Vec<f64> = trace
+                    .states
+                    .iter()
+                    .zip(&trace.formation_references)
+                    .filter_map(|(s, f)| {
+                        f.map(|f| ((s[0] - f[0]).powi(2) + (s[1] - f[1]).powi(2)).sqrt())
+                    })
+                    .collect();
+                (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+            })
+            .collect();
+        let e_f = e_f_per_vehicle
+            .iter()
+            .flatten()
+            .copied()
+            .reduce(|a, b| a + b);
+        // Pair distance error from the true positions.
+        let formation_distance_error = distances.and_then(|d| {
+            let (mut sum, mut count) = (0.0, 0usize);
+            for a in 0..vehicles.len() {
+                for b in a + 1..vehicles.len() {
+                    let want = d.get(a).and_then(|r| r.get(b)).copied().unwrap_or(0.0);
+                    if want <= 0.0 {
+                        continue;
+                    }
+                    for (sa, sb) in vehicles[a].states.iter().zip(&vehicles[b].states) {
+                        let dist = ((sa[0] - sb[0]).powi(2) + (sa[1] - sb[1]).powi(2)).sqrt();
+                        sum += (dist - want).abs();
+                        count += 1;
+                    }
+                }
+            }
+            (count > 0).then(|| sum / count as f64)
+        });
+        // Target sets and TOA.
+        let n = t.len().min(
+            vehicles
+                .iter()
+                .map(|v| v.states.len().min(v.references.len()))
+                .min()
+                .unwrap_or(0),
+        );
+        let mut starts: Vec<usize> = Vec::new();
+        if n > 0 && !vehicles.is_empty() {
+            starts.push(0);
+            for k in 1..n {
+                let changed = vehicles.iter().any(|v| {
+                    let (a, b) = (&v.references[k - 1].position, &v.references[k].position);
+                    a[0] != b[0] || a[1] != b[1]
+                });
+                if changed {
+                    starts.push(k);
+                }
+            }
+        }
+        // Against the set's own reference: an arrival schedule switches to the next set at the
+        // very sample whose state arrived, so that sample (the next set's first) is searched too.
+        let all_arrived = |k: usize, k0: usize| {
+            vehicles
+                .iter()
+                .all(|v| xy_distance(&v.states[k], &v.references[k0].position) <= vicinity)
+        };
+        let mut toa = Vec::with_capacity(starts.len());
+        let mut toa_final = None;
+        for (s, &k0) in starts.iter().enumerate() {
+            let end = starts.get(s + 1).map_or(n, |&e| e + 1);
+            let hit = (k0..end).find(|&k| all_arrived(k, k0));
+            toa.push(hit.map(|k| t[k] - t[k0]));
+            if s + 1 == starts.len() {
+                toa_final = hit.map(|k| t[k]);
+            }
+        }
         Self {
             vehicles: per_vehicle,
             min_inter_vehicle_distance: min_distance,
+            min_distance,
+            e_f,
+            e_f_per_vehicle,
+            formation_distance_error,
+            target_sets: starts.iter().map(|&k| t[k]).collect(),
+            toa,
+            toa_final,
+            toa_vicinity: vicinity,
         }
     }
 
@@ -318,6 +488,31 @@ impl Metrics {
             "min inter-vehicle distance: {} m",
             opt(self.min_inter_vehicle_distance, 4)
         );
+        if self.e_f.is_some() || self.formation_distance_error.is_some() {
+            let per: Vec<String> = self.e_f_per_vehicle.iter().map(|e| opt(*e, 4)).collect();
+            let _ = writeln!(
+                out,
+                "formation error e_f (4.1): {} m (per vehicle {}), pair distance error {} m",
+                opt(self.e_f, 4),
+                per.join(", "),
+                opt(self.formation_distance_error, 4)
+            );
+        }
+        if self.target_sets.len() > 1 || self.toa.first().is_some_and(|t| t.is_some()) {
+            let sets: Vec<String> = self
+                .target_sets
+                .iter()
+                .zip(&self.toa)
+                .map(|(s, t)| format!("{s:.3}: {}", opt(*t, 3)))
+                .collect();
+            let _ = writeln!(
+                out,
+                "TOA within {} m per target set (start: s) [{}], final at {} s",
+                self.toa_vicinity,
+                sets.join("; "),
+                opt(self.toa_final, 3)
+            );
+        }
         out
     }
 }

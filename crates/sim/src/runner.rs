@@ -3,6 +3,7 @@
 use crate::SimError;
 use crate::autopilot::{Autopilot, Observation, Reference};
 use crate::metrics::Metrics;
+use crate::network::{Network, Packet, Strategy};
 use crate::plant::{GroundContact, Plant};
 use crate::scenario::Scenario;
 use crate::sensors::{Measurement, Sensors};
@@ -58,6 +59,11 @@ pub struct VehicleTrace<T> {
     pub disturbances: Vec<Vector3<f64>>,
     /// The autopilot's telemetry.
     pub telemetry: Vec<T>,
+    /// The formation reference x_i,ref the autopilot flew ([`Autopilot::formation_reference`]).
+    pub formation_references: Vec<Option<[f64; 2]>>,
+    /// The packets the autopilot sent, one per control step, when the scenario has a network
+    /// (empty otherwise).
+    pub packets: Vec<Packet>,
     /// Commands with at least one motor outside `[pwm_min, pwm_max]` or not finite.
     pub out_of_range_commands: usize,
     /// IMU samples delivered to the autopilot.
@@ -128,6 +134,8 @@ pub fn run<A: Autopilot>(
             references: Vec::with_capacity(steps + 1),
             disturbances: Vec::with_capacity(steps + 1),
             telemetry: Vec::with_capacity(steps + 1),
+            formation_references: Vec::with_capacity(steps + 1),
+            packets: Vec::new(),
             out_of_range_commands: 0,
             imu_samples: 0,
             range_fixes: 0,
@@ -145,22 +153,88 @@ pub fn run<A: Autopilot>(
     let mut events = Vec::new();
     let mut saturated_since: Vec<Option<f64>> = vec![None; n];
     let report_every = steps.div_ceil(100).max(1);
+    let coordination = &scenario.coordination;
+    let strategy = coordination.network.strategy;
+    let mut network = Network::new(coordination.network, n, scenario.seed);
+    let mut last_packets: Vec<Option<Packet>> = vec![None; n];
+    let mut current: Vec<Packet> = Vec::with_capacity(n);
+    let mut peers: Vec<Packet> = Vec::with_capacity(n);
+    let on_arrival = scenario.advances_on_arrival();
+    let sets = scenario.reference_sets();
+    let vicinity = coordination.schedule.vicinity;
+    let mut set = 0usize;
 
     for k in 0..=steps {
         let t = k as f64 / rate;
         times.push(t);
+        if on_arrival && set + 1 < sets {
+            let due = scenario
+                .vehicles
+                .iter()
+                .filter_map(|v| v.references.get(set + 1))
+                .all(|r| r.t <= t + 1e-9);
+            let arrived = plants.iter().enumerate().all(|(i, p)| {
+                let r = scenario.reference_of_set(i, set).position;
+                let s = p.state();
+                ((s[0] - r[0]).powi(2) + (s[1] - r[1]).powi(2)).sqrt() <= vicinity
+            });
+            if due && arrived {
+                set += 1;
+            }
+        }
+        network.deliver(k as u64);
+        if strategy == Strategy::Centralized {
+            current.clear();
+            for (j, plant) in plants.iter().enumerate() {
+                let mut packet =
+                    last_packets[j].unwrap_or_else(|| Packet::new(j, 0, 0.0, *plant.state()));
+                packet.step = k as u64;
+                packet.t = t;
+                packet.state = *plant.state();
+                current.push(packet);
+            }
+        }
         for (i, (plant, autopilot)) in plants.iter_mut().zip(autopilots.iter_mut()).enumerate() {
-            let reference = scenario.reference_at(i, t);
+            let reference = if on_arrival {
+                scenario.reference_of_set(i, set)
+            } else {
+                scenario.reference_at(i, t)
+            };
             let state = *plant.state();
+            peers.clear();
+            match strategy {
+                Strategy::None => {}
+                Strategy::Centralized => {
+                    peers.extend(current.iter().filter(|p| p.sender != i).copied())
+                }
+                Strategy::Decentralized | Strategy::Distributed => peers.extend(network.peers(i)),
+            }
             let observation = Observation {
                 vehicle: i,
                 t,
                 state: &state,
                 reference: &reference,
                 known_disturbance: scenario.known_disturbance_at(i, t),
+                peers: &peers,
+                coordination,
             };
             let motors = plant.motor_pwm();
             let (command, telemetry) = autopilot.step(&observation);
+            if strategy != Strategy::None {
+                // The runner's stamp is authoritative: vehicle i after step k.
+                let mut packet = autopilot
+                    .packet()
+                    .unwrap_or_else(|| Packet::new(i, k as u64, t, state));
+                packet.sender = i;
+                packet.step = k as u64;
+                packet.t = t;
+                network.send(packet);
+                last_packets[i] = Some(packet);
+                traces[i].packets.push(packet);
+            }
+            traces[i]
+                .formation_references
+                .push(autopilot.formation_reference());
             let report = plant.command(&command);
             let saturated = plant.is_saturated(&report);
             match (saturated, saturated_since[i]) {
@@ -241,7 +315,14 @@ pub fn run<A: Autopilot>(
         progress(1.0);
     }
     let control_dt = scenario.control_dt();
-    let metrics = Metrics::compute(&times, &traces, &events, control_dt);
+    let metrics = Metrics::compute_with(
+        &times,
+        &traces,
+        &events,
+        control_dt,
+        scenario.coordination.schedule.vicinity,
+        scenario.coordination.formation.as_deref(),
+    );
     Ok(RunResult {
         scenario: scenario.name.clone(),
         seed: scenario.seed,

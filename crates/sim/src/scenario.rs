@@ -3,6 +3,9 @@
 
 use crate::SimError;
 use crate::autopilot::Reference;
+use crate::network::{
+    Advance, Coordination, NetworkConfig, PlannerConfig, ScheduleConfig, regular_polygon_distances,
+};
 use model::{Params, State};
 use nalgebra::Vector3;
 use serde::Deserialize;
@@ -90,6 +93,9 @@ pub struct Scenario {
     pub disturbances: Vec<Disturbance>,
     /// Simulated sensors (none by default: full-state feedback, as thesis 4.1).
     pub sensors: crate::sensors::SensorConfig,
+    /// `[network]`, `[formation]`, `[planner]`, `[schedule]` (defaults: no network, no formation,
+    /// no ramp, time schedule).
+    pub coordination: Coordination,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -126,6 +132,23 @@ struct RawScenario {
     disturbances: Vec<RawDisturbance>,
     #[serde(default)]
     sensors: crate::sensors::SensorConfig,
+    #[serde(default)]
+    network: NetworkConfig,
+    #[serde(default)]
+    formation: Option<RawFormation>,
+    #[serde(default)]
+    planner: PlannerConfig,
+    #[serde(default)]
+    schedule: ScheduleConfig,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFormation {
+    #[serde(default)]
+    distances: Option<Vec<Vec<f64>>>,
+    #[serde(default)]
+    side: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -210,6 +233,10 @@ enum Kind {
     Sensors,
     Imu,
     Uwb,
+    Network,
+    Formation,
+    Planner,
+    Schedule,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -233,7 +260,21 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("vehicles", Array(Kind::Vehicle)),
             ("disturbances", Array(Kind::Disturbance)),
             ("sensors", Table(Kind::Sensors)),
+            ("network", Table(Kind::Network)),
+            ("formation", Table(Kind::Formation)),
+            ("planner", Table(Kind::Planner)),
+            ("schedule", Table(Kind::Schedule)),
         ],
+        Kind::Network => vec![
+            ("strategy", Leaf),
+            ("delay_steps", Leaf),
+            ("jitter_steps", Leaf),
+            ("loss_probability", Leaf),
+            ("prediction_index", Leaf),
+        ],
+        Kind::Formation => vec![("distances", Leaf), ("side", Leaf)],
+        Kind::Planner => vec![("ramp", Leaf), ("ramp_step", Leaf)],
+        Kind::Schedule => vec![("advance", Leaf), ("vicinity", Leaf)],
         Kind::Sensors => vec![("imu", Table(Kind::Imu)), ("uwb", Table(Kind::Uwb))],
         Kind::Imu => vec![
             ("rate_hz", Leaf),
@@ -531,6 +572,7 @@ impl Scenario {
     }
 
     fn from_raw(raw: RawScenario) -> Result<Self, (String, String)> {
+        let n_vehicles = raw.vehicles.len();
         let mut vehicles = Vec::with_capacity(raw.vehicles.len());
         for (i, v) in raw.vehicles.into_iter().enumerate() {
             let mut params = Params::default();
@@ -583,6 +625,39 @@ impl Scenario {
                 })
                 .collect(),
             sensors: raw.sensors,
+            coordination: Coordination {
+                network: raw.network,
+                formation: match raw.formation {
+                    None => None,
+                    Some(RawFormation {
+                        distances: Some(_),
+                        side: Some(_),
+                    }) => {
+                        return Err((
+                            "formation.side".to_string(),
+                            "give either formation.distances or formation.side, not both"
+                                .to_string(),
+                        ));
+                    }
+                    Some(RawFormation {
+                        distances: Some(d), ..
+                    }) => Some(d),
+                    Some(RawFormation {
+                        side: Some(side), ..
+                    }) => {
+                        positive(side, "formation.side")?;
+                        Some(regular_polygon_distances(n_vehicles, side))
+                    }
+                    Some(_) => {
+                        return Err((
+                            "formation".to_string(),
+                            "needs formation.distances (N × N) or formation.side".to_string(),
+                        ));
+                    }
+                },
+                planner: raw.planner,
+                schedule: raw.schedule,
+            },
         })
     }
 
@@ -673,6 +748,7 @@ impl Scenario {
                 finite(r.reference.yaw, &format!("{rat}.yaw"))?;
             }
         }
+        self.check_coordination()?;
         for (k, d) in self.disturbances.iter().enumerate() {
             let at = format!("disturbances[{k}]");
             if d.vehicle >= self.vehicles.len() {
@@ -697,6 +773,44 @@ impl Scenario {
                 ));
             }
         }
+        Ok(())
+    }
+
+    fn check_coordination(&self) -> Result<(), (String, String)> {
+        let c = &self.coordination;
+        c.network.check()?;
+        let n = self.vehicles.len();
+        if let Some(d) = &c.formation {
+            if n < 2 {
+                return Err((
+                    "formation".to_string(),
+                    "a formation needs at least two vehicles".to_string(),
+                ));
+            }
+            if d.len() != n || d.iter().any(|row| row.len() != n) {
+                return Err((
+                    "formation.distances".to_string(),
+                    format!("must be {n} × {n} (one row and column per vehicle)"),
+                ));
+            }
+            for i in 0..n {
+                for j in 0..n {
+                    let at = format!("formation.distances[{i}][{j}]");
+                    finite(d[i][j], &at)?;
+                    if d[i][j] < 0.0 {
+                        return Err((at, format!("must be ≥ 0 (is {})", d[i][j])));
+                    }
+                    if (d[i][j] - d[j][i]).abs() > 1e-9 {
+                        return Err((
+                            at,
+                            format!("must equal distances[{j}][{i}] = {} (symmetric)", d[j][i]),
+                        ));
+                    }
+                }
+            }
+        }
+        positive(c.planner.ramp_step, "planner.ramp_step")?;
+        positive(c.schedule.vicinity, "schedule.vicinity")?;
         Ok(())
     }
 
@@ -738,6 +852,26 @@ impl Scenario {
             .find(|r| r.t <= t + TIME_EPS)
             .unwrap_or(&refs[0])
             .reference
+    }
+
+    /// Number of reference sets of an arrival schedule: the longest reference list.
+    pub fn reference_sets(&self) -> usize {
+        self.vehicles
+            .iter()
+            .map(|v| v.references.len())
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Entry `set` of vehicle `i`'s schedule (its last entry when it has fewer).
+    pub fn reference_of_set(&self, i: usize, set: usize) -> Reference {
+        let refs = &self.vehicles[i].references;
+        refs[set.min(refs.len() - 1)].reference
+    }
+
+    /// Whether the schedule advances on arrival (`[schedule] advance = "on_arrival"`).
+    pub fn advances_on_arrival(&self) -> bool {
+        self.coordination.schedule.advance == Advance::OnArrival
     }
 
     /// Total external force on vehicle `i` at `t` \[N, world frame\].
