@@ -19,7 +19,16 @@
 //! skips). The formation point becomes [`Target::formation`] (the x_f, y_f reference of (3.63)).
 //! With `[planner] ramp = true` the x-y target is ramped (3.68) by α = `ramp_step` ahead of the
 //! vehicle. Formations of 2 … [`MAX_FORMATION`] vehicles are supported; larger ones fly without
-//! formation reference. Avoidance is not wired in yet (no obstacles in these scenarios).
+//! formation reference.
+//!
+//! # Collision avoidance (thesis 3.3.2)
+//!
+//! The scenario's static obstacles (OCA) and the peers, at the positions the strategy gives with
+//! their packet velocities (IVCA), go through [`planner::AvoidanceState::reference`] with the
+//! scenario's r_obs, r_obs,lim and step. While a temporary avoidance reference is active the
+//! agent drops its formation reference, so that the formation cannot pull it into the critical
+//! region — the limit of the thesis' suggestion to weight the target above the formation while
+//! avoiding (4.1.4, future work); `docs/deviations.md`.
 //!
 //! The agent's [`Autopilot::packet`] shares its state and the position MPC's predicted
 //! `[x, v_x, y, v_y]` of the last solve (x_1 … x_T, [`Cascade::position_prediction`]).
@@ -29,8 +38,8 @@ use fmpc::cascade::{Cascade, CascadeConfig, CascadeError, CascadeOutput, Target}
 use model::{Params, Pwm};
 use nalgebra::{SVector, Vector2, Vector3};
 use planner::{
-    DesiredDistances, FormationParams, PeerInfo, Point, PredictionParams, PredictionShift,
-    RampParams,
+    AgentState, AvoidanceMode, AvoidanceParams, AvoidanceState, DesiredDistances, FormationParams,
+    Obstacle, PeerInfo, Point, PredictionParams, PredictionShift, RampParams,
 };
 use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference, Strategy};
 
@@ -46,7 +55,11 @@ pub struct Agent {
     cascade: FlightCascade,
     formation: Option<[f64; 2]>,
     packet: Option<Packet>,
+    avoidance: AvoidanceState<MAX_OBSTACLES>,
 }
+
+/// Obstacles and peers the avoidance considers at once (more are ignored, farthest first).
+pub const MAX_OBSTACLES: usize = 16;
 
 /// What the agent records each control step.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,6 +76,8 @@ pub struct AgentTelemetry {
     pub formation: Option<[f64; 2]>,
     /// The peers' positions the formation was computed from (sender index, x, y).
     pub peer_positions: Vec<(usize, [f64; 2])>,
+    /// The avoidance mode of this step (`Target` when nothing is avoided).
+    pub avoidance: AvoidanceMode,
 }
 
 impl Agent {
@@ -77,6 +92,7 @@ impl Agent {
             cascade: Cascade::new(params, config, horizons)?,
             formation: None,
             packet: None,
+            avoidance: AvoidanceState::new(),
         })
     }
 
@@ -169,8 +185,18 @@ impl Autopilot for Agent {
         let here = Vector2::new(state[0], state[1]);
         let ts = self.cascade.config().dt();
 
-        // Formation reference (3.61)–(3.62) from the peers, by strategy.
+        // The peers' positions by strategy (decentralized, distributed, centralized).
         let mut peer_positions = Vec::with_capacity(observation.peers.len());
+        for peer in observation.peers {
+            if peer.sender == observation.vehicle {
+                continue;
+            }
+            if let Some(p) = peer_position(peer, observation.t, coordination, ts) {
+                peer_positions.push((peer.sender, [p.x, p.y]));
+            }
+        }
+
+        // Formation reference (3.61)–(3.62) from them.
         let mut formation = None;
         if let Some(distances) = &coordination.formation {
             let n = distances.len();
@@ -178,22 +204,69 @@ impl Autopilot for Agent {
             if observation.vehicle < n {
                 positions[observation.vehicle] = here;
             }
-            for peer in observation.peers {
-                if peer.sender >= n || peer.sender == observation.vehicle {
-                    continue;
-                }
-                if let Some(p) = peer_position(peer, observation.t, coordination, ts) {
-                    positions[peer.sender] = p;
-                    peer_positions.push((peer.sender, [p.x, p.y]));
+            let mut known = 0;
+            for (sender, p) in &peer_positions {
+                if *sender < n {
+                    positions[*sender] = Point::new(p[0], p[1]);
+                    known += 1;
                 }
             }
-            if !peer_positions.is_empty() && observation.vehicle < n {
+            if known > 0 && observation.vehicle < n {
                 formation = formation_point(observation.vehicle, &positions, distances);
             }
         }
 
-        // Reference ramp (3.68).
+        // Collision avoidance (3.65)–(3.67): static obstacles and the peers.
         let mut target_xy = final_target.position.xy();
+        let mut obstacles = [Obstacle::fixed(0, Point::zeros()); MAX_OBSTACLES];
+        let mut count = 0;
+        for (id, o) in coordination
+            .obstacles
+            .iter()
+            .enumerate()
+            .take(MAX_OBSTACLES)
+        {
+            obstacles[count] = Obstacle::fixed(id as u32, Point::new(o[0], o[1]));
+            count += 1;
+        }
+        for (sender, p) in &peer_positions {
+            if count == MAX_OBSTACLES {
+                break;
+            }
+            let velocity = observation
+                .peers
+                .iter()
+                .find(|peer| peer.sender == *sender)
+                .map_or(Point::zeros(), |peer| {
+                    Point::new(peer.state[3], peer.state[4])
+                });
+            obstacles[count] = Obstacle::agent(*sender as u32, Point::new(p[0], p[1]), velocity);
+            count += 1;
+        }
+        let mut avoidance = AvoidanceMode::Target;
+        if count > 0 {
+            let params = AvoidanceParams {
+                r_obs: coordination.planner.r_obs,
+                r_obs_lim: coordination.planner.r_obs_lim,
+                step: coordination.planner.avoidance_step,
+                ..AvoidanceParams::default()
+            };
+            let me = AgentState {
+                id: observation.vehicle as u32,
+                position: here,
+                velocity: Vector2::new(state[3], state[4]),
+            };
+            let reference = self
+                .avoidance
+                .reference(&me, &target_xy, &obstacles[..count], &params);
+            avoidance = reference.mode;
+            target_xy = reference.point;
+            if avoidance != AvoidanceMode::Target {
+                formation = None;
+            }
+        }
+
+        // Reference ramp (3.68).
         if coordination.planner.ramp {
             let params = RampParams {
                 alpha: coordination.planner.ramp_step,
@@ -235,6 +308,7 @@ impl Autopilot for Agent {
                 final_target,
                 formation: self.formation,
                 peer_positions,
+                avoidance,
             },
         )
     }

@@ -332,6 +332,7 @@ fn empty_entity(t: f64, id: String) -> Value {
 pub fn write_run(
     path: &Path,
     run: &RunResult<AgentTelemetry>,
+    coordination: &sim::Coordination,
     metadata: &[(&str, String)],
 ) -> Result<PathBuf, LogError> {
     let mut log = McapLog::create(path)?;
@@ -447,6 +448,22 @@ pub fn write_run(
                 "y": num(tel.target.position.y), "z": num(z)}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
                 "size": {"x": 0.08, "y": 0.08, "z": 0.08}, "color": colour(i)}]);
             scene.push(target_entity);
+        }
+        // Obstacles: the critical region r_obs as a red cylinder, r_obs,lim as a faint one.
+        for (j, o) in coordination.obstacles.iter().enumerate() {
+            let mut entity = empty_entity(t, format!("obstacle{j}"));
+            let cylinder = |r: f64, alpha: f64| {
+                json!({
+                    "pose": {"position": {"x": num(o[0]), "y": num(o[1]), "z": 1.0},
+                        "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                    "size": {"x": 2.0 * r, "y": 2.0 * r, "z": 2.0}, "bottom_scale": 1.0, "top_scale": 1.0,
+                    "color": {"r": 0.8, "g": 0.1, "b": 0.1, "a": alpha}})
+            };
+            entity["cylinders"] = json!([
+                cylinder(coordination.planner.r_obs, 0.6),
+                cylinder(coordination.planner.r_obs_lim, 0.15)
+            ]);
+            scene.push(entity);
         }
         log.write(
             "/scene",

@@ -8,7 +8,7 @@ use sim::{RunResult, Scenario, SimError};
 use std::path::{Path, PathBuf};
 
 /// The scenario run when none is named: the most complete one that exists.
-pub const FLAGSHIP_SCENARIO: &str = "formation_transit";
+pub const FLAGSHIP_SCENARIO: &str = "formation_obstacle";
 
 /// Why a simulation could not be run.
 #[derive(Debug, thiserror::Error)]
@@ -124,7 +124,7 @@ pub fn run_scenario(
                 "not applicable (simulation)".to_string(),
             ),
         ];
-        Some(write_run(&target, &run, &metadata)?)
+        Some(write_run(&target, &run, &scenario.coordination, &metadata)?)
     };
     Ok(SimOutcome {
         run,

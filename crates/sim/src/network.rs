@@ -161,14 +161,29 @@ pub struct PlannerConfig {
     pub ramp: bool,
     /// Ramp step α \[m\], default 0.2 (4.1.4).
     pub ramp_step: f64,
+    /// Inner avoidance circle r_obs \[m\] around obstacles and peers (3.3.2); default 0.5.
+    pub r_obs: f64,
+    /// Outer circle r_obs,lim \[m\] where avoidance starts; default 0.8.
+    pub r_obs_lim: f64,
+    /// Step α of the temporary reference around the circle \[m\]; default 0.1 (with 0.2 the
+    /// MPC-flown agent cut into the critical region by up to 0.08 m).
+    pub avoidance_step: f64,
+}
+
+impl PlannerConfig {
+    /// Defaults: no ramp, α = 0.2 m, r_obs = 0.5 m, r_obs,lim = 0.8 m (`docs/deviations.md`, P7).
+    pub const DEFAULT: PlannerConfig = PlannerConfig {
+        ramp: false,
+        ramp_step: 0.2,
+        r_obs: 0.5,
+        r_obs_lim: 0.8,
+        avoidance_step: 0.1,
+    };
 }
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        Self {
-            ramp: false,
-            ramp_step: 0.2,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -215,6 +230,8 @@ pub struct Coordination {
     pub planner: PlannerConfig,
     /// Schedule.
     pub schedule: ScheduleConfig,
+    /// Static obstacles (x-y points, `[[obstacles]]`), avoided by OCA (3.3.2) at r_obs.
+    pub obstacles: Vec<[f64; 2]>,
 }
 
 impl Coordination {
@@ -228,14 +245,12 @@ impl Coordination {
             prediction_index: PredictionIndex::Delay,
         },
         formation: None,
-        planner: PlannerConfig {
-            ramp: false,
-            ramp_step: 0.2,
-        },
+        planner: PlannerConfig::DEFAULT,
         schedule: ScheduleConfig {
             advance: Advance::Time,
             vicinity: 0.02,
         },
+        obstacles: Vec::new(),
     };
 }
 

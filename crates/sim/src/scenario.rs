@@ -140,6 +140,14 @@ struct RawScenario {
     planner: PlannerConfig,
     #[serde(default)]
     schedule: ScheduleConfig,
+    #[serde(default)]
+    obstacles: Vec<RawObstacle>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObstacle {
+    position: [f64; 2],
 }
 
 #[derive(Deserialize)]
@@ -236,6 +244,7 @@ enum Kind {
     Network,
     Formation,
     Planner,
+    Obstacle,
     Schedule,
 }
 
@@ -264,7 +273,9 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("formation", Table(Kind::Formation)),
             ("planner", Table(Kind::Planner)),
             ("schedule", Table(Kind::Schedule)),
+            ("obstacles", Array(Kind::Obstacle)),
         ],
+        Kind::Obstacle => vec![("position", Leaf)],
         Kind::Network => vec![
             ("strategy", Leaf),
             ("delay_steps", Leaf),
@@ -273,7 +284,13 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("prediction_index", Leaf),
         ],
         Kind::Formation => vec![("distances", Leaf), ("side", Leaf)],
-        Kind::Planner => vec![("ramp", Leaf), ("ramp_step", Leaf)],
+        Kind::Planner => vec![
+            ("ramp", Leaf),
+            ("ramp_step", Leaf),
+            ("r_obs", Leaf),
+            ("r_obs_lim", Leaf),
+            ("avoidance_step", Leaf),
+        ],
         Kind::Schedule => vec![("advance", Leaf), ("vicinity", Leaf)],
         Kind::Sensors => vec![("imu", Table(Kind::Imu)), ("uwb", Table(Kind::Uwb))],
         Kind::Imu => vec![
@@ -657,6 +674,7 @@ impl Scenario {
                 },
                 planner: raw.planner,
                 schedule: raw.schedule,
+                obstacles: raw.obstacles.iter().map(|o| o.position).collect(),
             },
         })
     }
@@ -810,6 +828,21 @@ impl Scenario {
             }
         }
         positive(c.planner.ramp_step, "planner.ramp_step")?;
+        positive(c.planner.r_obs, "planner.r_obs")?;
+        positive(c.planner.avoidance_step, "planner.avoidance_step")?;
+        if !(c.planner.r_obs_lim > c.planner.r_obs) {
+            return Err((
+                "planner.r_obs_lim".to_string(),
+                format!(
+                    "must exceed planner.r_obs = {} (is {})",
+                    c.planner.r_obs, c.planner.r_obs_lim
+                ),
+            ));
+        }
+        for (i, o) in c.obstacles.iter().enumerate() {
+            finite(o[0], &format!("obstacles[{i}].position"))?;
+            finite(o[1], &format!("obstacles[{i}].position"))?;
+        }
         positive(c.schedule.vicinity, "schedule.vicinity")?;
         Ok(())
     }
