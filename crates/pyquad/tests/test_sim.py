@@ -54,3 +54,15 @@ def test_bad_overrides_name_the_field():
         pyquad.sim.run("hover", no_log=True, duration=float("nan"))
     with pytest.raises(ValueError):
         pyquad.sim.run("no_such_scenario", no_log=True)
+
+
+def test_strategies_through_keywords():
+    common = dict(no_log=True, duration=12.0, delay_steps=10)
+    dist = pyquad.sim.run("formation_targets", strategy="distributed", **common)
+    dec = pyquad.sim.run("formation_targets", strategy="decentralized", **common)
+    assert dist.x.shape[0] == 3
+    for key in ("e_f", "toa", "min_distance"):
+        assert key in dist.metrics
+    assert dist.metrics["e_f"] < dec.metrics["e_f"]
+    with pytest.raises(ValueError, match="strategy"):
+        pyquad.sim.run("formation_targets", strategy="telepathy", no_log=True)

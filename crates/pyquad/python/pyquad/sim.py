@@ -18,6 +18,16 @@ from ._pyquad import _sim as _native
 
 __all__ = ["SimResult", "run", "scenarios", "toml_value"]
 
+#: Keywords that name nested scenario keys directly (thesis 4.1 sweeps).
+ALIASES = {
+    "strategy": "network.strategy",
+    "delay_steps": "network.delay_steps",
+    "jitter_steps": "network.jitter_steps",
+    "loss_probability": "network.loss_probability",
+    "prediction_index": "network.prediction_index",
+    "ramp": "planner.ramp",
+}
+
 
 @dataclass
 class SimResult:
@@ -59,10 +69,12 @@ def run(
     """Runs ``scenario`` (a name in ``scenarios/`` or a path) and returns its result.
 
     Any scenario field can be overridden: as a keyword for top-level keys (``duration=3``),
-    with ``__`` for nesting (``plant__rate_hz=800``), or by dotted path in ``overrides``.
+    with ``__`` for nesting (``plant__rate_hz=800``), by dotted path in ``overrides``, and the
+    network keys by name (``strategy="distributed", delay_steps=5``; see ``ALIASES``).
+    ``metrics`` carries ``e_f``, ``toa``, ``toa_final`` and ``min_distance`` for multi-agent runs.
     Bad fields raise ``ValueError`` naming them.
     """
-    pairs = [(key.replace("__", "."), toml_value(v)) for key, v in fields.items()]
+    pairs = [(ALIASES.get(key, key.replace("__", ".")), toml_value(v)) for key, v in fields.items()]
     pairs += [(key, toml_value(v)) for key, v in (overrides or {}).items()]
     out = _native.run(scenario, pairs, profile, log_path, no_log)
     return SimResult(
