@@ -33,9 +33,12 @@ enum Command {
         /// Where to write the MCAP log (default results/logs/<scenario>.mcap).
         #[arg(long)]
         log: Option<PathBuf>,
-        /// Print the metrics as JSON instead of a table.
+        /// Print the metrics as JSON instead of a table (stdout holds only the JSON).
         #[arg(long)]
         json: bool,
+        /// Do not write the MCAP log.
+        #[arg(long)]
+        no_log: bool,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
         profile: None,
         log: None,
         json: false,
+        no_log: false,
         quiet: false,
     });
     match command {
@@ -67,6 +71,7 @@ fn main() -> ExitCode {
             profile,
             log,
             json,
+            no_log,
             quiet,
         } => {
             let mut parsed = Vec::new();
@@ -81,7 +86,7 @@ fn main() -> ExitCode {
                 overrides: parsed,
                 profile,
                 log_path: log,
-                no_log: false,
+                no_log,
             };
             let bar = if quiet {
                 ProgressBar::hidden()
@@ -114,12 +119,24 @@ fn main() -> ExitCode {
                         );
                         println!("{}", outcome.run.metrics.table());
                     }
-                    println!(
+                    // With --json, stdout carries the JSON alone (for scripts); the rest goes to stderr.
+                    let summary = format!(
                         "simulated {simulated:.1} s in {wall:.2} s ({:.0}x real time)",
                         simulated / wall.max(1e-9)
                     );
-                    if let Some(path) = outcome.log_path {
-                        println!("log: {}  (open in Foxglove)", path.display());
+                    let log = outcome
+                        .log_path
+                        .map(|path| format!("log: {}  (open in Foxglove)", path.display()));
+                    if json {
+                        eprintln!("{summary}");
+                        if let Some(log) = log {
+                            eprintln!("{log}");
+                        }
+                    } else {
+                        println!("{summary}");
+                        if let Some(log) = log {
+                            println!("{log}");
+                        }
                     }
                     ExitCode::SUCCESS
                 }

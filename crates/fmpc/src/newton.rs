@@ -364,6 +364,9 @@ fn newton_direction<N: Dim, M: Dim, H: Horizon>(
 where
     DefaultAllocator: Alloc<N, M>,
 {
+    if p.b.ncols() == 1 {
+        return newton_direction_scalar(stages, c, p, kappa, sc);
+    }
     let horizon = stages.len();
     // Forward pass: Φ⁻¹ blocks, Y blocks, block Cholesky, forward substitution.
     for t in 0..horizon {
@@ -529,6 +532,247 @@ where
             None => gemv(&mut cur.dx, -1.0, phi_x_inv, &sc.vn, 0.0),
         }
         finite += cur.du.sum() + cur.dx.sum() + cur.dnu.sum();
+    }
+    finite.is_finite()
+}
+
+/// `gd_x = WΔx_{t+1} + Δν_t − AᵀΔν_{t+1}` of one stage (`W` = 2Q or 2Q_f).
+#[inline(always)]
+fn gd_x_stage<N: Dim, M: Dim>(
+    st: &mut Stage<N, M>,
+    w: &[f64],
+    diag: bool,
+    dnu_next: Option<&OVector<f64, N>>,
+    a: &[f64],
+    n: usize,
+) where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let dx = &st.dx.as_slice()[..n];
+    let dnu = &st.dnu.as_slice()[..n];
+    let gd = &mut st.gd_x.as_mut_slice()[..n];
+    if diag {
+        for j in 0..n {
+            gd[j] = w[j + j * n] * dx[j] + dnu[j];
+        }
+    } else {
+        gd.fill(0.0);
+        for j in 0..n {
+            let xj = dx[j];
+            for i in 0..n {
+                gd[i] += w[i + j * n] * xj;
+            }
+        }
+        for j in 0..n {
+            gd[j] += dnu[j];
+        }
+    }
+    if let Some(nx) = dnu_next {
+        let nx = &nx.as_slice()[..n];
+        for j in 0..n {
+            let col = &a[j * n..(j + 1) * n];
+            let mut v = 0.0;
+            for i in 0..n {
+                v += col[i] * nx[i];
+            }
+            gd[j] -= v;
+        }
+    }
+}
+
+/// Newton direction for a scalar input (`m = 1`) by the Riccati recursion of the same
+/// KKT system (identical direction to [`newton_direction`] up to roundoff).
+///
+/// Backward: with `V_{t+1}(y) = ½yᵀP_{t+1}y + p_{t+1}ᵀy` the cost-to-go of `Δx_{t+1}`
+/// (`P_T = Φ_{x_T}`, `p_T = r_{d,x_T}`), `Δx_{t+1} = AΔx_t + bΔu_t − r_{p,t}` gives
+/// `s_t = Φ_{u_t} + bᵀP b`, `Δu_t = K_tΔx_t + k_t` with `K_t = −(P b)ᵀA/s_t`,
+/// `k_t = −(bᵀh + r_{d,u_t})/s_t`, `h = p − P r_{p,t}`, and
+/// `P_t = Φ_{x_t} + AᵀPA − (AᵀPb)(AᵀPb)ᵀ/s_t`, `p_t = r_{d,x_t} + Aᵀ(h + Pb k_t)`.
+/// Forward: `Δx_0 = 0`, `Δν_t = −(P_{t+1}Δx_{t+1} + p_{t+1})`.
+///
+/// One scalar division per stage (no `n×n` Cholesky, no square roots, no Φ_x
+/// inversion), `O(T n³)` with small constants. Per stage it stores `P_{t+1}` in
+/// `l_diag`, `p_{t+1}` in `w_x`, `K_t` in `l_dinv` and `k_t` in `du`.
+fn newton_direction_scalar<N: Dim, M: Dim, H: Horizon>(
+    stages: &mut [Stage<N, M>],
+    c: &Consts<N, M>,
+    p: &Problem<N, M, H>,
+    kappa: f64,
+    sc: &mut Scratch<N, M>,
+) -> bool
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let horizon = stages.len();
+    let n = p.a.nrows();
+    let a = &p.a.as_slice()[..n * n];
+    let b = &p.b.as_slice()[..n];
+    let r2 = c.r2.as_slice()[0];
+    let q2 = &c.q2.as_slice()[..n * n];
+    let qf2 = &c.qf2.as_slice()[..n * n];
+    // P⁻, p⁻ of the stage after the current one; PA scratch; Pb, h.
+    let pm = &mut sc.mnn.as_mut_slice()[..n * n];
+    let pa = &mut sc.mnn2.as_mut_slice()[..n * n];
+    let pmv = &mut sc.vn.as_mut_slice()[..n];
+    let pb = &mut sc.vn2.as_mut_slice()[..n];
+    let hv = &mut sc.vn3.as_mut_slice()[..n];
+    for t in (0..horizon).rev() {
+        let cur = &mut stages[t];
+        let last = t + 1 == horizon;
+        // P = Φ_{x_{t+1}} (+ P⁻), p = r_{d,x_{t+1}} (+ p⁻)
+        let pmat = &mut cur.l_diag.as_mut_slice()[..n * n];
+        let pvec = &mut cur.w_x.as_mut_slice()[..n];
+        let rd_x = &cur.rd_x.as_slice()[..n];
+        let w = if last { qf2 } else { q2 };
+        if last {
+            pmat.copy_from_slice(w);
+            pvec.copy_from_slice(rd_x);
+        } else {
+            for i in 0..n * n {
+                pmat[i] = w[i] + pm[i];
+            }
+            for i in 0..n {
+                pvec[i] = rd_x[i] + pmv[i];
+            }
+        }
+        if cur.x_bounded {
+            for j in 0..n {
+                let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
+                pmat[j + j * n] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+            }
+        }
+        // Φ_{u_t}, s_t = Φ_u + bᵀPb, h = p − P r_p
+        let (sl, sh) = (cur.u[0] - cur.u_lo[0], cur.u_hi[0] - cur.u[0]);
+        let phi_u = r2 + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+        let rp = &cur.rp.as_slice()[..n];
+        hv.copy_from_slice(pvec);
+        pb.fill(0.0);
+        for j in 0..n {
+            let (bj, rj) = (b[j], rp[j]);
+            for i in 0..n {
+                pb[i] += pmat[i + j * n] * bj;
+                hv[i] -= pmat[i + j * n] * rj;
+            }
+        }
+        let mut s = phi_u;
+        let mut bh = cur.rd_u[0];
+        for i in 0..n {
+            s += b[i] * pb[i];
+            bh += b[i] * hv[i];
+        }
+        if !(s > 0.0) || !s.is_finite() {
+            return false;
+        }
+        let inv_s = 1.0 / s;
+        let k = -bh * inv_s;
+        cur.du[0] = k;
+        cur.phi_u_inv.as_mut_slice()[0] = inv_s;
+        if t == 0 {
+            break;
+        }
+        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k); P⁻ = AᵀPA − g gᵀ/s
+        for i in 0..n {
+            hv[i] += pb[i] * k;
+        }
+        let kv = &mut cur.l_dinv.as_mut_slice()[..n];
+        for i in 0..n {
+            let col = &a[i * n..(i + 1) * n];
+            let (mut g, mut q) = (0.0, 0.0);
+            for r in 0..n {
+                g += col[r] * pb[r];
+                q += col[r] * hv[r];
+            }
+            kv[i] = -g * inv_s;
+            pmv[i] = q;
+        }
+        // PA (column j of PA = P · a_j)
+        for j in 0..n {
+            let aj = &a[j * n..(j + 1) * n];
+            for i in 0..n {
+                let mut v = 0.0;
+                for r in 0..n {
+                    v += pmat[i + r * n] * aj[r];
+                }
+                pa[i + j * n] = v;
+            }
+        }
+        // P⁻ = Aᵀ(PA) + g K (g K = −g gᵀ/s, symmetric); lower triangle, then mirror.
+        for j in 0..n {
+            let gj = -kv[j] * s;
+            for i in j..n {
+                let ai = &a[i * n..(i + 1) * n];
+                let mut v = 0.0;
+                for r in 0..n {
+                    v += ai[r] * pa[r + j * n];
+                }
+                let val = v + gj * kv[i];
+                pm[i + j * n] = val;
+                pm[j + i * n] = val;
+            }
+        }
+    }
+    // Forward: Δu_t = K_tΔx_t + k_t, Δx_{t+1} = AΔx_t + bΔu_t − r_p, Δν_t = −(PΔx + p);
+    // fused with the direction residual (see [`direction_residual`]): `gd_u`, `gp` of
+    // stage t and `gd_x` of stage t − 1 (which needs Δν_t).
+    let mut finite = 0.0;
+    let ax = &mut sc.vn.as_mut_slice()[..n];
+    for t in 0..horizon {
+        let (head, tail) = stages.split_at_mut(t);
+        let cur = &mut tail[0];
+        let prev = head.last_mut();
+        let mut du = cur.du[0];
+        ax.fill(0.0);
+        if let Some(pv) = prev.as_deref() {
+            let kv = &cur.l_dinv.as_slice()[..n];
+            let dxp = &pv.dx.as_slice()[..n];
+            for i in 0..n {
+                du += kv[i] * dxp[i];
+            }
+            for j in 0..n {
+                let xj = dxp[j];
+                for i in 0..n {
+                    ax[i] += a[i + j * n] * xj;
+                }
+            }
+        }
+        cur.du[0] = du;
+        let rp = &cur.rp.as_slice()[..n];
+        let dx = &mut cur.dx.as_mut_slice()[..n];
+        let gp = &mut cur.gp.as_mut_slice()[..n];
+        for i in 0..n {
+            let bu = b[i] * du;
+            let v = ax[i] + bu - rp[i];
+            dx[i] = v;
+            gp[i] = v - ax[i] - bu;
+        }
+        let pmat = &cur.l_diag.as_slice()[..n * n];
+        let pvec = &cur.w_x.as_slice()[..n];
+        let dnu = &mut cur.dnu.as_mut_slice()[..n];
+        for i in 0..n {
+            dnu[i] = -pvec[i];
+        }
+        for j in 0..n {
+            let xj = dx[j];
+            for i in 0..n {
+                dnu[i] -= pmat[i + j * n] * xj;
+            }
+        }
+        let mut btn = 0.0;
+        for i in 0..n {
+            btn += b[i] * dnu[i];
+        }
+        cur.gd_u[0] = r2 * du - btn;
+        finite += du;
+        for i in 0..n {
+            finite += dx[i] + dnu[i];
+        }
+        if let Some(pv) = prev {
+            // gd_x,t−1 = 2QΔx_t + Δν_{t−1} − AᵀΔν_t
+            gd_x_stage(pv, q2, c.q_diag, Some(&cur.dnu), a, n);
+        }
+        if t + 1 == horizon {
+            gd_x_stage(cur, qf2, c.qf_diag, None, a, n);
+        }
     }
     finite.is_finite()
 }
@@ -747,7 +991,10 @@ where
             stalled = true;
             break;
         }
-        direction_residual(stages, c, p);
+        if p.b.ncols() != 1 {
+            // (the scalar-input direction computes these blocks in its forward pass)
+            direction_residual(stages, c, p);
+        }
         // Residual decrease: ‖r(z + sΔz, ν + sΔν)‖ ≤ (1 − αs)‖r(z, ν)‖.
         let mut accepted = false;
         for trial in 0..=s.max_line_search {

@@ -187,6 +187,9 @@ where
 {
     pub(crate) vn: OVector<f64, N>,
     pub(crate) vm: OVector<f64, M>,
+    /// Extra `n`-vectors of the scalar-input Riccati direction.
+    pub(crate) vn2: OVector<f64, N>,
+    pub(crate) vn3: OVector<f64, N>,
     pub(crate) mnn: OMatrix<f64, N, N>,
     pub(crate) mnn2: OMatrix<f64, N, N>,
     pub(crate) mmm: OMatrix<f64, M, M>,
@@ -218,6 +221,8 @@ where
         let mut scratch = Scratch {
             vn: OVector::zeros_generic(n, U1),
             vm: OVector::zeros_generic(m, U1),
+            vn2: OVector::zeros_generic(n, U1),
+            vn3: OVector::zeros_generic(n, U1),
             mnn: OMatrix::zeros_generic(n, n),
             mnn2: OMatrix::zeros_generic(n, n),
             mmm: OMatrix::zeros_generic(m, m),
