@@ -3,6 +3,9 @@
 //! * `test`: formatting, clippy (warnings denied), the workspace tests, the no_std crates built
 //!   for `thumbv7em-none-eabihf`, and the Python tests of `pyquad` in a project-local virtualenv.
 //! * `bench`: the solver benchmarks, printing their summary table.
+//! * `thesis`: the simulations of thesis 4.1 and a report beside the thesis' numbers.
+
+mod thesis;
 
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -33,6 +36,12 @@ enum Task {
     Bench,
     /// Build pyquad into the project virtualenv (.venv) for interactive use.
     Python,
+    /// Run the simulations of thesis 4.1 and write results/thesis.md (our numbers beside the thesis').
+    Thesis {
+        /// Simulations run at once.
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+    },
 }
 
 fn main() -> ExitCode {
@@ -41,6 +50,7 @@ fn main() -> ExitCode {
         Task::Test { no_python } => test(no_python),
         Task::Bench => bench(),
         Task::Python => python_env().map(|_| ()),
+        Task::Thesis { jobs } => run_thesis(jobs),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -150,9 +160,8 @@ fn test(no_python: bool) -> Result<(), String> {
     Ok(())
 }
 
-/// Creates `.venv` if missing, installs the Python packages, builds pyquad into it; returns the
-/// virtualenv's interpreter.
-fn python_env() -> Result<PathBuf, String> {
+/// The project virtualenv's interpreter, creating `.venv` if missing.
+fn venv_python() -> Result<PathBuf, String> {
     let venv = root().join(".venv");
     let python = venv.join("bin").join("python");
     if !python.exists() {
@@ -165,6 +174,14 @@ fn python_env() -> Result<PathBuf, String> {
             Command::new(system).args(["-m", "venv"]).arg(&venv),
         )?;
     }
+    Ok(python)
+}
+
+/// Creates `.venv` if missing, installs the Python packages, builds pyquad into it; returns the
+/// virtualenv's interpreter.
+fn python_env() -> Result<PathBuf, String> {
+    let venv = root().join(".venv");
+    let python = venv_python()?;
     let have = output(Command::new(&python).args(["-m", "pip", "list", "--format=freeze"]))
         .unwrap_or_default();
     let missing: Vec<&str> = PYTHON_PACKAGES
@@ -205,6 +222,33 @@ fn python_env() -> Result<PathBuf, String> {
             ),
     )?;
     Ok(python)
+}
+
+fn run_thesis(jobs: usize) -> Result<(), String> {
+    run(
+        "build flight",
+        cargo().args(["build", "--release", "-p", "flight"]),
+    )?;
+    let flight = root().join("target").join("release").join("flight");
+    let report = thesis::thesis(&root(), &flight, jobs)?;
+    println!("{}", std::fs::read_to_string(&report).unwrap_or_default());
+    // Figures: matplotlib in the project virtualenv (installed if missing).
+    let python = venv_python()?;
+    if output(Command::new(&python).args(["-c", "import matplotlib"])).is_none() {
+        run(
+            "install matplotlib",
+            Command::new(&python).args(["-m", "pip", "install", "-q", "matplotlib"]),
+        )?;
+    }
+    run(
+        "thesis figures",
+        Command::new(&python)
+            .current_dir(root())
+            .arg("xtask/thesis_figures.py")
+            .arg(root().join("results/thesis")),
+    )?;
+    println!("report: {}", report.display());
+    Ok(())
 }
 
 /// Benchmarks and the summary tables they write under `target/` (criterion-only benches print

@@ -121,6 +121,9 @@ pub struct Metrics {
     pub toa_final: Option<f64>,
     /// Vicinity used for `toa` \[m\].
     pub toa_vicinity: f64,
+    /// Smallest x-y distance of any vehicle to any static obstacle over the run \[m\] (None
+    /// without obstacles).
+    pub min_obstacle_distance: Option<f64>,
 }
 
 fn options_as_nan<S: serde::Serializer>(v: &[Option<f64>], s: S) -> Result<S::Ok, S::Error> {
@@ -427,6 +430,7 @@ impl Metrics {
             toa,
             toa_final,
             toa_vicinity: vicinity,
+            min_obstacle_distance: None,
         }
     }
 

@@ -315,7 +315,7 @@ pub fn run<A: Autopilot>(
         progress(1.0);
     }
     let control_dt = scenario.control_dt();
-    let metrics = Metrics::compute_with(
+    let mut metrics = Metrics::compute_with(
         &times,
         &traces,
         &events,
@@ -323,6 +323,18 @@ pub fn run<A: Autopilot>(
         scenario.coordination.schedule.vicinity,
         scenario.coordination.formation.as_deref(),
     );
+    let obstacles = &scenario.coordination.obstacles;
+    if !obstacles.is_empty() {
+        metrics.min_obstacle_distance = traces
+            .iter()
+            .flat_map(|trace| trace.states.iter())
+            .flat_map(|x| {
+                obstacles
+                    .iter()
+                    .map(move |o| (x[0] - o[0]).hypot(x[1] - o[1]))
+            })
+            .reduce(f64::min);
+    }
     Ok(RunResult {
         scenario: scenario.name.clone(),
         seed: scenario.seed,

@@ -1,0 +1,344 @@
+//! `cargo xtask thesis`: the simulations of thesis 4.1 as sweeps, a markdown report that puts our
+//! numbers beside the thesis', and (with matplotlib in the project virtualenv) its figures.
+//!
+//! Every run is `flight sim <scenario> --json --no-log` with overrides, two at a time.
+
+use serde_json::Value;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// One simulation of the sweep.
+struct Job {
+    key: String,
+    scenario: &'static str,
+    overrides: Vec<String>,
+}
+
+fn job(key: impl Into<String>, scenario: &'static str, overrides: &[String]) -> Job {
+    Job {
+        key: key.into(),
+        scenario,
+        overrides: overrides.to_vec(),
+    }
+}
+
+/// The strategies compared in Figs 4.5–4.6.
+const VARIANTS: &[(&str, &str, &str)] = &[
+    ("decentralized", "decentralized", "delay"),
+    ("distributed p=t_z", "distributed", "delay"),
+    ("distributed p=t_z-1", "distributed", "delay_minus_one"),
+    ("centralized", "centralized", "delay"),
+];
+
+fn jobs() -> Vec<Job> {
+    let mut jobs = Vec::new();
+    for tz in 1..=15 {
+        for (name, strategy, index) in VARIANTS {
+            let overrides = [
+                format!("network.strategy={strategy}"),
+                format!("network.delay_steps={tz}"),
+                format!("network.prediction_index={index}"),
+            ];
+            jobs.push(job(
+                format!("a/{name}/{tz}"),
+                "formation_targets",
+                &overrides,
+            ));
+        }
+    }
+    for (name, strategy, _) in &VARIANTS[..2] {
+        let overrides = [
+            format!("network.strategy={strategy}"),
+            "planner.ramp=false".to_string(),
+        ];
+        jobs.push(job(format!("b/{name}"), "formation_targets", &overrides));
+        jobs.push(job(
+            format!("c/{name}"),
+            "formation_stationary",
+            &[format!("network.strategy={strategy}")],
+        ));
+    }
+    jobs.push(job("d/single", "oca_single", &[]));
+    jobs.push(job("d/formation", "formation_obstacle", &[]));
+    jobs.push(job("e/crossing", "ivca_crossing", &[]));
+    jobs.push(job("f/square", "formation_square", &[]));
+    jobs.push(job("f/pentagon", "formation_pentagon", &[]));
+    jobs
+}
+
+fn run_job(flight: &Path, job: &Job) -> Result<Value, String> {
+    let mut cmd = Command::new(flight);
+    cmd.args(["sim", job.scenario, "--json", "--no-log", "--quiet"]);
+    for o in &job.overrides {
+        cmd.args(["--set", o]);
+    }
+    let out = cmd.output().map_err(|e| format!("{}: {e}", job.key))?;
+    if !out.status.success() {
+        return Err(format!(
+            "{}: {}",
+            job.key,
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    serde_json::from_slice(&out.stdout).map_err(|e| format!("{}: bad JSON: {e}", job.key))
+}
+
+fn num(v: &Value) -> Option<f64> {
+    v.as_f64().filter(|x| x.is_finite())
+}
+
+fn fmt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("–".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// Runs the sweep with `workers` processes at a time; writes `results/thesis.md` and
+/// `results/thesis/*.csv`; returns the report path.
+pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, String> {
+    let jobs = jobs();
+    let results: Mutex<Vec<Option<Value>>> = Mutex::new(vec![None; jobs.len()]);
+    let next = AtomicUsize::new(0);
+    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let started = Instant::now();
+    std::thread::scope(|scope| {
+        for _ in 0..workers.max(1) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(job) = jobs.get(i) else { break };
+                    match run_job(flight, job) {
+                        Ok(v) => results.lock().map(|mut r| r[i] = Some(v)).unwrap_or(()),
+                        Err(e) => errors.lock().map(|mut v| v.push(e)).unwrap_or(()),
+                    }
+                    eprint!(
+                        "\rthesis sweep: {}/{} runs",
+                        (i + 1).min(jobs.len()),
+                        jobs.len()
+                    );
+                }
+            });
+        }
+    });
+    eprintln!();
+    let wall = started.elapsed().as_secs_f64();
+    let errors = errors.into_inner().unwrap_or_default();
+    if !errors.is_empty() {
+        return Err(errors.join("\n"));
+    }
+    let results = results.into_inner().unwrap_or_default();
+    let get = |key: &str| -> &Value {
+        jobs.iter()
+            .position(|j| j.key == key)
+            .and_then(|i| results[i].as_ref())
+            .unwrap_or(&Value::Null)
+    };
+
+    let dir = root.join("results").join("thesis");
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let mut md = String::new();
+    let _ = writeln!(md, "# Thesis 4.1 reproduced\n");
+    let _ = writeln!(
+        md,
+        "Made by `cargo xtask thesis`: {} simulations of the nonlinear plants with the `flight` agent, \
+         {wall:.1} s wall time on this machine ({workers} at a time). Controller profile `sim` unless noted; \
+         e_f is (4.1) with norms (docs/deviations.md, N1), TOA the time all agents are within 0.02 m of \
+         the final target set (– = not reached in the scenario's 45 s).\n",
+        jobs.len()
+    );
+
+    // (a) Figs 4.5–4.6.
+    let mut csv = String::from("t_z");
+    for (name, _, _) in VARIANTS {
+        let _ = write!(csv, ",e_f {name},toa {name}");
+    }
+    csv.push('\n');
+    let _ = writeln!(
+        md,
+        "## (a) Formation flying and target tracking against delay (Figs 4.5, 4.6)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| t_z | e_f dec. | e_f dist. p=t_z | e_f dist. p=t_z−1 | e_f cent. | TOA dec. | TOA dist. p=t_z | TOA dist. p=t_z−1 | TOA cent. |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let mut dist_beats_dec = true;
+    let mut dist_toa_le = true;
+    let mut cent_best = true;
+    for tz in 1..=15 {
+        let e: Vec<Option<f64>> = VARIANTS
+            .iter()
+            .map(|(n, _, _)| num(&get(&format!("a/{n}/{tz}"))["e_f"]))
+            .collect();
+        let toa: Vec<Option<f64>> = VARIANTS
+            .iter()
+            .map(|(n, _, _)| num(&get(&format!("a/{n}/{tz}"))["toa_final"]))
+            .collect();
+        let _ = write!(csv, "{tz}");
+        for (a, b) in e.iter().zip(&toa) {
+            let _ = write!(csv, ",{},{}", a.unwrap_or(f64::NAN), b.unwrap_or(f64::NAN));
+        }
+        csv.push('\n');
+        let _ = writeln!(
+            md,
+            "| {tz} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            fmt(e[0], 4),
+            fmt(e[1], 4),
+            fmt(e[2], 4),
+            fmt(e[3], 4),
+            fmt(toa[0], 2),
+            fmt(toa[1], 2),
+            fmt(toa[2], 2),
+            fmt(toa[3], 2)
+        );
+        let lt = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a < b);
+        let le = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a <= b);
+        if tz >= 5 && !lt(e[1], e[0]) {
+            dist_beats_dec = false;
+        }
+        // A run that never arrives has an infinite TOA.
+        let inf = |v: Option<f64>| Some(v.unwrap_or(f64::INFINITY));
+        if !le(inf(toa[1]), inf(toa[0])) {
+            dist_toa_le = false;
+        }
+        if !(le(e[3], e[0]) && le(e[3], e[1])) {
+            cent_best = false;
+        }
+    }
+    let verdict = |ok: bool| {
+        if ok {
+            "holds"
+        } else {
+            "does not hold at every t_z"
+        }
+    };
+    let _ = writeln!(md, "\n| thesis | here |\n|---|---|");
+    let _ = writeln!(
+        md,
+        "| distributed (p = t_z) has the smaller e_f for t_z ≥ 5 | {} |",
+        verdict(dist_beats_dec)
+    );
+    let _ = writeln!(
+        md,
+        "| distributed has the better (smaller) TOA for all delays | {} |",
+        verdict(dist_toa_le)
+    );
+    let _ = writeln!(
+        md,
+        "| (future work) centralized is the best case | {} |",
+        verdict(cent_best)
+    );
+    let _ = writeln!(
+        md,
+        "| p = t_z − 1 better than p = t_z for all delays | see the table |\n"
+    );
+    std::fs::write(dir.join("delay_sweep.csv"), csv).map_err(|e| e.to_string())?;
+
+    // (b) without the ramp.
+    let _ = writeln!(
+        md,
+        "## (b) Without the reference ramp, t_z = 5 (Figs 4.7, 4.8)\n"
+    );
+    let _ = writeln!(md, "| strategy | e_f | TOA |\n|---|---|---|");
+    for (name, _, _) in &VARIANTS[..2] {
+        let v = get(&format!("b/{name}"));
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} |",
+            fmt(num(&v["e_f"]), 4),
+            fmt(num(&v["toa_final"]), 2)
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nThesis: without the ramp the decentralized strategy has the smaller formation error and the distributed the shorter TOA.\n"
+    );
+
+    // (c) Table 4.2.
+    let thesis_42 = [
+        (
+            "decentralized",
+            [[0.00142, 0.00077], [0.00267, 0.00159], [0.00267, 0.00088]],
+        ),
+        (
+            "distributed p=t_z",
+            [[0.00010, 0.00004], [0.00010, 0.00005], [0.00009, 0.00010]],
+        ),
+    ];
+    let _ = writeln!(
+        md,
+        "## (c) Stationary formation, t_z = 5: position variances [m²] (Table 4.2; profile `table4_1`)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| agent | σx² dec. (thesis) | σy² dec. (thesis) | σx² dist. (thesis) | σy² dist. (thesis) | ratio dec./dist. x, y |\n|---|---|---|---|---|---|"
+    );
+    for agent in 0..3 {
+        let var = |s: &str, axis: usize| {
+            num(&get(&format!("c/{s}"))["vehicles"][agent]["position_variance"][axis])
+        };
+        let (dx, dy, sx, sy) = (
+            var(thesis_42[0].0, 0),
+            var(thesis_42[0].0, 1),
+            var(thesis_42[1].0, 0),
+            var(thesis_42[1].0, 1),
+        );
+        let ratio = |a: Option<f64>, b: Option<f64>| fmt(a.zip(b).map(|(a, b)| a / b), 1);
+        let t = |k: usize, a: usize| thesis_42[k].1[agent][a];
+        let _ = writeln!(
+            md,
+            "| {} | {} ({}) | {} ({}) | {} ({}) | {} ({}) | {}, {} |",
+            agent + 1,
+            fmt(dx, 5),
+            t(0, 0),
+            fmt(dy, 5),
+            t(0, 1),
+            fmt(sx, 5),
+            t(1, 0),
+            fmt(sy, 5),
+            t(1, 1),
+            ratio(dx, sx),
+            ratio(dy, sy)
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nThesis: distributed damps the variance by 8.8 to 31.8 times.\n"
+    );
+
+    // (d)–(f).
+    let _ = writeln!(md, "## (d)–(f) Avoidance and larger formations\n");
+    let _ = writeln!(
+        md,
+        "| scenario | min obstacle distance [m] | min inter-vehicle distance [m] | e_f | pair-distance error [m] | TOA [s] |\n|---|---|---|---|---|---|"
+    );
+    for (key, label) in [
+        ("d/single", "(d) OCA, one agent (Fig. 4.12)"),
+        ("d/formation", "(d) OCA, formation of three (Fig. 4.13)"),
+        ("e/crossing", "(e) IVCA, two agents crossing (Fig. 4.15)"),
+        ("f/square", "(f) formation of four"),
+        ("f/pentagon", "(f) formation of five"),
+    ] {
+        let v = get(key);
+        let _ = writeln!(
+            md,
+            "| {label} | {} | {} | {} | {} | {} |",
+            fmt(num(&v["min_obstacle_distance"]), 3),
+            fmt(num(&v["min_distance"]), 3),
+            fmt(num(&v["e_f"]), 4),
+            fmt(num(&v["formation_distance_error"]), 4),
+            fmt(num(&v["toa_final"]), 2)
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nr_obs = 0.5 m, r_obs,lim = 0.8 m. Thesis: the single agent enters r_obs at t ≈ 10–15 s with Table 4.1's \
+         weights; the crossing agents never come closer than r_obs,lim.\n\n(g), two formations crossing and \
+         sharing formation predictions (future work), is not simulated yet.\n"
+    );
+    let path = root.join("results").join("thesis.md");
+    std::fs::write(&path, md).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(path)
+}
