@@ -715,6 +715,10 @@ where
     // fused with the direction residual (see [`direction_residual`]): `gd_u`, `gp` of
     // stage t and `gd_x` of stage t − 1 (which needs Δν_t).
     let mut finite = 0.0;
+    // fused step-length scan (see [`step_scan`]); plain compares: all values finite here
+    // unless `finite` reports otherwise.
+    let mut s_max = f64::INFINITY;
+    let (mut d_max, mut v_max) = (0.0f64, 0.0f64);
     let ax = &mut sc.vn.as_mut_slice()[..n];
     for t in 0..horizon {
         let (head, tail) = stages.split_at_mut(t);
@@ -766,6 +770,21 @@ where
         for i in 0..n {
             finite += dx[i] + dnu[i];
         }
+        let u = cur.u[0];
+        s_max = fmin(s_max, step_to_box(u, du, cur.u_lo[0], cur.u_hi[0]));
+        d_max = fmax(d_max, du.abs());
+        v_max = fmax(v_max, u.abs());
+        let (xs, nus) = (&cur.x.as_slice()[..n], &cur.nu.as_slice()[..n]);
+        if cur.x_bounded {
+            let (lo, hi) = (&cur.x_lo.as_slice()[..n], &cur.x_hi.as_slice()[..n]);
+            for i in 0..n {
+                s_max = fmin(s_max, step_to_box(xs[i], dx[i], lo[i], hi[i]));
+            }
+        }
+        for i in 0..n {
+            d_max = fmax(d_max, fmax(dx[i].abs(), dnu[i].abs()));
+            v_max = fmax(v_max, fmax(xs[i].abs(), nus[i].abs()));
+        }
         if let Some(pv) = prev {
             // gd_x,t−1 = 2QΔx_t + Δν_{t−1} − AᵀΔν_t
             gd_x_stage(pv, q2, c.q_diag, Some(&cur.dnu), a, n);
@@ -774,7 +793,29 @@ where
             gd_x_stage(cur, qf2, c.qf_diag, None, a, n);
         }
     }
+    sc.s_max = s_max;
+    sc.d_max = d_max;
+    sc.v_max = v_max;
     finite.is_finite()
+}
+
+/// `max(a, b)` by one compare (no NaN handling; `maxsd`).
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if a > b { a } else { b }
+}
+
+/// `min(a, b)` by one compare (no NaN handling; `minsd`).
+#[inline(always)]
+fn fmin(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
+}
+
+/// [`max_step`] by selects instead of branches (same value for finite `v`, `d`).
+#[inline(always)]
+fn step_to_box(v: f64, d: f64, lo: f64, hi: f64) -> f64 {
+    let s = (if d > 0.0 { hi - v } else { lo - v }) / d;
+    if d == 0.0 { f64::INFINITY } else { s }
 }
 
 /// Change of the affine part of the residual along the Newton direction, per stage:
@@ -842,78 +883,100 @@ fn barrier_grad(v: f64, lo: f64, hi: f64, kappa: f64) -> Option<f64> {
     }
 }
 
-/// `‖r(z + sΔz, ν + sΔν)‖₂` from the stored residual, its direction change and the
-/// barrier terms (`+∞` outside the box); `O(T(n + m))`.
-fn trial_norm<N: Dim, M: Dim>(stages: &[Stage<N, M>], kappa: f64, step: f64) -> f64
+/// Move the current point by `ds` along the Newton direction, updating the variables,
+/// residual blocks and barrier terms in place (`r(z + sΔz) = r + s·(gd, gp) + change
+/// of κPᵀd`, see [`direction_residual`]); returns the new `‖r‖₂` (`+∞` if some slack
+/// is not strictly positive, whose barrier term is then left unchanged). One pass
+/// serves as line-search trial and accept; a rejected trial is undone by moving back.
+/// `O(T(n + m))`.
+fn move_along<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, ds: f64) -> f64
 where
     DefaultAllocator: Alloc<N, M>,
 {
     let mut sum = 0.0;
+    let mut feasible = true;
     for st in stages {
         for j in 0..st.u.nrows() {
-            let v = st.u[j] + step * st.du[j];
-            let Some(bar) = barrier_grad(v, st.u_lo[j], st.u_hi[j], kappa) else {
-                return f64::INFINITY;
+            let v = st.u[j] + ds * st.du[j];
+            let old = st.bar_u[j];
+            let bar = match barrier_grad(v, st.u_lo[j], st.u_hi[j], kappa) {
+                Some(b) => b,
+                None => {
+                    feasible = false;
+                    old
+                }
             };
-            let r = st.rd_u[j] + step * st.gd_u[j] + (bar - st.bar_u[j]);
+            let r = st.rd_u[j] + ds * st.gd_u[j] + (bar - old);
+            st.rd_u[j] = r;
+            st.bar_u[j] = bar;
+            st.u[j] = v;
             sum += r * r;
         }
         if st.x_bounded {
             for j in 0..st.x.nrows() {
-                let v = st.x[j] + step * st.dx[j];
-                let Some(bar) = barrier_grad(v, st.x_lo[j], st.x_hi[j], kappa) else {
-                    return f64::INFINITY;
+                let v = st.x[j] + ds * st.dx[j];
+                let old = st.bar_x[j];
+                let bar = match barrier_grad(v, st.x_lo[j], st.x_hi[j], kappa) {
+                    Some(b) => b,
+                    None => {
+                        feasible = false;
+                        old
+                    }
                 };
-                let r = st.rd_x[j] + step * st.gd_x[j] + (bar - st.bar_x[j]);
+                let r = st.rd_x[j] + ds * st.gd_x[j] + (bar - old);
+                st.rd_x[j] = r;
+                st.bar_x[j] = bar;
+                st.x[j] = v;
                 sum += r * r;
             }
         } else {
             for j in 0..st.x.nrows() {
-                let r = st.rd_x[j] + step * st.gd_x[j];
+                let r = st.rd_x[j] + ds * st.gd_x[j];
+                st.rd_x[j] = r;
+                st.x[j] += ds * st.dx[j];
                 sum += r * r;
             }
         }
         for j in 0..st.rp.nrows() {
-            let r = st.rp[j] + step * st.gp[j];
+            let r = st.rp[j] + ds * st.gp[j];
+            st.rp[j] = r;
+            st.nu[j] += ds * st.dnu[j];
             sum += r * r;
         }
     }
-    libm::sqrt(sum)
+    if feasible {
+        libm::sqrt(sum)
+    } else {
+        f64::INFINITY
+    }
 }
 
-/// Take the step `s` (checked feasible by [`trial_norm`]): variables, residual blocks
-/// and barrier terms are updated in place, exactly as [`trial_norm`] evaluated them.
-fn accept_step<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, step: f64)
+/// Largest feasible step to the boxes and the magnitudes of the direction and the
+/// current point, `(s_max, max |Δ|, max |(z, ν)|)` (generic path; the scalar-input
+/// direction fuses this into its forward pass).
+fn step_scan<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> (f64, f64, f64)
 where
     DefaultAllocator: Alloc<N, M>,
 {
+    let mut s_max = f64::INFINITY;
+    let (mut d_max, mut v_max) = (0.0f64, 0.0f64);
     for st in stages {
         for j in 0..st.u.nrows() {
-            let v = st.u[j] + step * st.du[j];
-            let bar = barrier_grad(v, st.u_lo[j], st.u_hi[j], kappa).unwrap_or(0.0);
-            st.rd_u[j] = st.rd_u[j] + step * st.gd_u[j] + (bar - st.bar_u[j]);
-            st.bar_u[j] = bar;
-            st.u[j] = v;
+            s_max = s_max.min(max_step(st.u[j], st.du[j], st.u_lo[j], st.u_hi[j]));
+            d_max = d_max.max(st.du[j].abs());
+            v_max = v_max.max(st.u[j].abs());
         }
         if st.x_bounded {
             for j in 0..st.x.nrows() {
-                let v = st.x[j] + step * st.dx[j];
-                let bar = barrier_grad(v, st.x_lo[j], st.x_hi[j], kappa).unwrap_or(0.0);
-                st.rd_x[j] = st.rd_x[j] + step * st.gd_x[j] + (bar - st.bar_x[j]);
-                st.bar_x[j] = bar;
-                st.x[j] = v;
-            }
-        } else {
-            for j in 0..st.x.nrows() {
-                st.rd_x[j] += step * st.gd_x[j];
-                st.x[j] += step * st.dx[j];
+                s_max = s_max.min(max_step(st.x[j], st.dx[j], st.x_lo[j], st.x_hi[j]));
             }
         }
-        for j in 0..st.rp.nrows() {
-            st.rp[j] += step * st.gp[j];
-            st.nu[j] += step * st.dnu[j];
+        for j in 0..st.x.nrows() {
+            d_max = d_max.max(st.dx[j].abs()).max(st.dnu[j].abs());
+            v_max = v_max.max(st.x[j].abs()).max(st.nu[j].abs());
         }
     }
+    (s_max, d_max, v_max)
 }
 
 /// Result of one run of Newton iterations.
@@ -949,7 +1012,7 @@ where
         st.nu_tr.copy_from(&st.nu);
     }
     // Residual at the current point (the trial copies above); from here on the residual
-    // blocks are kept current by `accept_step`.
+    // blocks are kept current by `move_along`.
     let mut res = residual(stages, c, p, x0, refs, kappa, sc);
     let mut stalled = false;
     let mut at_floor = false;
@@ -966,25 +1029,13 @@ where
         }
         taken += 1;
         *total_steps += 1;
-        // Strict feasibility: shrink s until every slack stays positive.
-        let mut s_max = f64::INFINITY;
-        let (mut d_max, mut v_max) = (0.0f64, 0.0f64);
-        for st in stages.iter() {
-            for j in 0..st.u.nrows() {
-                s_max = s_max.min(max_step(st.u[j], st.du[j], st.u_lo[j], st.u_hi[j]));
-                d_max = d_max.max(st.du[j].abs());
-                v_max = v_max.max(st.u[j].abs());
-            }
-            if st.x_bounded {
-                for j in 0..st.x.nrows() {
-                    s_max = s_max.min(max_step(st.x[j], st.dx[j], st.x_lo[j], st.x_hi[j]));
-                }
-            }
-            for j in 0..st.x.nrows() {
-                d_max = d_max.max(st.dx[j].abs()).max(st.dnu[j].abs());
-                v_max = v_max.max(st.x[j].abs()).max(st.nu[j].abs());
-            }
-        }
+        // Strict feasibility: shrink s until every slack stays positive (the scalar-input
+        // direction computes these in its forward pass).
+        let (s_max, d_max, v_max) = if p.b.ncols() == 1 {
+            (sc.s_max, sc.d_max, sc.v_max)
+        } else {
+            step_scan(stages)
+        };
         // (closed form of "shrink until every slack stays positive": no trials needed)
         let mut step = (BOUNDARY_FRACTION * s_max).min(1.0);
         if !(step > 0.0) {
@@ -997,10 +1048,11 @@ where
         }
         // Residual decrease: ‖r(z + sΔz, ν + sΔν)‖ ≤ (1 − αs)‖r(z, ν)‖.
         let mut accepted = false;
+        let mut moved = 0.0; // displacement along the direction currently applied
         for trial in 0..=s.max_line_search {
-            let r_new = trial_norm(stages, kappa, step);
+            let r_new = move_along(stages, kappa, step - moved);
+            moved = step;
             if r_new <= (1.0 - s.alpha * step) * res {
-                accept_step(stages, kappa, step);
                 res = r_new;
                 accepted = true;
                 break;
@@ -1011,6 +1063,10 @@ where
                 break;
             }
             step *= s.beta;
+        }
+        if !accepted {
+            // back to the last accepted iterate
+            move_along(stages, kappa, -moved);
         }
         if at_floor {
             break;

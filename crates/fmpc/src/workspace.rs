@@ -196,6 +196,11 @@ where
     pub(crate) mmm2: OMatrix<f64, M, M>,
     pub(crate) mnm: OMatrix<f64, N, M>,
     pub(crate) u_safe: OVector<f64, M>,
+    /// Step-length scan of the last scalar-input direction: largest feasible step,
+    /// `max |Δ|` and `max |(z, ν)|`.
+    pub(crate) s_max: f64,
+    pub(crate) d_max: f64,
+    pub(crate) v_max: f64,
 }
 
 /// All scratch memory of the solver plus the warm start. Allocated once (on the stack
@@ -229,6 +234,9 @@ where
             mmm2: OMatrix::zeros_generic(m, m),
             mnm: OMatrix::zeros_generic(n, m),
             u_safe: OVector::zeros_generic(m, U1),
+            s_max: f64::INFINITY,
+            d_max: 0.0,
+            v_max: 0.0,
         };
         let q2 = &problem.q * 2.0;
         let qf2 = &problem.qf * 2.0;
