@@ -109,8 +109,8 @@ pub fn quat_to_euler(q: &Bound<'_, PyAny>) -> PyResult<(f64, f64, f64)> {
 }
 
 enum PositionFilter {
-    Cv(CvKf),
-    Ca(CaKf),
+    Cv(Box<CvKf>),
+    Ca(Box<CaKf>),
 }
 
 /// Linear KF on 3-D position fixes (4.2.1): `PositionKf(model="cv"|"ca", dt=0.1, q=0.05, r=0.01)`
@@ -142,8 +142,8 @@ impl PyPositionKf {
             return Err(PyValueError::new_err("`r` must be positive"));
         }
         let filter = match model {
-            "cv" => PositionFilter::Cv(CvKf::constant_velocity(dt, q, r, r * 10.0)),
-            "ca" => PositionFilter::Ca(CaKf::constant_acceleration(dt, q, r, r * 10.0)),
+            "cv" => PositionFilter::Cv(Box::new(CvKf::constant_velocity(dt, q, r, r * 10.0))),
+            "ca" => PositionFilter::Ca(Box::new(CaKf::constant_acceleration(dt, q, r, r * 10.0))),
             other => {
                 return Err(PyValueError::new_err(format!(
                     "`model` must be \"cv\" or \"ca\", got {other:?}"
