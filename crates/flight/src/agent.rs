@@ -1,8 +1,10 @@
 //! The autopilot of one vehicle, without I/O: what runs in the `flight` binary's control task, in
 //! the simulator and from Python alike.
 //!
-//! For now full-state feedback, as the thesis' simulations (4.1): the estimator plugs in between
-//! the measurements and [`Cascade::step`] later.
+//! Full-state feedback, as the thesis' simulations (4.1), unless the scenario simulates sensors:
+//! then the agent flies on the estimate of its [`Observer`] (issue 5, `crate::observer`), fed by
+//! [`Autopilot::sense`], and holds the hover command while the observer initialises. The very
+//! first step (t = 0, before any measurement) still uses the true state.
 //!
 //! # Planner (thesis 2.3, 3.2.6, 3.3.1, 3.3.3)
 //!
@@ -43,6 +45,8 @@ use planner::{
 };
 use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference, Strategy};
 
+use crate::observer::{INIT_TIMEOUT, Observer, ObserverSettings};
+
 /// The cascade with horizons read from the controller profile.
 pub type FlightCascade = Cascade<DynHorizon, DynHorizon, DynHorizon>;
 
@@ -56,6 +60,10 @@ pub struct Agent {
     formation: Option<[f64; 2]>,
     packet: Option<Packet>,
     avoidance: AvoidanceState<MAX_OBSTACLES>,
+    /// Output feedback (issue 5): created on the first [`Autopilot::sense`].
+    observer: Option<Observer>,
+    /// Heading at the first step, the observer's initial yaw (the IMU cannot observe it).
+    launch_yaw: Option<f64>,
 }
 
 /// Obstacles and peers the avoidance considers at once (more are ignored, farthest first).
@@ -78,6 +86,9 @@ pub struct AgentTelemetry {
     pub peer_positions: Vec<(usize, [f64; 2])>,
     /// The avoidance mode of this step (`Target` when nothing is avoided).
     pub avoidance: AvoidanceMode,
+    /// The observer's state estimate the step flew on (None: full-state feedback, or the
+    /// observer was not initialised yet).
+    pub estimate: Option<model::State>,
 }
 
 impl Agent {
@@ -93,12 +104,19 @@ impl Agent {
             formation: None,
             packet: None,
             avoidance: AvoidanceState::new(),
+            observer: None,
+            launch_yaw: None,
         })
     }
 
     /// The cascade.
     pub fn cascade(&self) -> &FlightCascade {
         &self.cascade
+    }
+
+    /// The observer, once a measurement arrived.
+    pub fn observer(&self) -> Option<&Observer> {
+        self.observer.as_ref()
     }
 }
 
@@ -181,7 +199,18 @@ impl Autopilot for Agent {
     fn step(&mut self, observation: &Observation<'_>) -> (Pwm, AgentTelemetry) {
         let final_target = *observation.reference;
         let coordination = observation.coordination;
-        let state = observation.state;
+        self.launch_yaw.get_or_insert(observation.state[8]);
+        // Output feedback: fly on the estimate once the observer is initialised; hold the hover
+        // command until then (at most INIT_TIMEOUT, then full-state feedback).
+        let estimate = self
+            .observer
+            .as_ref()
+            .and_then(|o| o.state_at(observation.t));
+        let holding = self
+            .observer
+            .as_ref()
+            .is_some_and(|o| !o.is_initialised() && o.running_for() < INIT_TIMEOUT);
+        let state = estimate.as_ref().unwrap_or(observation.state);
         let here = Vector2::new(state[0], state[1]);
         let ts = self.cascade.config().dt();
 
@@ -282,8 +311,21 @@ impl Autopilot for Agent {
             yaw: target.yaw,
             formation,
         };
-        let disturbance = observation.known_disturbance.unwrap_or_else(Vector3::zeros);
-        let output = *self.cascade.step(state, &cascade_target, &disturbance);
+        let estimated_force =
+            estimate.and(self.observer.as_ref().and_then(|o| o.disturbance_force()));
+        let disturbance = observation
+            .known_disturbance
+            .or(estimated_force)
+            .unwrap_or_else(Vector3::zeros);
+        let output = if holding {
+            crate::observer::hover_output(self.cascade.params(), self.cascade.last_output())
+        } else {
+            *self.cascade.step(state, &cascade_target, &disturbance)
+        };
+        if let Some(observer) = &mut self.observer {
+            let input = model::mixer::thrust_torque(self.cascade.params(), &output.pwm);
+            observer.set_input(observation.t, &input);
+        }
         let (xs, ys) = (
             self.cascade.position_prediction(0),
             self.cascade.position_prediction(1),
@@ -309,8 +351,22 @@ impl Autopilot for Agent {
                 formation: self.formation,
                 peer_positions,
                 avoidance,
+                estimate,
             },
         )
+    }
+
+    fn sense(&mut self, measurement: &sim::Measurement) {
+        let (params, yaw) = (*self.cascade.params(), self.launch_yaw.unwrap_or(0.0));
+        // The command in force since t = 0 (the first step ran before any measurement).
+        let input = model::mixer::thrust_torque(&params, &self.cascade.last_output().pwm);
+        self.observer
+            .get_or_insert_with(|| {
+                let mut observer = Observer::new(params, ObserverSettings::default(), yaw);
+                observer.set_input(0.0, &input);
+                observer
+            })
+            .sense(measurement);
     }
 
     fn packet(&self) -> Option<Packet> {

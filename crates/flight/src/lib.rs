@@ -5,6 +5,8 @@
 //!   the simulator and from Python.
 //! * [`config`]: controller profiles (`config/controller_*.toml`).
 //! * [`log`]: MCAP logs for Foxglove.
+//! * [`observer`]: output feedback: gyro-bias calibration, Madgwick, UWB multilateration and the
+//!   decoupled EKF between the sensors and the cascade (issue 5).
 //! * [`simulate`]: software-in-the-loop runs of `scenarios/*.toml`.
 //!
 //! The binary `flight` is the command line: `flight sim [scenario]`, `flight scenarios`.
@@ -12,7 +14,9 @@
 pub mod agent;
 pub mod config;
 pub mod log;
+pub mod observer;
 pub mod simulate;
 
 pub use agent::{Agent, AgentTelemetry};
+pub use observer::{Observer, ObserverSettings, ObserverStats};
 pub use simulate::{FLAGSHIP_SCENARIO, SimOptions, SimOutcome, SimulateError, run_scenario};

@@ -1,0 +1,505 @@
+//! Output feedback (issue 5): the state observer between the simulated (or real) sensors and the
+//! cascade, after thesis 3.4–3.5 and 4.2.1.
+//!
+//! Per IMU sample (nominally 100 Hz, the thesis' sensor task):
+//!
+//! 1. start-up: the first [`ObserverSettings::calibration_samples`] samples feed Madgwick's
+//!    [`GyroBiasCalibrator`]; when it is complete the bias is set. If the rest detector refuses
+//!    (the vehicle moved) the bias stays zero and [`ObserverStats::calibration_refused`] is set.
+//! 2. [`Madgwick`] (β = 0.05) with the bias-corrected gyro and the accelerometer; a sample with a
+//!    saturated accelerometer axis only integrates the gyro (counted).
+//! 3. the [`DecoupledEkf`] (attitude 6 + position-and-disturbance 9, thesis 3.4.2) steps with the
+//!    last commanded input ([`Observer::set_input`]) and the measurements: attitude from Madgwick,
+//!    rates from the bias-corrected gyro, and the newest position fix if one arrived since the
+//!    last step (otherwise the missing-measurement rule (2.10)).
+//!
+//! Per UWB fix (nominally 10 Hz): weighted least squares over the anchors
+//! ([`estimator::multilaterate`], weights `1/σ²`), refused when a range is not finite, when fewer
+//! than four anchors answered, or when the RMS range residual exceeds
+//! [`ObserverSettings::max_rms_residual`] (an outlier range); refusals are counted.
+//!
+//! The EKF is initialised at the first IMU sample after calibration for which a fix is
+//! available: velocity and displacement dead-reckoned from rest at the start with the commanded
+//! thrust and Madgwick's attitude, position the mean of the fixes so far (each shifted by the
+//! displacement), attitude from Madgwick, rates from the gyro.
+//! Before that [`Observer::state`] is `None` (the [`crate::Agent`] holds the hover command, see
+//! [`INIT_TIMEOUT`]). The fixes received before initialisation (at rest) are averaged for the
+//! initial position. [`Observer::state_at`] predicts the estimate from the newest sample to the
+//! control instant.
+//!
+//! No I/O, no allocation per sample; non-finite samples are refused and counted and never reach
+//! a filter, so the estimate stays finite.
+
+use estimator::madgwick::RestDetectorSettings;
+use estimator::{
+    DecoupledEkf, EkfSettings, GyroBiasCalibrator, Madgwick, MadgwickSettings, Measurement,
+    multilaterate,
+};
+use model::{Input, Params, State};
+use nalgebra::Vector3;
+use sim::sensors::{ImuSample, MAX_ANCHORS, RangeSample};
+
+/// Seconds after its first IMU sample within which the observer is expected to initialise.
+/// The [`crate::Agent`] holds the hover command until then; past it (no UWB in the scenario, or
+/// every fix refused) it falls back to the true state and records no estimate.
+pub const INIT_TIMEOUT: f64 = 2.0;
+
+/// The command the agent holds while the observer initialises: hover thrust `m g`, zero torques
+/// (the vehicle starts at rest and level), as a cascade output built on `last` with the MPC
+/// inputs zeroed.
+pub fn hover_output(
+    params: &Params,
+    last: &fmpc::cascade::CascadeOutput,
+) -> fmpc::cascade::CascadeOutput {
+    let input = Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0);
+    let hover = model::mixer::mix(params, &input);
+    fmpc::cascade::CascadeOutput {
+        pwm: hover.pwm,
+        clipped: hover.clipped,
+        input,
+        position_input: nalgebra::Vector2::zeros(),
+        feedforward: nalgebra::Vector2::zeros(),
+        attitude_reference: Vector3::zeros(),
+        valid: true,
+        ..*last
+    }
+}
+
+/// Observer tuning.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObserverSettings {
+    /// Madgwick gain and nominal IMU period (thesis: β = 0.05, 0.01 s).
+    pub madgwick: MadgwickSettings,
+    /// EKF noise and period; its `dt` must equal the IMU period.
+    pub ekf: EkfSettings,
+    /// IMU samples used for the gyro-bias calibration at start-up (default 50 = 0.5 s).
+    pub calibration_samples: u32,
+    /// UWB range standard deviation used for the least-squares weights \[m\].
+    pub range_std: f64,
+    /// Fixes whose RMS range residual exceeds this are refused \[m\]. With four anchors a
+    /// single outlier range hardly shows in the residual (one redundant range), hence also:
+    pub max_rms_residual: f64,
+    /// Innovation gate on a fix once the EKF runs: refused when
+    /// `Σᵢ (p_fix − p̂)ᵢ² / (Pᵢᵢ + Rᵢᵢ)` exceeds this (default χ²₃(0.999) = 16.27).
+    pub fix_gate: f64,
+    /// After this many consecutive gated fixes the next one is accepted anyway, so that a
+    /// drifted estimate cannot lock the fixes out (default 10, 1 s at 10 Hz).
+    pub max_gated_in_a_row: u32,
+}
+
+impl Default for ObserverSettings {
+    /// Tuned on `hover_sensors` / `x_step_sensors` (see `docs/deviations.md`); the EKF's other
+    /// values are [`EkfSettings::default`].
+    fn default() -> Self {
+        let defaults = EkfSettings::default();
+        let mut process_noise = defaults.process_noise;
+        // Per-step variances of v_z and d̃_z 100 times below the defaults: the prediction uses
+        // the commanded thrust on the plant's model, and the z fixes scatter more than x-y.
+        process_noise[5] = 1e-7;
+        process_noise[14] = 1e-6;
+        let mut initial_covariance = defaults.initial_covariance;
+        // The vehicle holds still until initialisation: zero velocity is known to ~1 cm/s.
+        for i in 3..6 {
+            initial_covariance[i] = 1e-4;
+        }
+        Self {
+            // β = 0.01 instead of the thesis' 0.05: under thrust the accelerometer reads the
+            // thrust direction, not gravity, so a strong gravity correction tilts the estimate
+            // towards level during horizontal accelerations.
+            madgwick: MadgwickSettings {
+                beta: 0.01,
+                ..MadgwickSettings::default()
+            },
+            ekf: EkfSettings {
+                process_noise,
+                initial_covariance,
+                // Madgwick's attitude (calibrated gyro, trapezoidal) is trusted over the EKF's
+                // forward-Euler attitude prediction.
+                r_attitude: Vector3::new(1e-6, 1e-6, 1e-6),
+                // The gyro is far better than Table 3.8's damped values: trust it (Table 3.7).
+                r_rates: Vector3::new(1e-5, 1e-5, 1e-5),
+                // No χ² gate: a gated block never reopens once the estimate drifted (lock-out);
+                // outlier fixes are refused by their range residual instead.
+                gate: None,
+                ..defaults
+            },
+            calibration_samples: 50,
+            range_std: 0.1,
+            max_rms_residual: 0.25,
+            fix_gate: 16.27,
+            max_gated_in_a_row: 10,
+        }
+    }
+}
+
+/// Counters of what the observer did with its samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ObserverStats {
+    /// IMU samples used.
+    pub imu_samples: u32,
+    /// IMU samples refused (non-finite).
+    pub imu_rejected: u32,
+    /// IMU samples with a saturated accelerometer axis (gyro integration only).
+    pub accel_saturated: u32,
+    /// UWB fixes used.
+    pub fixes: u32,
+    /// UWB samples refused: a non-finite or non-positive range or anchor, or fewer than 4.
+    pub ranges_rejected: u32,
+    /// Fixes refused for a large residual (or failed geometry).
+    pub fixes_rejected_residual: u32,
+    /// Fixes refused by the innovation gate ([`ObserverSettings::fix_gate`]).
+    pub fixes_gated: u32,
+    /// Fixes replaced by a newer one before an EKF step used them.
+    pub fixes_overwritten: u32,
+    /// Inputs refused by [`Observer::set_input`] (non-finite).
+    pub inputs_rejected: u32,
+    /// EKF steps that failed (state left unchanged).
+    pub ekf_failures: u32,
+    /// Whether the start-up rest detector refused (the gyro bias is then zero).
+    pub calibration_refused: bool,
+}
+
+/// The observer of one vehicle.
+#[derive(Clone, Debug)]
+pub struct Observer {
+    params: Params,
+    settings: ObserverSettings,
+    calibrator: GyroBiasCalibrator,
+    calibrated: bool,
+    madgwick: Madgwick,
+    ekf: Option<DecoupledEkf>,
+    input: Input,
+    /// The input before the last [`Observer::set_input`] and when that call came.
+    previous_input: Input,
+    input_t: f64,
+    fix_sum: Vector3<f64>,
+    /// Dead-reckoned velocity and displacement since the start, until initialisation.
+    dr_v: Vector3<f64>,
+    dr_s: Vector3<f64>,
+    fix_variance: Vector3<f64>,
+    fix_count: u32,
+    pending_fix: Option<Vector3<f64>>,
+    last_fix: Option<Vector3<f64>>,
+    stats: ObserverStats,
+    first_t: Option<f64>,
+    last_t: f64,
+    last_gyro: Option<Vector3<f64>>,
+    gated_in_a_row: u32,
+}
+
+impl Observer {
+    /// An observer for a vehicle with `params`, whose heading at start-up is `initial_yaw` (the
+    /// IMU cannot observe it; a magnetometer or the launch heading provides it).
+    ///
+    /// # Panics
+    /// If the settings are invalid (β or `dt` not positive and finite, fewer than 2 calibration
+    /// samples) — a programming error, the defaults are valid.
+    pub fn new(params: Params, settings: ObserverSettings, initial_yaw: f64) -> Self {
+        let mut madgwick = Madgwick::new(settings.madgwick).expect("valid Madgwick settings");
+        if initial_yaw.is_finite() {
+            madgwick.q = estimator::Quaternion::from_euler_zyx(0.0, 0.0, initial_yaw);
+        }
+        let calibrator = GyroBiasCalibrator::new(RestDetectorSettings {
+            samples: settings.calibration_samples,
+            ..RestDetectorSettings::default()
+        })
+        .expect("valid calibration settings");
+        Self {
+            params,
+            settings,
+            calibrator,
+            calibrated: false,
+            madgwick,
+            ekf: None,
+            input: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
+            previous_input: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
+            input_t: f64::NEG_INFINITY,
+            fix_sum: Vector3::zeros(),
+            dr_v: Vector3::zeros(),
+            dr_s: Vector3::zeros(),
+            fix_variance: settings.ekf.r_position,
+            fix_count: 0,
+            pending_fix: None,
+            last_fix: None,
+            stats: ObserverStats::default(),
+            first_t: None,
+            last_t: 0.0,
+            last_gyro: None,
+            gated_in_a_row: 0,
+        }
+    }
+
+    /// The physical input `[T, τ_φ, τ_θ, τ_ψ]` commanded at time `t` \[s\] for the coming
+    /// period (the EKF's prediction input). The EKF step whose interval contains `t` uses the
+    /// time-weighted mean of the previous and the new input. Non-finite inputs are refused
+    /// (counted); the previous one is kept.
+    pub fn set_input(&mut self, t: f64, input: &Input) {
+        if input.iter().all(|v| v.is_finite()) && t.is_finite() {
+            self.previous_input = self.input;
+            self.input = *input;
+            self.input_t = t;
+        } else {
+            self.stats.inputs_rejected = self.stats.inputs_rejected.saturating_add(1);
+        }
+    }
+
+    /// Feeds one sensor measurement.
+    pub fn sense(&mut self, measurement: &sim::Measurement) {
+        match measurement {
+            sim::Measurement::Imu(s) => self.imu(s),
+            sim::Measurement::Ranges(r) => self.ranges(r),
+        }
+    }
+
+    /// One IMU sample: calibration, Madgwick, EKF step.
+    pub fn imu(&mut self, sample: &ImuSample) {
+        let finite = sample.t.is_finite()
+            && sample.gyro.iter().all(|v| v.is_finite())
+            && sample.accel.iter().all(|v| v.is_finite());
+        if !finite {
+            self.stats.imu_rejected = self.stats.imu_rejected.saturating_add(1);
+            return;
+        }
+        let dt = self.settings.ekf.dt;
+        let t_prev = self.first_t.map_or(sample.t - dt, |_| self.last_t);
+        self.first_t.get_or_insert(sample.t);
+        self.last_t = sample.t;
+        // Input over (t_prev, t]: a change inside the interval is weighted by its share.
+        let u = if self.input_t > t_prev && self.input_t < sample.t {
+            let a = ((self.input_t - t_prev) / (sample.t - t_prev)).clamp(0.0, 1.0);
+            self.previous_input * a + self.input * (1.0 - a)
+        } else {
+            self.input
+        };
+        if !self.calibrated {
+            // Finite by the check above, so push cannot fail.
+            let _ = self.calibrator.push(&sample.gyro, &sample.accel);
+            if self.calibrator.is_complete() {
+                if self.madgwick.calibrate(&self.calibrator).is_err() {
+                    self.stats.calibration_refused = true;
+                }
+                self.calibrated = true;
+            }
+        }
+        let saturated = sample.accel_saturated.iter().any(|s| *s);
+        let accel = if saturated {
+            self.stats.accel_saturated = self.stats.accel_saturated.saturating_add(1);
+            Vector3::zeros() // skips the gravity correction
+        } else {
+            sample.accel
+        };
+        // Trapezoidal rule: the rates change quickly under the attitude MPC's torques (tens of
+        // rad/s² within one 10 ms sample), so the mean of the last two samples is integrated.
+        let gyro_mid = self
+            .last_gyro
+            .map_or(sample.gyro, |g| (g + sample.gyro) * 0.5);
+        self.last_gyro = Some(sample.gyro);
+        if self.madgwick.update_imu(&gyro_mid, &accel).is_err() {
+            self.stats.imu_rejected = self.stats.imu_rejected.saturating_add(1);
+            return;
+        }
+        self.stats.imu_samples = self.stats.imu_samples.saturating_add(1);
+        let (roll, pitch, yaw) = self.madgwick.euler_zyx();
+        let attitude = Vector3::new(roll, pitch, yaw);
+        let rates = sample.gyro - self.madgwick.gyro_bias;
+        match &mut self.ekf {
+            Some(ekf) => {
+                let y = Measurement {
+                    position: self.pending_fix.take(),
+                    attitude: Some(attitude),
+                    rates: Some(rates),
+                };
+                if ekf.step(&u, &y).is_err() {
+                    self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1);
+                }
+            }
+            None => {
+                // Dead reckoning from rest at the start (scenario contract: the vehicle starts
+                // at rest) with the commanded thrust and Madgwick's attitude, so that a command
+                // given before the first sample (the agent's first step) is accounted for.
+                let h = sample.t - t_prev;
+                if h > 0.0 && h <= 0.1 {
+                    let axis = model::rotation::zyx_thrust_axis(roll, pitch, yaw);
+                    let a = axis * (u[0] / self.params.mass)
+                        - self.dr_v * (self.params.air_friction / self.params.mass)
+                        - Vector3::z() * self.params.gravity;
+                    self.dr_s += self.dr_v * h + a * (0.5 * h * h);
+                    self.dr_v += a * h;
+                }
+                if !self.calibrated {
+                    return;
+                }
+                if self.pending_fix.take().is_none() || self.fix_count == 0 {
+                    return;
+                }
+                // The mean of the fixes so far, each moved by the dead-reckoned displacement.
+                let p = self.fix_sum / f64::from(self.fix_count) + self.dr_s;
+                let mut x0 = State::zeros();
+                x0.fixed_rows_mut::<3>(0).copy_from(&p);
+                x0.fixed_rows_mut::<3>(3).copy_from(&self.dr_v);
+                x0.fixed_rows_mut::<3>(6).copy_from(&attitude);
+                x0.fixed_rows_mut::<3>(9).copy_from(&rates);
+                let mut settings = self.settings.ekf;
+                settings.r_position = self.fix_variance;
+                // The mean of n fixes: its variance is a n-th of one fix's.
+                let mut p0 = settings.initial_covariance;
+                for i in 0..3 {
+                    p0[i] = self.fix_variance[i] / f64::from(self.fix_count);
+                }
+                settings.initial_covariance = p0;
+                match DecoupledEkf::new(self.params, settings, &x0) {
+                    Ok(ekf) => self.ekf = Some(ekf),
+                    Err(_) => self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1),
+                }
+            }
+        }
+    }
+
+    /// One UWB sample: a position fix by weighted least squares, kept for the next EKF step.
+    pub fn ranges(&mut self, sample: &RangeSample) {
+        let n = sample.count.min(MAX_ANCHORS);
+        let (anchors, ranges) = (&sample.anchors[..n], &sample.ranges[..n]);
+        let ok = n >= 4
+            && ranges.iter().all(|r| r.is_finite() && *r > 0.0)
+            && anchors.iter().all(|a| a.iter().all(|c| c.is_finite()));
+        if !ok {
+            self.stats.ranges_rejected = self.stats.ranges_rejected.saturating_add(1);
+            return;
+        }
+        let w = 1.0 / (self.settings.range_std * self.settings.range_std);
+        let weights = [w; MAX_ANCHORS];
+        match multilaterate(anchors, ranges, Some(&weights[..n])) {
+            Ok(fix) if fix.rms_residual <= self.settings.max_rms_residual => {
+                // Fix covariance σ² (JᵀJ)⁻¹ from the anchor geometry (J: unit vectors to the
+                // anchors); its diagonal is the EKF's position noise for this fix.
+                let mut jtj = nalgebra::Matrix3::zeros();
+                for a in anchors {
+                    let d = fix.position - a;
+                    let r = d.norm();
+                    if r > 0.0 {
+                        let u = d / r;
+                        jtj += u * u.transpose();
+                    }
+                }
+                let var = self.settings.range_std * self.settings.range_std;
+                let Some(cov) = jtj.try_inverse().map(|m| m * var) else {
+                    self.stats.fixes_rejected_residual =
+                        self.stats.fixes_rejected_residual.saturating_add(1);
+                    return;
+                };
+                let r = cov.diagonal().map(|v| v.max(1e-6));
+                if !r.iter().all(|v| v.is_finite()) {
+                    self.stats.fixes_rejected_residual =
+                        self.stats.fixes_rejected_residual.saturating_add(1);
+                    return;
+                }
+                if let Some(ekf) = &self.ekf {
+                    let d2: f64 = (0..3)
+                        .map(|i| {
+                            (fix.position[i] - ekf.x_pos[i]).powi(2) / (ekf.p_pos[(i, i)] + r[i])
+                        })
+                        .sum();
+                    if !(d2 <= self.settings.fix_gate)
+                        && self.gated_in_a_row < self.settings.max_gated_in_a_row
+                    {
+                        self.gated_in_a_row += 1;
+                        self.stats.fixes_gated = self.stats.fixes_gated.saturating_add(1);
+                        return;
+                    }
+                }
+                self.gated_in_a_row = 0;
+                self.fix_variance = r;
+                if let Some(ekf) = &mut self.ekf {
+                    ekf.settings.r_position = r;
+                }
+                if self.pending_fix.replace(fix.position).is_some() {
+                    self.stats.fixes_overwritten = self.stats.fixes_overwritten.saturating_add(1);
+                }
+                self.last_fix = Some(fix.position);
+                if self.ekf.is_none() {
+                    self.fix_sum += fix.position - self.dr_s;
+                    self.fix_count += 1;
+                }
+                self.stats.fixes = self.stats.fixes.saturating_add(1);
+            }
+            _ => {
+                self.stats.fixes_rejected_residual =
+                    self.stats.fixes_rejected_residual.saturating_add(1);
+            }
+        }
+    }
+
+    /// Whether the EKF runs (calibrated and a first fix arrived).
+    pub fn is_initialised(&self) -> bool {
+        self.ekf.is_some()
+    }
+
+    /// Seconds since the first IMU sample (0 before it).
+    pub fn running_for(&self) -> f64 {
+        self.first_t.map_or(0.0, |t0| self.last_t - t0)
+    }
+
+    /// The state estimate (3.23), once initialised.
+    pub fn state(&self) -> Option<State> {
+        self.ekf.as_ref().map(|e| e.output().state)
+    }
+
+    /// The state estimate predicted from the newest IMU sample to time `t` \[s\] with the
+    /// current input (the model of (3.72)/(3.74)), so that a control step between IMU samples
+    /// does not act on a stale estimate. `t` outside (last sample, last sample + 0.1 s] gives
+    /// the unpredicted estimate.
+    pub fn state_at(&self, t: f64) -> Option<State> {
+        let ekf = self.ekf.as_ref()?;
+        let dt = t - self.last_t;
+        if !(dt > 0.0 && dt <= 0.1) {
+            return Some(ekf.output().state);
+        }
+        let ang = Vector3::new(ekf.x_att[0], ekf.x_att[1], ekf.x_att[2]);
+        let xa = estimator::ekf::model_att(&self.params, &ekf.x_att, &self.input, dt);
+        let xp = estimator::ekf::model_pos(&self.params, &ekf.x_pos, self.input[0], &ang, dt);
+        let mut x = State::zeros();
+        for i in 0..6 {
+            x[i] = xp[i];
+            x[6 + i] = xa[i];
+        }
+        x.iter()
+            .all(|v| v.is_finite())
+            .then_some(x)
+            .or(Some(ekf.output().state))
+    }
+
+    /// The estimated external force `m d̃` \[N, world frame\], once initialised.
+    pub fn disturbance_force(&self) -> Option<Vector3<f64>> {
+        self.ekf.as_ref().map(|e| e.output().disturbance_force)
+    }
+
+    /// Madgwick's attitude `(roll, pitch, yaw)`.
+    pub fn madgwick_attitude(&self) -> (f64, f64, f64) {
+        self.madgwick.euler_zyx()
+    }
+
+    /// The gyro bias in use \[rad/s\].
+    pub fn gyro_bias(&self) -> Vector3<f64> {
+        self.madgwick.gyro_bias
+    }
+
+    /// The newest accepted position fix.
+    pub fn last_fix(&self) -> Option<Vector3<f64>> {
+        self.last_fix
+    }
+
+    /// Variances of the newest accepted fix from the anchor geometry \[m²\].
+    pub fn fix_variance(&self) -> Vector3<f64> {
+        self.fix_variance
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> ObserverStats {
+        self.stats
+    }
+
+    /// The EKF's counters, once initialised.
+    pub fn ekf_stats(&self) -> Option<estimator::EkfStats> {
+        self.ekf.as_ref().map(|e| e.stats)
+    }
+}
