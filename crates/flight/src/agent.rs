@@ -357,16 +357,22 @@ impl Autopilot for Agent {
     }
 
     fn sense(&mut self, measurement: &sim::Measurement) {
-        let (params, yaw) = (*self.cascade.params(), self.launch_yaw.unwrap_or(0.0));
-        // The command in force since t = 0 (the first step ran before any measurement).
-        let input = model::mixer::thrust_torque(&params, &self.cascade.last_output().pwm);
-        self.observer
-            .get_or_insert_with(|| {
-                let mut observer = Observer::new(params, ObserverSettings::default(), yaw);
-                observer.set_input(0.0, &input);
-                observer
-            })
-            .sense(measurement);
+        if self.observer.is_none() {
+            let (params, yaw) = (*self.cascade.params(), self.launch_yaw.unwrap_or(0.0));
+            // The command in force since t = 0 (the first step ran before any measurement).
+            let input = model::mixer::thrust_torque(&params, &self.cascade.last_output().pwm);
+            // The default settings are valid; should they not be, the agent stays on full-state
+            // feedback rather than fail.
+            self.observer = Observer::new(params, ObserverSettings::default(), yaw)
+                .ok()
+                .map(|mut observer| {
+                    observer.set_input(0.0, &input);
+                    observer
+                });
+        }
+        if let Some(observer) = &mut self.observer {
+            observer.sense(measurement);
+        }
     }
 
     fn packet(&self) -> Option<Packet> {

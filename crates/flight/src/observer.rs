@@ -32,8 +32,8 @@
 
 use estimator::madgwick::RestDetectorSettings;
 use estimator::{
-    DecoupledEkf, EkfSettings, GyroBiasCalibrator, Madgwick, MadgwickSettings, Measurement,
-    multilaterate,
+    DecoupledEkf, EkfSettings, GyroBiasCalibrator, Madgwick, MadgwickError, MadgwickSettings,
+    Measurement, multilaterate,
 };
 use model::{Input, Params, State};
 use nalgebra::Vector3;
@@ -191,20 +191,22 @@ impl Observer {
     /// An observer for a vehicle with `params`, whose heading at start-up is `initial_yaw` (the
     /// IMU cannot observe it; a magnetometer or the launch heading provides it).
     ///
-    /// # Panics
-    /// If the settings are invalid (β or `dt` not positive and finite, fewer than 2 calibration
-    /// samples) — a programming error, the defaults are valid.
-    pub fn new(params: Params, settings: ObserverSettings, initial_yaw: f64) -> Self {
-        let mut madgwick = Madgwick::new(settings.madgwick).expect("valid Madgwick settings");
+    /// Invalid settings (β or `dt` not positive and finite, fewer than 2 calibration samples)
+    /// are refused with the estimator's error.
+    pub fn new(
+        params: Params,
+        settings: ObserverSettings,
+        initial_yaw: f64,
+    ) -> Result<Self, MadgwickError> {
+        let mut madgwick = Madgwick::new(settings.madgwick)?;
         if initial_yaw.is_finite() {
             madgwick.q = estimator::Quaternion::from_euler_zyx(0.0, 0.0, initial_yaw);
         }
         let calibrator = GyroBiasCalibrator::new(RestDetectorSettings {
             samples: settings.calibration_samples,
             ..RestDetectorSettings::default()
-        })
-        .expect("valid calibration settings");
-        Self {
+        })?;
+        Ok(Self {
             params,
             settings,
             calibrator,
@@ -226,7 +228,7 @@ impl Observer {
             last_t: 0.0,
             last_gyro: None,
             gated_in_a_row: 0,
-        }
+        })
     }
 
     /// The physical input `[T, τ_φ, τ_θ, τ_ψ]` commanded at time `t` \[s\] for the coming

@@ -186,7 +186,7 @@ fn feed_rest(obs: &mut Observer, params: &Params, p: &Vector3<f64>, from: u32, t
 fn observer_calibrates_initialises_and_refuses_bad_samples() {
     let params = Params::default();
     let p = Vector3::new(0.3, -0.2, 2.0);
-    let mut obs = Observer::new(params, ObserverSettings::default(), 0.0);
+    let mut obs = Observer::new(params, ObserverSettings::default(), 0.0).unwrap();
     obs.set_input(
         0.0,
         &model::Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
@@ -234,7 +234,7 @@ fn observer_calibrates_initialises_and_refuses_bad_samples() {
 #[test]
 fn a_moving_start_falls_back_to_zero_bias() {
     let params = Params::default();
-    let mut obs = Observer::new(params, ObserverSettings::default(), 0.0);
+    let mut obs = Observer::new(params, ObserverSettings::default(), 0.0).unwrap();
     for k in 0..60 {
         let t = f64::from(k + 1) * 0.01;
         let mut s = at_rest_imu(t, &params);
