@@ -114,14 +114,9 @@ mod tests {
         assert!(err.to_string().contains("max_tilt_degs"), "{err}");
         let err = parse_profile(&text.replace("kappa = 0.1", "kappa = nan"), origin).unwrap_err();
         assert!(err.to_string().contains("position"), "{err}");
-        let err = parse_profile(
-            &text.replace(
-                "horizon = 20\nkappa = 0.001\nmax_newton_steps = 5\n\n[altitude]",
-                "horizon = 0\nkappa = 0.001\nmax_newton_steps = 5\n\n[altitude]",
-            ),
-            origin,
-        )
-        .unwrap_err();
+        let mut table: toml::Table = toml::from_str(&text).unwrap();
+        table["attitude"]["horizon"] = toml::Value::Integer(0);
+        let err = parse_profile(&toml::to_string(&table).unwrap(), origin).unwrap_err();
         assert!(err.to_string().contains("attitude"), "{err}");
         assert!(matches!(
             load_profile("no_such_profile"),

@@ -34,6 +34,15 @@ use model::{Input, Params, Pwm, State, mixer};
 use nalgebra::{SMatrix, SVector, U1, U2, U3, U6, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+/// Default early-exit tolerance of the three MPCs ([`Settings::tolerance`]). Looser values save
+/// Newton steps but leave steady-state offsets (1e-6: 4 cm after an obstacle detour, 1e-7: 8 cm
+/// on a 1 m step), so the default stays tight.
+pub const DEFAULT_TOLERANCE: f64 = 1e-9;
+
+fn default_tolerance() -> f64 {
+    DEFAULT_TOLERANCE
+}
+
 /// Discount of the formation-augmented terminal cost (see [`dare_discounted`]).
 pub const FORMATION_DISCOUNT: f64 = 0.9999;
 
@@ -53,6 +62,10 @@ macro_rules! tuning {
             pub kappa: f64,
             /// Newton steps per solve K_max.
             pub max_newton_steps: usize,
+            /// Early exit when the Newton residual falls below this (relative, see
+            /// [`Settings::tolerance`]); 0 = always K_max steps. Default [`DEFAULT_TOLERANCE`].
+            #[serde(default = "default_tolerance")]
+            pub tolerance: f64,
         }
 
         impl $name {
@@ -67,6 +80,9 @@ macro_rules! tuning {
                 if self.horizon == 0 || self.horizon > 1000 {
                     return Err(CascadeError::Config { field: section, reason: "horizon must be 1 … 1000" });
                 }
+                if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+                    return Err(CascadeError::Config { field: section, reason: "tolerance must be finite and ≥ 0" });
+                }
                 if self.max_newton_steps == 0 || self.max_newton_steps > 100 {
                     return Err(CascadeError::Config { field: section, reason: "max_newton_steps must be 1 … 100" });
                 }
@@ -74,7 +90,7 @@ macro_rules! tuning {
             }
 
             fn settings(&self) -> Settings {
-                Settings::new(self.kappa, self.max_newton_steps)
+                Settings { tolerance: self.tolerance, ..Settings::new(self.kappa, self.max_newton_steps) }
             }
         }
     };
@@ -138,6 +154,7 @@ impl CascadeConfig {
                 horizon: 20,
                 kappa: 0.1,
                 max_newton_steps: 5,
+                tolerance: DEFAULT_TOLERANCE,
             },
             attitude: AttitudeTuning {
                 q: [1000.0, 1.0, 1000.0, 1.0, 1000.0, 1.0],
@@ -145,6 +162,7 @@ impl CascadeConfig {
                 horizon: 20,
                 kappa: 0.001,
                 max_newton_steps: 5,
+                tolerance: DEFAULT_TOLERANCE,
             },
             altitude: AltitudeTuning {
                 q: [1e5, 100.0],
@@ -152,6 +170,7 @@ impl CascadeConfig {
                 horizon: 20,
                 kappa: 0.001,
                 max_newton_steps: 5,
+                tolerance: DEFAULT_TOLERANCE,
             },
         }
     }
