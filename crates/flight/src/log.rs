@@ -150,6 +150,7 @@ fn schema(name: &str) -> Value {
             "position_status": {"type": "string"}, "attitude_status": {"type": "string"}, "altitude_status": {"type": "string"},
             "position_newton_steps": {"type": "integer"}, "attitude_newton_steps": {"type": "integer"},
             "altitude_newton_steps": {"type": "integer"}, "valid": {"type": "boolean"},
+            "avoidance": {"type": "string"},
             "prediction": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}}}}),
         _ => json!({"title": name, "type": "object"}),
     }
@@ -404,6 +405,13 @@ pub fn write_run(
                 "roll": num(x[6]), "pitch": num(x[7]), "yaw": num(x[8]),
                 "roll_rate": num(x[9]), "pitch_rate": num(x[10]), "yaw_rate": num(x[11])}))?;
             let tel = &trace.telemetry[k];
+            // The estimate the agent flew on (output feedback), beside the true state.
+            if let Some(e) = &tel.estimate {
+                log.write(&format!("/{name}/estimate"), "quad.VehicleState", t, &json!({
+                    "t": t, "x": num(e[0]), "y": num(e[1]), "z": num(e[2]), "vx": num(e[3]), "vy": num(e[4]),
+                    "vz": num(e[5]), "roll": num(e[6]), "pitch": num(e[7]), "yaw": num(e[8]),
+                    "roll_rate": num(e[9]), "pitch_rate": num(e[10]), "yaw_rate": num(e[11])}))?;
+            }
             let o = &tel.output;
             let d = trace.disturbances[k];
             log.write(&format!("/{name}/setpoint"), "quad.Setpoint", t, &json!({
@@ -431,7 +439,7 @@ pub fn write_run(
             log.write(&format!("/{name}/mpc"), "quad.Mpc", t, &json!({
                 "t": t, "position_status": format!("{:?}", o.status[0]), "attitude_status": format!("{:?}", o.status[1]),
                 "altitude_status": format!("{:?}", o.status[2]), "position_newton_steps": o.newton_steps[0],
-                "attitude_newton_steps": o.newton_steps[1], "altitude_newton_steps": o.newton_steps[2], "valid": o.valid,
+                "attitude_newton_steps": o.newton_steps[1], "altitude_newton_steps": o.newton_steps[2], "valid": o.valid, "avoidance": format!("{:?}", tel.avoidance),
                 "prediction": prediction}))?;
             let mut path_entity = empty_entity(t, format!("{name}/prediction"));
             let points: Vec<Value> = tel
