@@ -23,7 +23,7 @@
 //! (3 degrees of freedom). A block that is absent follows (2.10): no innovation, prediction only.
 //! Angle innovations and the estimated angles are wrapped to (−π, π].
 
-use crate::kf::{KfError, symmetrise};
+use crate::kf::KfError;
 use model::{Input, Params, State};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -164,10 +164,51 @@ pub fn wrap_pi(a: f64) -> f64 {
 
 // ---- models -------------------------------------------------------------------------------
 
+/// Sines and cosines of roll, pitch and yaw, computed once per step.
+#[derive(Clone, Copy)]
+struct Trig {
+    sf: f64,
+    cf: f64,
+    st: f64,
+    ct: f64,
+    sp: f64,
+    cp: f64,
+}
+
+impl Trig {
+    fn new(roll: f64, pitch: f64, yaw: f64) -> Self {
+        Self {
+            sf: libm::sin(roll),
+            cf: libm::cos(roll),
+            st: libm::sin(pitch),
+            ct: libm::cos(pitch),
+            sp: libm::sin(yaw),
+            cp: libm::cos(yaw),
+        }
+    }
+
+    /// `R(φ,θ,ψ) e₃`, as `model::rotation::zyx_thrust_axis`.
+    fn thrust_axis(&self) -> Vector3<f64> {
+        let Self {
+            sf,
+            cf,
+            st,
+            ct,
+            sp,
+            cp,
+        } = *self;
+        Vector3::new(sp * sf + cp * cf * st, cf * sp * st - cp * sf, ct * cf)
+    }
+}
+
 /// Continuous attitude dynamics `[W(φ,θ) ω, I⁻¹(τ − ω × Iω)]` of (3.72).
 fn att_rate(p: &Params, x: &StateAtt, tau: &Vector3<f64>) -> StateAtt {
-    let (sf, cf) = (libm::sin(x[0]), libm::cos(x[0]));
-    let (st, ct) = (libm::sin(x[1]), libm::cos(x[1]));
+    att_rate_t(p, &Trig::new(x[0], x[1], 0.0), x, tau)
+}
+
+/// [`att_rate`] with the angles' sines and cosines given.
+fn att_rate_t(p: &Params, t: &Trig, x: &StateAtt, tau: &Vector3<f64>) -> StateAtt {
+    let (sf, cf, st, ct) = (t.sf, t.cf, t.st, t.ct);
     let tt = st / ct;
     let (wp, wq, wr) = (x[3], x[4], x[5]);
     let (ixx, iyy, izz) = (p.inertia_xx, p.inertia_yy, p.inertia_zz);
@@ -183,8 +224,12 @@ fn att_rate(p: &Params, x: &StateAtt, tau: &Vector3<f64>) -> StateAtt {
 
 /// Jacobian of [`att_rate`] with respect to the attitude state.
 fn att_rate_jacobian(p: &Params, x: &StateAtt) -> SMatrix<f64, 6, 6> {
-    let (sf, cf) = (libm::sin(x[0]), libm::cos(x[0]));
-    let (st, ct) = (libm::sin(x[1]), libm::cos(x[1]));
+    att_rate_jacobian_t(p, &Trig::new(x[0], x[1], 0.0), x)
+}
+
+/// [`att_rate_jacobian`] with the angles' sines and cosines given.
+fn att_rate_jacobian_t(p: &Params, t: &Trig, x: &StateAtt) -> SMatrix<f64, 6, 6> {
+    let (sf, cf, st, ct) = (t.sf, t.cf, t.st, t.ct);
     let tt = st / ct;
     let sec2 = 1.0 / (ct * ct);
     let (wp, wq, wr) = (x[3], x[4], x[5]);
@@ -213,7 +258,12 @@ fn att_rate_jacobian(p: &Params, x: &StateAtt) -> SMatrix<f64, 6, 6> {
 
 /// Continuous position dynamics of (3.74) (with gravity), the attitude a parameter.
 fn pos_rate(p: &Params, x: &StatePos, thrust: f64, ang: &Vector3<f64>) -> StatePos {
-    let axis = model::rotation::zyx_thrust_axis(ang[0], ang[1], ang[2]);
+    pos_rate_t(p, &Trig::new(ang[0], ang[1], ang[2]), x, thrust)
+}
+
+/// [`pos_rate`] with the angles' sines and cosines given.
+fn pos_rate_t(p: &Params, t: &Trig, x: &StatePos, thrust: f64) -> StatePos {
+    let axis = t.thrust_axis();
     let drag = p.air_friction / p.mass;
     let tm = thrust / p.mass;
     let mut d = StatePos::zeros();
@@ -231,19 +281,23 @@ fn pos_rate_jacobian(
     thrust: f64,
     ang: &Vector3<f64>,
 ) -> (SMatrix<f64, 9, 9>, Matrix3<f64>) {
-    let (sf, cf) = (libm::sin(ang[0]), libm::cos(ang[0]));
-    let (st, ct) = (libm::sin(ang[1]), libm::cos(ang[1]));
-    let (sp, cp) = (libm::sin(ang[2]), libm::cos(ang[2]));
     let drag = p.air_friction / p.mass;
-    let tm = thrust / p.mass;
     let mut a = SMatrix::<f64, 9, 9>::zeros();
     for i in 0..3 {
         a[(i, 3 + i)] = 1.0;
         a[(3 + i, 3 + i)] = -drag;
         a[(3 + i, 6 + i)] = 1.0;
     }
+    let b = thrust_axis_jacobian(p, &Trig::new(ang[0], ang[1], ang[2]), thrust);
+    (a, b)
+}
+
+/// `(T/m) ∂(R e₃)/∂(φ, θ, ψ)`, the angle block of [`pos_rate_jacobian`].
+fn thrust_axis_jacobian(p: &Params, t: &Trig, thrust: f64) -> Matrix3<f64> {
+    let (sf, cf, st, ct, sp, cp) = (t.sf, t.cf, t.st, t.ct, t.sp, t.cp);
+    let tm = thrust / p.mass;
     // ∂(R e₃)/∂φ, ∂θ, ∂ψ as columns, times T/m.
-    let b = Matrix3::new(
+    Matrix3::new(
         sp * cf - cp * sf * st,
         cp * cf * ct,
         cp * sf - sp * cf * st,
@@ -253,8 +307,7 @@ fn pos_rate_jacobian(
         -ct * sf,
         -st * cf,
         0.0,
-    ) * tm;
-    (a, b)
+    ) * tm
 }
 
 const POS_IDX: [usize; 9] = [0, 1, 2, 3, 4, 5, 12, 13, 14];
@@ -270,11 +323,15 @@ fn att_of(x: &State15) -> StateAtt {
 /// The discrete 15-state model (3.69) (with the departures listed in the module docs):
 /// `f(x̂, u)` of (2.8).
 pub fn model15(p: &Params, x: &State15, u: &Input, dt: f64) -> State15 {
+    model15_t(p, &Trig::new(x[6], x[7], x[8]), x, u, dt)
+}
+
+/// [`model15`] with the angles' sines and cosines given.
+fn model15_t(p: &Params, t: &Trig, x: &State15, u: &Input, dt: f64) -> State15 {
     let att = att_of(x);
     let tau = Vector3::new(u[1], u[2], u[3]);
-    let ang = Vector3::new(x[6], x[7], x[8]);
-    let da = att_rate(p, &att, &tau);
-    let dp = pos_rate(p, &pos_of(x), u[0], &ang);
+    let da = att_rate_t(p, t, &att, &tau);
+    let dp = pos_rate_t(p, t, &pos_of(x), u[0]);
     let mut out = *x;
     for i in 0..9 {
         out[POS_IDX[i]] += dt * dp[i];
@@ -330,6 +387,91 @@ pub fn jacobian_pos(p: &Params, thrust: f64, ang: &Vector3<f64>, dt: f64) -> SMa
     SMatrix::<f64, 9, 9>::identity() + pos_rate_jacobian(p, thrust, ang).0 * dt
 }
 
+// ---- covariance propagation ----------------------------------------------------------------
+
+/// A nonzero 3 × 3 block of a continuous Jacobian `J`: a scaled identity or a full block.
+#[derive(Clone, Copy)]
+enum Blk {
+    Eye(f64),
+    Full(Matrix3<f64>),
+}
+
+impl Blk {
+    /// `self · m`.
+    fn left(&self, m: &Matrix3<f64>) -> Matrix3<f64> {
+        match self {
+            Blk::Eye(s) => m * *s,
+            Blk::Full(a) => a * m,
+        }
+    }
+
+    /// `m · selfᵀ`.
+    fn right_t(&self, m: &Matrix3<f64>) -> Matrix3<f64> {
+        match self {
+            Blk::Eye(s) => m * *s,
+            Blk::Full(a) => m * a.transpose(),
+        }
+    }
+}
+
+/// `F P Fᵀ + diag(q)` with `F = I + Δt J`, `J` given by its nonzero 3 × 3 blocks
+/// `(block row, block column, block)`, computed as `P + Δt (J P + (J P)ᵀ) + Δt² J P Jᵀ` on the
+/// upper block triangle and mirrored (`P` symmetric, `N = 3 NB`).
+fn propagate<const N: usize, const NB: usize>(
+    p: &SMatrix<f64, N, N>,
+    jac: &[(usize, usize, Blk)],
+    dt: f64,
+    q: &SVector<f64, N>,
+) -> SMatrix<f64, N, N> {
+    debug_assert_eq!(N, 3 * NB);
+    let blk =
+        |i: usize, j: usize| -> Matrix3<f64> { p.fixed_view::<3, 3>(3 * i, 3 * j).into_owned() };
+    let mut pb = [[Matrix3::zeros(); NB]; NB];
+    for (i, row) in pb.iter_mut().enumerate() {
+        for (j, b) in row.iter_mut().enumerate() {
+            *b = blk(i, j);
+        }
+    }
+    // G = J P, block rows.
+    let mut g = [[Matrix3::zeros(); NB]; NB];
+    for &(i, k, ref a) in jac {
+        for j in 0..NB {
+            g[i][j] += a.left(&pb[k][j]);
+        }
+    }
+    let dt2 = dt * dt;
+    let mut out = SMatrix::<f64, N, N>::zeros();
+    for i in 0..NB {
+        for j in i..NB {
+            // H_ij = Σ_k G_ik J_jkᵀ.
+            let mut h = Matrix3::zeros();
+            for &(r, k, ref a) in jac {
+                if r == j {
+                    h += a.right_t(&g[i][k]);
+                }
+            }
+            let mut m = pb[i][j] + (g[i][j] + g[j][i].transpose()) * dt + h * dt2;
+            if i == j {
+                for d in 0..3 {
+                    m[(d, d)] += q[3 * i + d];
+                }
+                m = (m + m.transpose()) * 0.5;
+            }
+            out.fixed_view_mut::<3, 3>(3 * i, 3 * j).copy_from(&m);
+            if i != j {
+                out.fixed_view_mut::<3, 3>(3 * j, 3 * i)
+                    .copy_from(&m.transpose());
+            }
+        }
+    }
+    out
+}
+
+/// Sub-block `(r0.., c0..)` of a 6 × 6 matrix.
+fn sub3(a: &SMatrix<f64, 6, 6>, r0: usize, c0: usize) -> Matrix3<f64> {
+    a.fixed_view::<3, 3>(r0, c0).into_owned()
+}
+
 // ---- update -------------------------------------------------------------------------------
 
 /// Outcome of one 3-row block update.
@@ -341,7 +483,8 @@ enum Block {
 
 /// Update with `H` selecting states `off..off + 3` (3.71): `S = P_bb + R`, `K = P_{:,b} S⁻¹`,
 /// Joseph form `P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ`, expanded for the selection `H` as
-/// `P − K P_{b,:} − P_{:,b} Kᵀ + K S Kᵀ`, then symmetrised. `angles` wraps the innovation.
+/// `P − K P_{b,:} − P_{:,b} Kᵀ + K S Kᵀ`, computed by columns with the upper triangle
+/// mirrored. `angles` wraps the innovation.
 fn block_update<const N: usize>(
     x: &mut SVector<f64, N>,
     p: &mut SMatrix<f64, N, N>,
@@ -374,14 +517,37 @@ fn block_update<const N: usize>(
     }
     let k = pb * s_inv;
     let xn = *x + k * v;
-    let kpt = k * pb.transpose(); // K H P
-    let pn = *p - kpt - kpt.transpose() + k * s * k.transpose();
-    if !xn.iter().all(|e| e.is_finite()) || !pn.iter().all(|e| e.is_finite()) {
+    // P − K (P Hᵀ)ᵀ − (P Hᵀ) Kᵀ + (K S) Kᵀ column by column, then the upper triangle mirrored.
+    let ks = k * s;
+    let mut pn = *p;
+    let (kc, pbc, ksc) = (k.as_slice(), pb.as_slice(), ks.as_slice());
+    for (j, col) in pn.as_mut_slice().chunks_exact_mut(N).enumerate() {
+        for a in 0..3 {
+            let (kja, pbja) = (kc[a * N + j], pbc[a * N + j]);
+            let ka = &kc[a * N..(a + 1) * N];
+            let pba = &pbc[a * N..(a + 1) * N];
+            let ksa = &ksc[a * N..(a + 1) * N];
+            for i in 0..N {
+                col[i] += ksa[i] * kja - ka[i] * pbja - pba[i] * kja;
+            }
+        }
+    }
+    for j in 0..N {
+        for i in j + 1..N {
+            pn[(i, j)] = pn[(j, i)];
+        }
+    }
+    if !all_finite(xn.as_slice()) || !all_finite(pn.as_slice()) {
         return Err(KfError::NonFinite);
     }
     *x = xn;
-    *p = symmetrise(&pn);
+    *p = pn;
     Ok(Block::Accepted)
+}
+
+/// Whether every element is finite; no early exit, so the check vectorises.
+fn all_finite(v: &[f64]) -> bool {
+    v.iter().fold(true, |ok, e| ok & e.is_finite())
 }
 
 fn count(stats: &mut EkfStats, b: Block, accepted: impl FnOnce(&mut EkfStats)) {
@@ -453,15 +619,27 @@ impl Ekf15 {
 
     fn run(&mut self, u: &Input, y: &Measurement) -> Result<(), EkfError> {
         let dt = self.settings.dt;
-        let f = jacobian15(&self.params, &self.x, u, dt);
-        let x = model15(&self.params, &self.x, u, dt);
-        let q = Matrix15::from_diagonal(&self.settings.process_noise);
-        let p = f * self.p * f.transpose() + q;
-        if !x.iter().all(|e| e.is_finite()) || !p.iter().all(|e| e.is_finite()) {
+        // F = I + Δt J (as `jacobian15`), J by its nonzero blocks over p, v, angles, ω, d̃.
+        let t = Trig::new(self.x[6], self.x[7], self.x[8]);
+        let aa = att_rate_jacobian_t(&self.params, &t, &att_of(&self.x));
+        let ab = thrust_axis_jacobian(&self.params, &t, u[0]);
+        let drag = -(self.params.air_friction / self.params.mass);
+        let jac = [
+            (0, 1, Blk::Eye(1.0)),
+            (1, 1, Blk::Eye(drag)),
+            (1, 2, Blk::Full(ab)),
+            (1, 4, Blk::Eye(1.0)),
+            (2, 2, Blk::Full(sub3(&aa, 0, 0))),
+            (2, 3, Blk::Full(sub3(&aa, 0, 3))),
+            (3, 3, Blk::Full(sub3(&aa, 3, 3))),
+        ];
+        let x = model15_t(&self.params, &t, &self.x, u, dt);
+        let p = propagate::<15, 5>(&self.p, &jac, dt, &self.settings.process_noise);
+        if !all_finite(x.as_slice()) || !all_finite(p.as_slice()) {
             return Err(KfError::NonFinite.into());
         }
         self.x = x;
-        self.p = symmetrise(&p);
+        self.p = p;
         let s = self.settings;
         match y.position {
             Some(pos) => {
@@ -572,24 +750,33 @@ impl DecoupledEkf {
         let ang = Vector3::new(self.x_att[0], self.x_att[1], self.x_att[2]);
         let q = s.process_noise;
         // Attitude observer.
-        let fa = jacobian_att(&self.params, &self.x_att, dt);
-        let xa = model_att(&self.params, &self.x_att, u, dt);
-        let pa = fa * self.p_att * fa.transpose() + SMatrix::from_diagonal(&att_of(&q));
+        let t = Trig::new(ang[0], ang[1], ang[2]);
+        let aa = att_rate_jacobian_t(&self.params, &t, &self.x_att);
+        let jac_att = [
+            (0, 0, Blk::Full(sub3(&aa, 0, 0))),
+            (0, 1, Blk::Full(sub3(&aa, 0, 3))),
+            (1, 1, Blk::Full(sub3(&aa, 3, 3))),
+        ];
+        let tau = Vector3::new(u[1], u[2], u[3]);
+        let xa = self.x_att + att_rate_t(&self.params, &t, &self.x_att, &tau) * dt; // model_att
+        let pa = propagate::<6, 2>(&self.p_att, &jac_att, dt, &att_of(&q));
         // Position observer with the previous attitude posterior as parameter.
-        let fp = jacobian_pos(&self.params, u[0], &ang, dt);
-        let xp = model_pos(&self.params, &self.x_pos, u[0], &ang, dt);
-        let pp = fp * self.p_pos * fp.transpose() + SMatrix::from_diagonal(&pos_of(&q));
-        let finite = xa
-            .iter()
-            .chain(pa.iter())
-            .chain(xp.iter())
-            .chain(pp.iter())
-            .all(|e| e.is_finite());
+        let drag = -(self.params.air_friction / self.params.mass);
+        let jac_pos = [
+            (0, 1, Blk::Eye(1.0)),
+            (1, 1, Blk::Eye(drag)),
+            (1, 2, Blk::Eye(1.0)),
+        ];
+        let xp = self.x_pos + pos_rate_t(&self.params, &t, &self.x_pos, u[0]) * dt; // model_pos
+        let pp = propagate::<9, 3>(&self.p_pos, &jac_pos, dt, &pos_of(&q));
+        let finite = all_finite(xa.as_slice())
+            & all_finite(pa.as_slice())
+            & all_finite(xp.as_slice())
+            & all_finite(pp.as_slice());
         if !finite {
             return Err(KfError::NonFinite.into());
         }
-        (self.x_att, self.p_att, self.x_pos, self.p_pos) =
-            (xa, symmetrise(&pa), xp, symmetrise(&pp));
+        (self.x_att, self.p_att, self.x_pos, self.p_pos) = (xa, pa, xp, pp);
         if let Some(att) = y.attitude {
             let b = block_update(
                 &mut self.x_att,
@@ -712,6 +899,57 @@ mod tests {
             let x15 = model15(&p, &x, &u, dt);
             assert!((model_att(&p, &xa, &u, dt) - att_of(&x15)).norm() < 1e-14);
             assert!((model_pos(&p, &pos_of(&x), u[0], &ang, dt) - pos_of(&x15)).norm() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn block_sparse_propagation_matches_dense_f_p_ft() {
+        let params = Params::default();
+        let s = EkfSettings::default();
+        let mut rng = SmallRng::seed_from_u64(77);
+        for _ in 0..20 {
+            let mut x = State15::zeros();
+            for i in 0..15 {
+                x[i] = rng.random_range(-1.0..1.0);
+            }
+            let u = Input::new(rng.random_range(0.0..8.0), 0.01, -0.02, 0.003);
+            let a = Matrix15::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let p0 = a * a.transpose() + Matrix15::identity();
+            let mut ekf = Ekf15::new(params, s, &State::from_fn(|i, _| x[i])).unwrap();
+            ekf.x = x;
+            ekf.p = p0;
+            ekf.run(&u, &Measurement::default()).unwrap();
+            let f = jacobian15(&params, &x, &u, s.dt);
+            let dense = f * p0 * f.transpose() + Matrix15::from_diagonal(&s.process_noise);
+            assert!((ekf.p - dense).amax() < 1e-12 * dense.amax());
+            assert_eq!(ekf.p, ekf.p.transpose());
+            // Block update against the dense Joseph form (I − KH) P (I − KH)ᵀ + K R Kᵀ.
+            let (mut xu, mut pu) = (ekf.x, ekf.p);
+            let (y, r) = (Vector3::new(0.1, -0.2, 0.3), s.r_position);
+            let ok = block_update(&mut xu, &mut pu, 6, &y, &r, None, true).unwrap();
+            assert!(matches!(ok, Block::Accepted));
+            let h = SMatrix::<f64, 3, 15>::from_fn(|i, j| if j == 6 + i { 1.0 } else { 0.0 });
+            let rm = Matrix3::from_diagonal(&r);
+            let k = ekf.p * h.transpose() * (h * ekf.p * h.transpose() + rm).try_inverse().unwrap();
+            let ikh = Matrix15::identity() - k * h;
+            let joseph = ikh * ekf.p * ikh.transpose() + k * rm * k.transpose();
+            assert!((pu - joseph).amax() < 1e-12 * joseph.amax());
+            assert_eq!(pu, pu.transpose());
+            // Decoupled: the same with the 6 × 6 and 9 × 9 blocks.
+            let mut dec = DecoupledEkf::new(params, s, &State::from_fn(|i, _| x[i])).unwrap();
+            let (pa0, pp0) = (
+                SMatrix::<f64, 6, 6>::from_fn(|r, c| p0[(6 + r, 6 + c)]),
+                SMatrix::<f64, 9, 9>::from_fn(|r, c| p0[(POS_IDX[r], POS_IDX[c])]),
+            );
+            (dec.x_att, dec.x_pos, dec.p_att, dec.p_pos) = (att_of(&x), pos_of(&x), pa0, pp0);
+            dec.run(&u, &Measurement::default()).unwrap();
+            let ang = Vector3::new(x[6], x[7], x[8]);
+            let fa = jacobian_att(&params, &att_of(&x), s.dt);
+            let fp = jacobian_pos(&params, u[0], &ang, s.dt);
+            let da = fa * pa0 * fa.transpose() + SMatrix::from_diagonal(&att_of(&s.process_noise));
+            let dp = fp * pp0 * fp.transpose() + SMatrix::from_diagonal(&pos_of(&s.process_noise));
+            assert!((dec.p_att - da).amax() < 1e-12 * da.amax());
+            assert!((dec.p_pos - dp).amax() < 1e-12 * dp.amax());
         }
     }
 
