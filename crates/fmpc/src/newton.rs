@@ -543,7 +543,7 @@ fn gd_x_stage<N: Dim, M: Dim>(
     w: &[f64],
     diag: bool,
     dnu_next: Option<&OVector<f64, N>>,
-    a: &[f64],
+    at: &[f64],
     n: usize,
 ) where
     DefaultAllocator: Alloc<N, M>,
@@ -568,14 +568,15 @@ fn gd_x_stage<N: Dim, M: Dim>(
         }
     }
     if let Some(nx) = dnu_next {
+        // gd −= Aᵀ nx, as axpys over the columns of the stored Aᵀ (contiguous, no
+        // horizontal reductions).
         let nx = &nx.as_slice()[..n];
-        for j in 0..n {
-            let col = &a[j * n..(j + 1) * n];
-            let mut v = 0.0;
-            for i in 0..n {
-                v += col[i] * nx[i];
+        for r in 0..n {
+            let col = &at[r * n..(r + 1) * n];
+            let v = nx[r];
+            for j in 0..n {
+                gd[j] -= col[j] * v;
             }
-            gd[j] -= v;
         }
     }
 }
@@ -606,34 +607,27 @@ where
     let horizon = stages.len();
     let n = p.a.nrows();
     let a = &p.a.as_slice()[..n * n];
+    // Aᵀ (loop invariant, stored once in `Consts`): every Aᵀ·v below is a sum of
+    // contiguous column axpys instead of strided dot products.
+    let at = &c.at.as_slice()[..n * n];
     let b = &p.b.as_slice()[..n];
     let r2 = c.r2.as_slice()[0];
     let q2 = &c.q2.as_slice()[..n * n];
     let qf2 = &c.qf2.as_slice()[..n * n];
-    // P⁻, p⁻ of the stage after the current one; PA scratch; Pb, h.
-    let pm = &mut sc.mnn.as_mut_slice()[..n * n];
+    // PA scratch; Pb, h.
     let pa = &mut sc.mnn2.as_mut_slice()[..n * n];
-    let pmv = &mut sc.vn.as_mut_slice()[..n];
     let pb = &mut sc.vn2.as_mut_slice()[..n];
     let hv = &mut sc.vn3.as_mut_slice()[..n];
     for t in (0..horizon).rev() {
-        let cur = &mut stages[t];
-        let last = t + 1 == horizon;
-        // P = Φ_{x_{t+1}} (+ P⁻), p = r_{d,x_{t+1}} (+ p⁻)
+        let (head, tail) = stages.split_at_mut(t);
+        let cur = &mut tail[0];
+        // P = Φ_{x_{t+1}} (+ P⁻), p = r_{d,x_{t+1}} (+ p⁻); below the last stage the
+        // stage after wrote `2Q + P⁻` and `r_{d,x} + p⁻` here directly.
         let pmat = &mut cur.l_diag.as_mut_slice()[..n * n];
         let pvec = &mut cur.w_x.as_mut_slice()[..n];
-        let rd_x = &cur.rd_x.as_slice()[..n];
-        let w = if last { qf2 } else { q2 };
-        if last {
-            pmat.copy_from_slice(w);
-            pvec.copy_from_slice(rd_x);
-        } else {
-            for i in 0..n * n {
-                pmat[i] = w[i] + pm[i];
-            }
-            for i in 0..n {
-                pvec[i] = rd_x[i] + pmv[i];
-            }
+        if t + 1 == horizon {
+            pmat.copy_from_slice(qf2);
+            pvec.copy_from_slice(&cur.rd_x.as_slice()[..n]);
         }
         if cur.x_bounded {
             for j in 0..n {
@@ -670,44 +664,55 @@ where
         if t == 0 {
             break;
         }
-        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k); P⁻ = AᵀPA − g gᵀ/s
+        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k); P⁻ = AᵀPA − g gᵀ/s, accumulated
+        // straight into the P, p slots of stage t − 1 (on top of 2Q and r_{d,x}).
         for i in 0..n {
             hv[i] += pb[i] * k;
         }
+        let prev = &mut head[t - 1];
+        let pm = &mut prev.l_diag.as_mut_slice()[..n * n];
+        let pmv = &mut prev.w_x.as_mut_slice()[..n];
+        pmv.copy_from_slice(&prev.rd_x.as_slice()[..n]);
         let kv = &mut cur.l_dinv.as_mut_slice()[..n];
-        for i in 0..n {
-            let col = &a[i * n..(i + 1) * n];
-            let (mut g, mut q) = (0.0, 0.0);
-            for r in 0..n {
-                g += col[r] * pb[r];
-                q += col[r] * hv[r];
-            }
-            kv[i] = -g * inv_s;
-            pmv[i] = q;
-        }
-        // PA (column j of PA = P · a_j)
-        for j in 0..n {
-            let aj = &a[j * n..(j + 1) * n];
+        kv.fill(0.0);
+        for r in 0..n {
+            let col = &at[r * n..(r + 1) * n];
+            let (pr, hr) = (pb[r], hv[r]);
             for i in 0..n {
-                let mut v = 0.0;
-                for r in 0..n {
-                    v += pmat[i + r * n] * aj[r];
-                }
-                pa[i + j * n] = v;
+                kv[i] += col[i] * pr;
+                pmv[i] += col[i] * hr;
             }
         }
-        // P⁻ = Aᵀ(PA) + g K (g K = −g gᵀ/s, symmetric); lower triangle, then mirror.
+        for v in kv.iter_mut() {
+            *v *= -inv_s;
+        }
+        // PA (column j of PA = Σ_r P[:, r] A[r, j])
+        pa.fill(0.0);
+        for j in 0..n {
+            for r in 0..n {
+                let arj = a[r + j * n];
+                for i in 0..n {
+                    pa[i + j * n] += pmat[i + r * n] * arj;
+                }
+            }
+        }
+        // P⁻ = Aᵀ(PA) + g K (g K = −g gᵀ/s, symmetric); lower triangle (column j is
+        // Σ_r Aᵀ[j.., r] PA[r, j]), then mirror.
         for j in 0..n {
             let gj = -kv[j] * s;
             for i in j..n {
-                let ai = &a[i * n..(i + 1) * n];
-                let mut v = 0.0;
-                for r in 0..n {
-                    v += ai[r] * pa[r + j * n];
+                pm[i + j * n] = q2[i + j * n] + gj * kv[i];
+            }
+            for r in 0..n {
+                let prj = pa[r + j * n];
+                for i in j..n {
+                    pm[i + j * n] += at[i + r * n] * prj;
                 }
-                let val = v + gj * kv[i];
-                pm[i + j * n] = val;
-                pm[j + i * n] = val;
+            }
+        }
+        for j in 0..n {
+            for i in (j + 1)..n {
+                pm[j + i * n] = pm[i + j * n];
             }
         }
     }
@@ -787,10 +792,10 @@ where
         }
         if let Some(pv) = prev {
             // gd_x,t−1 = 2QΔx_t + Δν_{t−1} − AᵀΔν_t
-            gd_x_stage(pv, q2, c.q_diag, Some(&cur.dnu), a, n);
+            gd_x_stage(pv, q2, c.q_diag, Some(&cur.dnu), at, n);
         }
         if t + 1 == horizon {
-            gd_x_stage(cur, qf2, c.qf_diag, None, a, n);
+            gd_x_stage(cur, qf2, c.qf_diag, None, at, n);
         }
     }
     sc.s_max = s_max;
