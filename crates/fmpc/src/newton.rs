@@ -888,6 +888,42 @@ fn barrier_grad(v: f64, lo: f64, hi: f64, kappa: f64) -> Option<f64> {
     }
 }
 
+/// One box-constrained block of [`move_along`]: `v += ds·Δv`, its barrier gradient and residual
+/// updated, `‖r‖²` accumulated into `sum`; `false` if some slack is not strictly positive (that
+/// barrier term is then left unchanged).
+#[inline(always)]
+fn move_box(
+    values: &mut [f64],
+    direction: &[f64],
+    barrier: &mut [f64],
+    lo: &[f64],
+    hi: &[f64],
+    residual: &mut [f64],
+    residual_direction: &[f64],
+    kappa: f64,
+    ds: f64,
+    sum: &mut f64,
+) -> bool {
+    let mut feasible = true;
+    for j in 0..values.len() {
+        let v = values[j] + ds * direction[j];
+        let old = barrier[j];
+        let bar = match barrier_grad(v, lo[j], hi[j], kappa) {
+            Some(b) => b,
+            None => {
+                feasible = false;
+                old
+            }
+        };
+        let r = residual[j] + ds * residual_direction[j] + (bar - old);
+        residual[j] = r;
+        barrier[j] = bar;
+        values[j] = v;
+        *sum += r * r;
+    }
+    feasible
+}
+
 /// Move the current point by `ds` along the Newton direction, updating the variables,
 /// residual blocks and barrier terms in place (`r(z + sΔz) = r + s·(gd, gp) + change
 /// of κPᵀd`, see [`direction_residual`]); returns the new `‖r‖₂` (`+∞` if some slack
@@ -901,39 +937,43 @@ where
     let mut sum = 0.0;
     let mut feasible = true;
     for st in stages {
-        for j in 0..st.u.nrows() {
-            let v = st.u[j] + ds * st.du[j];
-            let old = st.bar_u[j];
-            let bar = match barrier_grad(v, st.u_lo[j], st.u_hi[j], kappa) {
-                Some(b) => b,
-                None => {
-                    feasible = false;
-                    old
-                }
-            };
-            let r = st.rd_u[j] + ds * st.gd_u[j] + (bar - old);
-            st.rd_u[j] = r;
-            st.bar_u[j] = bar;
-            st.u[j] = v;
-            sum += r * r;
-        }
+        let (u, du, bar_u) = (
+            st.u.as_mut_slice(),
+            st.du.as_slice(),
+            st.bar_u.as_mut_slice(),
+        );
+        let (lo, hi) = (st.u_lo.as_slice(), st.u_hi.as_slice());
+        feasible &= move_box(
+            u,
+            du,
+            bar_u,
+            lo,
+            hi,
+            st.rd_u.as_mut_slice(),
+            st.gd_u.as_slice(),
+            kappa,
+            ds,
+            &mut sum,
+        );
         if st.x_bounded {
-            for j in 0..st.x.nrows() {
-                let v = st.x[j] + ds * st.dx[j];
-                let old = st.bar_x[j];
-                let bar = match barrier_grad(v, st.x_lo[j], st.x_hi[j], kappa) {
-                    Some(b) => b,
-                    None => {
-                        feasible = false;
-                        old
-                    }
-                };
-                let r = st.rd_x[j] + ds * st.gd_x[j] + (bar - old);
-                st.rd_x[j] = r;
-                st.bar_x[j] = bar;
-                st.x[j] = v;
-                sum += r * r;
-            }
+            let (x, dx, bar_x) = (
+                st.x.as_mut_slice(),
+                st.dx.as_slice(),
+                st.bar_x.as_mut_slice(),
+            );
+            let (lo, hi) = (st.x_lo.as_slice(), st.x_hi.as_slice());
+            feasible &= move_box(
+                x,
+                dx,
+                bar_x,
+                lo,
+                hi,
+                st.rd_x.as_mut_slice(),
+                st.gd_x.as_slice(),
+                kappa,
+                ds,
+                &mut sum,
+            );
         } else {
             for j in 0..st.x.nrows() {
                 let r = st.rd_x[j] + ds * st.gd_x[j];
