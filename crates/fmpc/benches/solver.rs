@@ -6,10 +6,9 @@
 //! box; never restarted). Two modes:
 //!
 //! * `shipped`: the thesis settings (early exit once `‖r‖` is below the tolerance);
-//! * `K=5 fixed`: the same with `tolerance = 0`, i.e. every solve takes K_max = 5
-//!   Newton steps unless the residual reaches its roundoff floor first
-//!   (`Settings::residual_floor`; counted in "Newton steps (mean)") — the
-//!   fixed-K_max mode of fast MPC.
+//! * `K=5 exact`: the same with `Settings::exact_steps`, i.e. every warm solve takes
+//!   exactly K_max = 5 Newton steps (no tolerance or roundoff-floor exit) — the
+//!   fixed-K_max mode of fast MPC, whose time per solve is fixed by K_max.
 //!
 //! Each solve is timed individually with `Instant` (overhead ≈ 20–30 ns, included);
 //! the conversion of the state to/from the solver types is outside the timed region.
@@ -17,10 +16,15 @@
 //! caches and branch predictors, not recorded). Clarabel is timed (`solve()` only,
 //! setup excluded) on the identical QPs at states/references sampled from the same loop.
 //! The T sweep reports two log-log slopes of the fixed-K_max rows: of the median solve
-//! time, and of the median time divided by the mean Newton steps (cost per step; the
-//! step count falls with T because longer horizons reach the floor sooner).
+//! time (the work per solve is K_max Newton steps, so this is the cost per step, O(T)),
+//! and of the median time divided by the mean Newton steps (the same up to noise).
 //!
 //! A short criterion group of single warm solves is in `benches/criterion.rs`.
+//!
+//! Profiling aids (environment): `FMPC_BENCH_ONLY=<substring>` runs only the rows whose
+//! name contains it (the slope then is meaningless), `FMPC_BENCH_COUNT=<n>` sets the
+//! solves per row (e.g. for `valgrind --tool=callgrind`), `FMPC_BENCH_HIST=1` prints the
+//! median time per Newton-step count to stderr.
 //!
 //! Writes `target/fmpc-bench.md` (printed by `cargo xtask bench`).
 #![allow(missing_docs)]
@@ -151,9 +155,10 @@ fn coupled<const N: usize, const M: usize, const T: usize>(
     }
 }
 
+/// Fixed-K_max mode: every warm solve takes exactly K_max Newton steps.
 fn fixed(s: Settings) -> Settings {
     Settings {
-        tolerance: 0.0,
+        exact_steps: true,
         ..s
     }
 }
@@ -179,6 +184,7 @@ struct Run {
     cold: f64,
     times: Vec<f64>,
     steps: usize,
+    step_list: Vec<usize>,
     saturated: usize,
     /// `(state, setpoint sign)` samples for Clarabel.
     samples: Vec<Sample>,
@@ -199,6 +205,7 @@ fn flight<L: Loop>(name: &str, l: &mut L, count: usize) -> Run {
         cold,
         times: Vec::with_capacity(count),
         steps: 0,
+        step_list: Vec::new(),
         saturated: 0,
         samples: Vec::new(),
     };
@@ -215,6 +222,7 @@ fn flight<L: Loop>(name: &str, l: &mut L, count: usize) -> Run {
         let (t, s) = l.solve(&x, &mut u);
         run.times.push(t);
         run.steps += s;
+        run.step_list.push(s);
         if u.iter()
             .zip(lo.iter().zip(&hi))
             .any(|(v, (l, h))| *v <= l + 1e-3 * (h - l) || *v >= h - 1e-3 * (h - l))
@@ -279,17 +287,39 @@ impl Table {
         clar: &dyn Fn(&str, &[Sample]) -> f64,
     ) -> (f64, f64) {
         let mut c = None;
-        let mut fixed = (0.0, 0.0);
-        for (mode, l) in [("shipped", shipped), ("K=5 fixed", fixed_k)] {
+        let mut fixed = (1.0, 1.0);
+        let only = std::env::var("FMPC_BENCH_ONLY").ok();
+        if only.as_deref().is_some_and(|o| !name.contains(o)) {
+            return fixed;
+        }
+        let count = std::env::var("FMPC_BENCH_COUNT")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(COUNT);
+        for (mode, l) in [("shipped", shipped), ("K=5 exact", fixed_k)] {
             // warm-up on a clone (same loop, not recorded)
-            flight(name, &mut l.clone(), WARMUP);
+            flight(name, &mut l.clone(), WARMUP.min(count));
             let mut l = l;
-            let mut run = flight(name, &mut l, COUNT);
+            let mut run = flight(name, &mut l, count);
             let cl = *c.get_or_insert_with(|| clar(name, &run.samples));
+            if std::env::var("FMPC_BENCH_HIST").is_ok() {
+                let mut h = std::collections::BTreeMap::<usize, Vec<f64>>::new();
+                for (t, s) in run.times.iter().zip(&run.step_list) {
+                    h.entry(*s).or_default().push(*t);
+                }
+                for (s, mut v) in h {
+                    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                    eprintln!(
+                        "{name} {mode}: steps {s}: {} solves, median {:.2} us",
+                        v.len(),
+                        pct(&v, 0.5)
+                    );
+                }
+            }
             run.times.sort_by(|a, b| a.partial_cmp(b).unwrap());
             let t = &run.times;
             let med = pct(t, 0.5);
-            fixed = (med, run.steps as f64 / COUNT as f64);
+            fixed = (med, run.steps as f64 / count as f64);
             writeln!(
                 self.out,
                 "| {name} | {sizes} | {mode} | {:.1} | {med:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0}% | {cl:.0} | {:.0}× |",
@@ -297,8 +327,8 @@ impl Table {
                 pct(t, 0.99),
                 t[t.len() - 1],
                 pct(t, 0.99) / med,
-                run.steps as f64 / COUNT as f64,
-                100.0 * run.saturated as f64 / COUNT as f64,
+                run.steps as f64 / count as f64,
+                100.0 * run.saturated as f64 / count as f64,
                 cl / med
             )
             .unwrap();
@@ -416,7 +446,7 @@ fn main() {
     let out = &mut tb.out;
     writeln!(
         out,
-        "\nLog-log slope vs T (position, coupled, K=5 fixed rows, T = 10, 20, 40, 80, 160): \
+        "\nLog-log slope vs T (position, coupled, K=5 exact rows, T = 10, 20, 40, 80, 160): \
          median solve time {s_time:.3}; median time / mean Newton steps (time per Newton step) {s_step:.3}"
     )
     .unwrap();
@@ -425,9 +455,8 @@ fn main() {
         "\nPer row: one cold start at x = 0 (reported separately, excluded from the statistics), then {COUNT} consecutive \
          warm-started closed-loop solves (linear plant, reference stepping every {PERIOD} solves between ±setpoint, \
          which saturates the input box; no restarts), each timed with `Instant`, after {WARMUP} warm-up solves of the \
-         same loop on a clone. `shipped`: thesis settings (early exit at the tolerance); `K=5 fixed`: tolerance 0, so \
-         every solve takes K_max = 5 Newton steps unless the residual reaches its roundoff floor first \
-         (then it stops early, reported converged). Newton steps: mean per solve (split: \
+         same loop on a clone. `shipped`: thesis settings (early exit at the tolerance); `K=5 exact`: `Settings::exact_steps`, \
+         every warm solve takes exactly K_max = 5 Newton steps (no tolerance or roundoff-floor exit). Newton steps: mean per solve (split: \
          summed over the axes). saturated: solves with some |u0| within 0.1% of a bound. Clarabel: `solve()` only \
          (setup excluded), identical QPs at {CLARABEL_SAMPLES} states/references sampled from the same loop, ×3; \
          ratio = Clarabel median / fmpc median. Total bench time {:.0} s.",

@@ -996,6 +996,88 @@ where
     }
 }
 
+/// Sums over the barrier-free residual blocks (`r_{d,x}` of stages without state bounds,
+/// every `r_p`) that give their part of `‖r(z + sΔz, ν + sΔν)‖²` in closed form: with
+/// `e = r + g` (`g` the change along the direction, so `e ≈ 0` for an exact Newton
+/// step), `r + s·g = (1 − s)r + s·e` and the part is `(1 − s)²Σr² + 2s(1 − s)Σr·e + s²Σe²`
+/// (no cancellation for `0 ≤ s ≤ 1`). `O(T n)` once per direction.
+fn affine_sums<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> (f64, f64, f64)
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let (mut rr, mut re, mut ee) = (0.0, 0.0, 0.0);
+    let mut acc = |r: &[f64], g: &[f64]| {
+        for (r, g) in r.iter().zip(g) {
+            let e = r + g;
+            rr += r * r;
+            re += r * e;
+            ee += e * e;
+        }
+    };
+    for st in stages {
+        if !st.x_bounded {
+            acc(st.rd_x.as_slice(), st.gd_x.as_slice());
+        }
+        acc(st.rp.as_slice(), st.gp.as_slice());
+    }
+    (rr, re, ee)
+}
+
+/// `‖r(z + sΔz, ν + sΔν)‖₂` without moving (`+∞` if some slack is not strictly
+/// positive): the barrier blocks explicitly, the others from [`affine_sums`]. `O(T m)`
+/// for problems without state bounds.
+fn trial_norm<N: Dim, M: Dim>(
+    stages: &[Stage<N, M>],
+    kappa: f64,
+    s: f64,
+    (rr, re, ee): (f64, f64, f64),
+) -> f64
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let c = 1.0 - s;
+    let mut sum = c * c * rr + 2.0 * s * c * re + s * s * ee;
+    let mut feasible = true;
+    let mut block =
+        |v: &[f64], d: &[f64], bar: &[f64], lo: &[f64], hi: &[f64], r: &[f64], g: &[f64]| {
+            for j in 0..v.len() {
+                let vn = v[j] + s * d[j];
+                let (sl, sh) = (vn - lo[j], hi[j] - vn);
+                feasible &= sl > 0.0 && sh > 0.0;
+                let b = kappa * (1.0 / sh - 1.0 / sl);
+                let rn = r[j] + s * g[j] + (b - bar[j]);
+                sum += rn * rn;
+            }
+        };
+    for st in stages {
+        block(
+            st.u.as_slice(),
+            st.du.as_slice(),
+            st.bar_u.as_slice(),
+            st.u_lo.as_slice(),
+            st.u_hi.as_slice(),
+            st.rd_u.as_slice(),
+            st.gd_u.as_slice(),
+        );
+        if st.x_bounded {
+            block(
+                st.x.as_slice(),
+                st.dx.as_slice(),
+                st.bar_x.as_slice(),
+                st.x_lo.as_slice(),
+                st.x_hi.as_slice(),
+                st.rd_x.as_slice(),
+                st.gd_x.as_slice(),
+            );
+        }
+    }
+    if feasible && sum.is_finite() {
+        libm::sqrt(sum)
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// Largest feasible step to the boxes and the magnitudes of the direction and the
 /// current point, `(s_max, max |Δ|, max |(z, ν)|)` (generic path; the scalar-input
 /// direction fuses this into its forward pass).
@@ -1045,6 +1127,7 @@ fn newton_loop<N: Dim, M: Dim, H: Horizon>(
     sc: &mut Scratch<N, M>,
     kappa: f64,
     max_steps: usize,
+    exact: bool,
     total_steps: &mut usize,
 ) -> Outcome
 where
@@ -1063,8 +1146,8 @@ where
     let mut at_floor = false;
     let mut fallback = !res.is_finite();
     let floor = s.residual_floor * c.scale;
-    while !fallback && taken < max_steps && res > s.tolerance * c.scale {
-        if res <= floor {
+    while !fallback && taken < max_steps && (exact || res > s.tolerance * c.scale) {
+        if !exact && res <= floor {
             at_floor = true;
             break;
         }
@@ -1091,33 +1174,43 @@ where
             // (the scalar-input direction computes these blocks in its forward pass)
             direction_residual(stages, c, p);
         }
-        // Residual decrease: ‖r(z + sΔz, ν + sΔν)‖ ≤ (1 − αs)‖r(z, ν)‖.
-        let mut accepted = false;
-        let mut moved = 0.0; // displacement along the direction currently applied
-        for trial in 0..=s.max_line_search {
-            let r_new = move_along(stages, kappa, step - moved);
-            moved = step;
-            if r_new <= (1.0 - s.alpha * step) * res {
-                res = r_new;
+        // Residual decrease: ‖r(z + sΔz, ν + sΔν)‖ ≤ (1 − αs)‖r(z, ν)‖. The first trial
+        // moves (usually accepted); if it is rejected, the point moves back and the
+        // further trials only evaluate the norm (the barrier-free blocks in closed form,
+        // see `affine_sums`), and the accepted step is applied once: the worst case is
+        // two moves plus `max_line_search` cheap evaluations.
+        let r_first = move_along(stages, kappa, step);
+        let mut accepted = r_first <= (1.0 - s.alpha * step) * res;
+        if accepted {
+            res = r_first;
+        } else if d_max <= NEGLIGIBLE_STEP * (1.0 + v_max) {
+            // A negligible Newton step that does not decrease ‖r‖: roundoff floor.
+            at_floor = true;
+            if exact {
+                // (fixed work: the negligible step is taken, the loop goes on)
+                res = r_first;
                 accepted = true;
-                break;
+            } else {
+                move_along(stages, kappa, -step);
             }
-            if trial == 0 && d_max <= NEGLIGIBLE_STEP * (1.0 + v_max) {
-                // A negligible Newton step that does not decrease ‖r‖: roundoff floor.
-                at_floor = true;
-                break;
+        } else {
+            move_along(stages, kappa, -step);
+            let sums = affine_sums(stages);
+            for _ in 0..s.max_line_search {
+                step *= s.beta;
+                if trial_norm(stages, kappa, step, sums) <= (1.0 - s.alpha * step) * res {
+                    accepted = true;
+                    break;
+                }
             }
-            step *= s.beta;
-        }
-        if !accepted {
-            // back to the last accepted iterate
-            move_along(stages, kappa, -moved);
-        }
-        if at_floor {
-            break;
+            if accepted {
+                res = move_along(stages, kappa, step);
+            }
         }
         if !accepted {
             stalled = true;
+        }
+        if !exact && (at_floor || stalled) {
             break;
         }
     }
@@ -1289,6 +1382,7 @@ where
                     sc,
                     k,
                     s.cold_start_steps,
+                    false,
                     &mut steps,
                 );
                 if o.fallback {
@@ -1309,6 +1403,7 @@ where
                 sc,
                 s.kappa,
                 s.max_newton_steps,
+                s.exact_steps && warm,
                 &mut steps,
             );
         }
@@ -1374,5 +1469,73 @@ where
         sol.status = status;
         *has_warm_start = !fallback;
         Ok(sol)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::SVector;
+
+    use crate::thesis::{altitude_bounds, altitude_problem, altitude_settings};
+    use crate::thesis::{position_bounds, position_split};
+    use crate::{ConstHorizon, Fmpc, Reference, Settings, Status};
+
+    /// `exact_steps`: every warm solve of a closed loop through reference steps (saturated
+    /// inputs, roundoff-floor solves at rest) takes exactly K_max Newton steps, stays finite
+    /// and in the box, and agrees with the early-exit solve of the same state.
+    #[test]
+    fn exact_steps_take_k_max_steps_every_warm_solve() {
+        let b = altitude_bounds::<20>();
+        let exact = Settings {
+            exact_steps: true,
+            ..altitude_settings()
+        };
+        let mut f = Fmpc::new(altitude_problem::<20>().unwrap(), exact).unwrap();
+        let mut g = Fmpc::new(altitude_problem::<20>().unwrap(), altitude_settings()).unwrap();
+        let mut x = SVector::<f64, 2>::zeros();
+        let width = b.stages[0].u_max[0] - b.stages[0].u_min[0];
+        for k in 0..400 {
+            let z = if (k / 100) % 2 == 0 { 1.0 } else { -1.0 };
+            let r = Reference::constant(ConstHorizon, SVector::from([z, 0.0]), SVector::zeros());
+            let sg = g.solve(&x, &b, &r).unwrap().u0[0];
+            let s = f.solve(&x, &b, &r).unwrap().clone();
+            if k > 0 {
+                assert_eq!(s.newton_steps, 5, "solve {k}");
+            }
+            assert!(s.status != Status::Fallback);
+            let u = s.u0[0];
+            assert!(u.is_finite() && u >= b.stages[0].u_min[0] && u <= b.stages[0].u_max[0]);
+            assert!(s.residual_norm.is_finite());
+            if k % 100 > 10 {
+                // (away from the reference steps both have converged)
+                assert!((u - sg).abs() <= 1e-3 * width, "solve {k}: {u} vs {sg}");
+            }
+            x = f.problem.step(&x, &s.u0);
+        }
+
+        // split position problem: every axis takes K_max steps
+        let mut sp = position_split::<20>().unwrap();
+        sp.set_settings(Settings {
+            exact_steps: true,
+            ..sp.axes[0].settings
+        });
+        let pb = position_bounds::<20>();
+        let r = Reference::constant(
+            ConstHorizon,
+            SVector::from([1.0, 0.0, -1.0, 0.0, 1.0, -1.0]),
+            SVector::zeros(),
+        );
+        let p = crate::thesis::position_problem::<20>().unwrap();
+        let mut x = SVector::<f64, 6>::zeros();
+        for k in 0..100 {
+            sp.solve(&x, &pb, &r).unwrap();
+            for a in &sp.axes {
+                if k > 0 {
+                    assert_eq!(a.solution.newton_steps, 5);
+                }
+                assert!(a.solution.u0.iter().all(|v| v.is_finite()));
+            }
+            x = p.step(&x, &sp.u0);
+        }
     }
 }

@@ -36,6 +36,12 @@ pub struct Settings {
     /// decrease while being negligible (`‖Δ‖∞ ≤ 1e-9 (1 + ‖(z, ν)‖∞)`). Default `1e-12`;
     /// `0` disables the first test (the second always applies).
     pub residual_floor: f64,
+    /// Every warm-started solve takes exactly K_max Newton steps: the `tolerance` and
+    /// roundoff-floor exits are disabled, and a step whose line search finds no decrease
+    /// is still counted (negligible steps are taken, others undone), so the work per
+    /// solve is fixed. Default `false`. Cold starts (the continuation of
+    /// [`cold_start_decades`](Self::cold_start_decades)) are not affected.
+    pub exact_steps: bool,
     /// Sufficient-decrease parameter α ∈ (0, ½) of the residual line search.
     pub alpha: f64,
     /// Backtracking factor β ∈ (0, 1).
@@ -60,6 +66,7 @@ impl Default for Settings {
             max_newton_steps: 5,
             tolerance: 1e-9,
             residual_floor: 1e-12,
+            exact_steps: false,
             alpha: 0.01,
             beta: 0.5,
             max_line_search: 12,
