@@ -2,6 +2,12 @@
 //! on the nonlinear plant, and the hover scenario's speed against real time.
 //!
 //! Prints a markdown table and writes it to `target/flight-bench.md` (`cargo xtask bench` shows it).
+//!
+//! The mean Newton steps per loop are reported beside the times: they are what the control
+//! step's cost follows (the cascade and the agent around the three MPCs are ≈ 3 % of its
+//! instructions), and in this closed loop they differ from the solver benchmark's own loops
+//! (`target/fmpc-bench.md`), whose references step only every 200 solves: here the attitude
+//! reference moves at every step, so its medians do not add up to the control step's.
 
 use criterion::Criterion;
 use flight::{Agent, SimOptions, run_scenario};
@@ -20,13 +26,16 @@ fn profile() -> CascadeConfig {
 
 /// Times `samples` consecutive agent steps in a closed loop that keeps the MPCs busy: the target
 /// jumps between two points 1 m apart every 4 s; the plant is integrated with RK4 between steps.
-fn control_step_times(samples: usize) -> Vec<f64> {
+/// Returns the times \[µs\] and the mean Newton steps of the position, attitude and altitude MPC
+/// (summed over axes).
+fn control_step_times(samples: usize) -> (Vec<f64>, [f64; 3]) {
     let params = Params::default();
     let config = profile();
     let mut agent = Agent::new(params, config).expect("agent");
     let dt = config.dt();
     let (mut x, _) = dynamics::hover(&params, Vector3::new(0.0, 0.0, 2.0), 0.0);
     let mut times = Vec::with_capacity(samples);
+    let mut steps = [0usize; 3];
     for k in 0..samples + 400 {
         let phase = (k / 160) % 2;
         let reference = Reference {
@@ -43,10 +52,13 @@ fn control_step_times(samples: usize) -> Vec<f64> {
             coordination: &sim::Coordination::NONE,
         };
         let start = Instant::now();
-        let (pwm, _) = black_box(agent.step(black_box(&observation)));
+        let (pwm, telemetry) = black_box(agent.step(black_box(&observation)));
         let elapsed = start.elapsed().as_secs_f64() * 1e6;
         if k >= 400 {
             times.push(elapsed);
+            for (sum, n) in steps.iter_mut().zip(telemetry.output.newton_steps) {
+                *sum += n;
+            }
         }
         let u = model::mixer::thrust_torque(&params, &pwm);
         let h = dt / 10.0;
@@ -59,7 +71,8 @@ fn control_step_times(samples: usize) -> Vec<f64> {
             x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
         }
     }
-    times
+    let mean = steps.map(|n| n as f64 / samples.max(1) as f64);
+    (times, mean)
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -94,7 +107,7 @@ fn main() {
     });
     criterion.final_summary();
 
-    let mut times = control_step_times(20_000);
+    let (mut times, newton_steps) = control_step_times(20_000);
     times.sort_by(f64::total_cmp);
     let (median, p99, max) = (
         percentile(&times, 0.5),
@@ -128,12 +141,15 @@ fn main() {
         wall
     };
     let table = format!(
-        "| measurement | median | p99 | max |\n|---|---|---|---|\n\
-         | full control step, sim profile (µs, {} closed-loop steps) | {median:.2} | {p99:.2} | {max:.2} |\n\n\
+        "| measurement | median | p99 | max | Newton steps (mean): position, attitude, altitude |\n|---|---|---|---|---|\n\
+         | full control step, sim profile (µs, {} closed-loop steps) | {median:.2} | {p99:.2} | {max:.2} | {:.2}, {:.2}, {:.2} |\n\n\
          | scenario | simulated | wall (best of 3) | × real time |\n|---|---|---|---|\n\
          | hover, no log | {simulated:.1} s | {:.4} s | {:.0} |\n\
          | hover, with MCAP log | {simulated:.1} s | {with_log:.4} s | {:.0} |\n",
         times.len(),
+        newton_steps[0],
+        newton_steps[1],
+        newton_steps[2],
         best,
         simulated / best,
         simulated / with_log,

@@ -34,6 +34,13 @@
 //!
 //! The agent's [`Autopilot::packet`] shares its state and the position MPC's predicted
 //! `[x, v_x, y, v_y]` of the last solve (x_1 … x_T, [`Cascade::position_prediction`]).
+//!
+//! # No allocation per step
+//!
+//! [`Autopilot::step`] allocates nothing (the real-time control task of the flight binary calls
+//! it): peers, obstacles, formation positions and the telemetry's lists live in fixed-capacity
+//! storage ([`FixedList`]) bounded by [`MAX_PEERS`], [`MAX_OBSTACLES`], [`MAX_FORMATION`] and
+//! [`MAX_PREDICTION`]. Asserted for every shipped scenario by `tests/no_alloc.rs`.
 
 use fmpc::DynHorizon;
 use fmpc::cascade::{Cascade, CascadeConfig, CascadeError, CascadeOutput, Target};
@@ -52,6 +59,75 @@ pub type FlightCascade = Cascade<DynHorizon, DynHorizon, DynHorizon>;
 
 /// Largest formation the agent plans (the planner is generic over a compile-time N).
 pub const MAX_FORMATION: usize = 8;
+
+/// Peers the agent considers per step, in the order of [`Observation::peers`] (further packets
+/// are ignored; the formation needs at most [`MAX_FORMATION`] − 1 and the avoidance at most
+/// [`MAX_OBSTACLES`]).
+pub const MAX_PEERS: usize = 16;
+
+/// Predicted positions kept in [`AgentTelemetry::prediction`]: the first stages of the position
+/// horizon (all of them for the shipped profiles' T = 20).
+pub const MAX_PREDICTION: usize = 64;
+
+/// A list of at most `N` values stored inline, so that filling it never allocates. Reads as a
+/// slice (`Deref<Target = [T]>`); [`FixedList::push`] refuses values beyond the capacity.
+#[derive(Clone, Copy)]
+pub struct FixedList<T: Copy + Default, const N: usize> {
+    items: [T; N],
+    len: usize,
+}
+
+impl<T: Copy + Default, const N: usize> FixedList<T, N> {
+    /// An empty list.
+    pub fn new() -> Self {
+        Self {
+            items: [T::default(); N],
+            len: 0,
+        }
+    }
+
+    /// Appends `value`; returns `false` (and drops it) when the list is full.
+    pub fn push(&mut self, value: T) -> bool {
+        match self.items.get_mut(self.len) {
+            Some(slot) => {
+                *slot = value;
+                self.len += 1;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The capacity `N`.
+    pub const fn capacity(&self) -> usize {
+        N
+    }
+}
+
+impl<T: Copy + Default, const N: usize> Default for FixedList<T, N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: Copy + Default, const N: usize> core::ops::Deref for FixedList<T, N> {
+    type Target = [T];
+    fn deref(&self) -> &[T] {
+        &self.items[..self.len]
+    }
+}
+
+impl<T: Copy + Default + core::fmt::Debug, const N: usize> core::fmt::Debug for FixedList<T, N> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_list().entries(self.iter()).finish()
+    }
+}
+
+impl<T: Copy + Default + PartialEq, const N: usize> PartialEq for FixedList<T, N> {
+    fn eq(&self, other: &Self) -> bool {
+        **self == **other
+    }
+}
 
 /// One vehicle's autopilot.
 #[derive(Clone, Debug)]
@@ -76,14 +152,15 @@ pub struct AgentTelemetry {
     pub output: CascadeOutput,
     /// The target it flew to (the scenario reference, ramped (3.68) when the planner ramps).
     pub target: Reference,
-    /// Predicted x-y positions of the position MPC, `x_1 … x_T`.
-    pub prediction: Vec<[f64; 2]>,
+    /// Predicted x-y positions of the position MPC, `x_1 … x_T` (at most [`MAX_PREDICTION`]).
+    pub prediction: FixedList<[f64; 2], MAX_PREDICTION>,
     /// The scenario's reference (the final target of the ramp).
     pub final_target: Reference,
     /// The formation reference x_i,ref (x-y) given to the position MPC, if any.
     pub formation: Option<[f64; 2]>,
-    /// The peers' positions the formation was computed from (sender index, x, y).
-    pub peer_positions: Vec<(usize, [f64; 2])>,
+    /// The peers' positions the formation was computed from (sender index, x, y; at most
+    /// [`MAX_PEERS`]).
+    pub peer_positions: FixedList<(usize, [f64; 2]), MAX_PEERS>,
     /// The avoidance mode of this step (`Target` when nothing is avoided).
     pub avoidance: AvoidanceMode,
     /// The observer's state estimate the step flew on (None: full-state feedback, or the
@@ -215,33 +292,37 @@ impl Autopilot for Agent {
         let ts = self.cascade.config().dt();
 
         // The peers' positions by strategy (decentralized, distributed, centralized).
-        let mut peer_positions = Vec::with_capacity(observation.peers.len());
+        let mut peer_positions = FixedList::<(usize, [f64; 2]), MAX_PEERS>::new();
         for peer in observation.peers {
             if peer.sender == observation.vehicle {
                 continue;
             }
-            if let Some(p) = peer_position(peer, observation.t, coordination, ts) {
-                peer_positions.push((peer.sender, [p.x, p.y]));
+            if let Some(p) = peer_position(peer, observation.t, coordination, ts)
+                && !peer_positions.push((peer.sender, [p.x, p.y]))
+            {
+                break;
             }
         }
 
         // Formation reference (3.61)–(3.62) from them.
         let mut formation = None;
-        if let Some(distances) = &coordination.formation {
+        if let Some(distances) = &coordination.formation
+            && distances.len() <= MAX_FORMATION
+        {
             let n = distances.len();
-            let mut positions = vec![Point::new(f64::NAN, f64::NAN); n];
+            let mut positions = [Point::new(f64::NAN, f64::NAN); MAX_FORMATION];
             if observation.vehicle < n {
                 positions[observation.vehicle] = here;
             }
             let mut known = 0;
-            for (sender, p) in &peer_positions {
+            for (sender, p) in peer_positions.iter() {
                 if *sender < n {
                     positions[*sender] = Point::new(p[0], p[1]);
                     known += 1;
                 }
             }
             if known > 0 && observation.vehicle < n {
-                formation = formation_point(observation.vehicle, &positions, distances);
+                formation = formation_point(observation.vehicle, &positions[..n], distances);
             }
         }
 
@@ -258,7 +339,7 @@ impl Autopilot for Agent {
             obstacles[count] = Obstacle::fixed(id as u32, Point::new(o[0], o[1]));
             count += 1;
         }
-        for (sender, p) in &peer_positions {
+        for (sender, p) in peer_positions.iter() {
             if count == MAX_OBSTACLES {
                 break;
             }
@@ -330,7 +411,12 @@ impl Autopilot for Agent {
             self.cascade.position_prediction(0),
             self.cascade.position_prediction(1),
         );
-        let prediction = xs.iter().zip(ys).map(|(x, y)| [x[0], y[0]]).collect();
+        let mut prediction = FixedList::<[f64; 2], MAX_PREDICTION>::new();
+        for (x, y) in xs.iter().zip(ys) {
+            if !prediction.push([x[0], y[0]]) {
+                break;
+            }
+        }
 
         // The packet for the peers: state and predicted [x, v_x, y, v_y].
         let mut packet = Packet::new(observation.vehicle, 0, observation.t, *state);

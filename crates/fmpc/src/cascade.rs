@@ -17,12 +17,16 @@
 //!    headroom at the base thrust (SPEC item 5, [`torque_bounds`]); roll and pitch integrators
 //!    (3.55) with the stabilising sign `τ̃ = τ − k_i ∫(angle − reference) dt`, clamped.
 //! 4. **Altitude** MPC (3.50) on `[z, v_z]` with input `G = T/m + d̃_z` (3.40), `d̃_z = −g + d_z/m`
-//!    (3.38), bounded by the PWM range left by the torques, (3.57)–(3.58) ([`altitude_bounds`]);
+//!    (3.38), bounded by the PWM range left by the torques, (3.57)–(3.58) ([`thrust_bounds`]);
 //!    thrust `T = m (G − d̃_z)` (3.53), divided by `cos φ cos θ` when tilt compensation is on.
 //! 5. **Mixer** (3.10): PWM per motor, clipped to the PWM range.
 //!
-//! All three loops are solved by per-axis [`Split`] solvers (the thesis weights are diagonal, so
-//! this is exact). The step allocates nothing; with [`ConstHorizon`](crate::ConstHorizon) it runs
+//! Position and attitude are solved per axis: [`Split::new`] checks that the loop's model and
+//! weights are block diagonal per axis (the thesis weights are diagonal, so this is exact) and
+//! builds the axis solvers; the cascade then writes each axis's box and reference itself and
+//! solves the axes in order, which is what [`Split::solve`] does after copying full-size data
+//! into the same per-axis storage (the copy and its re-validation are skipped, the numbers are
+//! the same). The step allocates nothing; with [`ConstHorizon`](crate::ConstHorizon) it runs
 //! without a heap.
 
 use crate::{
@@ -31,7 +35,7 @@ use crate::{
 };
 use model::linear::{self, LinearModel};
 use model::{Input, Params, Pwm, State, mixer};
-use nalgebra::{SMatrix, SVector, U1, U2, U3, U6, Vector2, Vector3};
+use nalgebra::{Const, SMatrix, SVector, U1, U2, U3, U6, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Default early-exit tolerance of the three MPCs ([`Settings::tolerance`]). Looser values save
@@ -309,8 +313,74 @@ pub struct CascadeOutput {
     pub valid: bool,
 }
 
-type PositionSplit<H> = Split<U6, U2, U3, U1, H, 2>;
-type AttitudeSplit<H> = Split<U6, U3, U2, U1, H, 3>;
+/// The `K` single-input axis solvers of one loop (state size `NS` per axis) with the per-axis
+/// input box and reference the cascade writes before each solve.
+#[derive(Clone, Debug)]
+struct Axes<const NS: usize, H: Horizon, const K: usize> {
+    solvers: [Fmpc<Const<NS>, U1, H>; K],
+    bounds: [Bounds<Const<NS>, U1, H>; K],
+    reference: [Reference<Const<NS>, U1, H>; K],
+    /// First inputs of the last solve, axis k's in entry k (an axis whose solve failed keeps
+    /// its previous value, as [`Split::u0`]).
+    u0: SVector<f64, K>,
+}
+
+impl<const NS: usize, H: Horizon, const K: usize> Axes<NS, H, K> {
+    /// Takes over the axis solvers of a [`Split`] (built, and checked separable, by
+    /// [`Split::new`]).
+    fn new(solvers: [Fmpc<Const<NS>, U1, H>; K], horizon: H) -> Self {
+        Self {
+            solvers,
+            bounds: core::array::from_fn(|_| {
+                Bounds::inputs(
+                    horizon,
+                    SVector::<f64, 1>::new(-1.0),
+                    SVector::<f64, 1>::new(1.0),
+                    Const::<NS>,
+                )
+            }),
+            reference: core::array::from_fn(|_| Reference::zero(horizon, Const::<NS>, U1)),
+            u0: SVector::zeros(),
+        }
+    }
+
+    /// Solves axis k from `x0[k]` with the input box `[lo[k], hi[k]]` at every stage and the
+    /// constant state reference `x_ref[k]` (input reference 0), axis by axis in order; returns
+    /// the most severe status, or the first error (later axes are then not solved), as
+    /// [`Split::solve`].
+    fn solve(
+        &mut self,
+        x0: &[SVector<f64, NS>; K],
+        lo: &[f64; K],
+        hi: &[f64; K],
+        x_ref: &[SVector<f64, NS>; K],
+    ) -> Result<Status, Error> {
+        let mut status = Status::Converged;
+        for k in 0..K {
+            for stage in self.bounds[k].stages.as_mut() {
+                stage.u_min[0] = lo[k];
+                stage.u_max[0] = hi[k];
+            }
+            for stage in self.reference[k].stages.as_mut() {
+                stage.x = x_ref[k];
+            }
+            let solution = self.solvers[k].solve(&x0[k], &self.bounds[k], &self.reference[k])?;
+            self.u0[k] = solution.u0[0];
+            status = status.max(solution.status);
+        }
+        Ok(status)
+    }
+
+    fn newton_steps(&self) -> usize {
+        self.solvers.iter().map(|a| a.solution.newton_steps).sum()
+    }
+
+    fn reset(&mut self) {
+        for a in &mut self.solvers {
+            a.reset();
+        }
+    }
+}
 
 /// The cascade of one vehicle. `HP`, `HA`, `HZ` are the position, attitude and altitude horizons
 /// (`ConstHorizon<T>` without heap, or `DynHorizon` for a horizon read from a file).
@@ -318,13 +388,11 @@ type AttitudeSplit<H> = Split<U6, U3, U2, U1, H, 3>;
 pub struct Cascade<HP: Horizon, HA: Horizon, HZ: Horizon> {
     params: Params,
     config: CascadeConfig,
-    position: PositionSplit<HP>,
-    attitude: AttitudeSplit<HA>,
+    /// Position axes `[x, v_x, x_f]` / θ and `[y, v_y, y_f]` / φ.
+    position: Axes<3, HP, 2>,
+    /// Attitude axes `[φ, ω_φ]` / τ_φ, `[θ, ω_θ]` / τ_θ, `[ψ, ω_ψ]` / τ_ψ.
+    attitude: Axes<2, HA, 3>,
     altitude: Fmpc<nalgebra::U2, U1, HZ>,
-    position_bounds: Bounds<U6, U2, HP>,
-    position_reference: Reference<U6, U2, HP>,
-    attitude_bounds: Bounds<U6, U3, HA>,
-    attitude_reference: Reference<U6, U3, HA>,
     altitude_bounds: Bounds<U2, U1, HZ>,
     altitude_reference: Reference<U2, U1, HZ>,
     integral: Vector2<f64>,
@@ -382,7 +450,7 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
             .x;
         let problem = Problem::new(pos.a, pos.b, q, r, qf, hp).map_err(solver_error("position"))?;
         let axes = [[0usize, 1, 4], [2, 3, 5]];
-        let position = Split::new(
+        let position: Split<U6, U2, U3, U1, HP, 2> = Split::new(
             &problem,
             config.position.settings(),
             [&axes[0], &axes[1]],
@@ -399,7 +467,7 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
             .x;
         let problem = Problem::new(att.a, att.b, q, r, qf, ha).map_err(solver_error("attitude"))?;
         let axes = [[0usize, 1], [2, 3], [4, 5]];
-        let attitude = Split::new(
+        let attitude: Split<U6, U3, U2, U1, HA, 3> = Split::new(
             &problem,
             config.attitude.settings(),
             [&axes[0], &axes[1], &axes[2]],
@@ -418,7 +486,6 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
         let altitude =
             Fmpc::new(problem, config.altitude.settings()).map_err(solver_error("altitude"))?;
 
-        let tilt = config.max_tilt_deg.to_radians();
         let hover = mixer::mix(
             &params,
             &Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
@@ -440,13 +507,9 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
         Ok(Self {
             params,
             config,
-            position,
-            attitude,
+            position: Axes::new(position.axes, hp),
+            attitude: Axes::new(attitude.axes, ha),
             altitude,
-            position_bounds: Bounds::inputs(hp, Vector2::repeat(-tilt), Vector2::repeat(tilt), U6),
-            position_reference: Reference::zero(hp, U6, U2),
-            attitude_bounds: Bounds::inputs(ha, Vector3::repeat(-0.1), Vector3::repeat(0.1), U6),
-            attitude_reference: Reference::zero(ha, U6, U3),
             altitude_bounds: Bounds::inputs(
                 hz,
                 SVector::<f64, 1>::new(-1.0),
@@ -478,7 +541,7 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
     /// 1 is `[y, v_y, y_f]`, one entry per stage `x_1 … x_T`. Shared with peers by the
     /// distributed strategy.
     pub fn position_prediction(&self, axis: usize) -> &[SVector<f64, 3>] {
-        self.position.axes[axis.min(1)].solution.x.as_ref()
+        self.position.solvers[axis.min(1)].solution.x.as_ref()
     }
 
     /// Forgets warm starts and integrators (after a reset or re-arm).
@@ -523,26 +586,21 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
         } else {
             Vector2::zeros()
         };
-        for stage in self.position_bounds.stages.as_mut() {
-            stage.u_min = Vector2::new(-tilt - ff.x, -tilt - ff.y);
-            stage.u_max = Vector2::new(tilt - ff.x, tilt - ff.y);
-        }
+        // Per axis: x0 = [x, v_x, x_f = x], reference [x_target, 0, x_formation], box on θ; and
+        // the same for y and φ.
         let formation = target.formation.unwrap_or(target.position.xy());
-        let x_ref = SVector::<f64, 6>::new(
-            target.position.x,
-            0.0,
-            target.position.y,
-            0.0,
-            formation.x,
-            formation.y,
+        let position_status = self.position.solve(
+            &[
+                Vector3::new(state[0], state[3], state[0]),
+                Vector3::new(state[1], state[4], state[1]),
+            ],
+            &[-tilt - ff.x, -tilt - ff.y],
+            &[tilt - ff.x, tilt - ff.y],
+            &[
+                Vector3::new(target.position.x, 0.0, formation.x),
+                Vector3::new(target.position.y, 0.0, formation.y),
+            ],
         );
-        for stage in self.position_reference.stages.as_mut() {
-            stage.x = x_ref;
-        }
-        let x0 = SVector::<f64, 6>::new(state[0], state[3], state[1], state[4], state[0], state[1]);
-        let position_status =
-            self.position
-                .solve(&x0, &self.position_bounds, &self.position_reference);
         let position_input = self.position.u0;
         let angles = position_input + ff; // [θ, φ], inside ±tilt by construction
 
@@ -561,18 +619,21 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
         };
         let base_thrust = (p.mass * (0.0 - dz) / tilt_factor).max(0.0);
         let torque_limit = torque_bounds(&p, base_thrust, self.config.torque_share_roll_pitch);
-        for stage in self.attitude_bounds.stages.as_mut() {
-            stage.u_min = -torque_limit;
-            stage.u_max = torque_limit;
-        }
-        let att_ref = SVector::<f64, 6>::new(roll_ref, 0.0, pitch_ref, 0.0, yaw_ref, 0.0);
-        for stage in self.attitude_reference.stages.as_mut() {
-            stage.x = att_ref;
-        }
-        let x0 = SVector::<f64, 6>::new(roll, state[9], pitch, state[10], yaw, state[11]);
-        let attitude_status =
-            self.attitude
-                .solve(&x0, &self.attitude_bounds, &self.attitude_reference);
+        // Per axis: [angle, rate] towards [angle reference, 0], torque within ±its bound.
+        let attitude_status = self.attitude.solve(
+            &[
+                Vector2::new(roll, state[9]),
+                Vector2::new(pitch, state[10]),
+                Vector2::new(yaw, state[11]),
+            ],
+            &[-torque_limit.x, -torque_limit.y, -torque_limit.z],
+            &[torque_limit.x, torque_limit.y, torque_limit.z],
+            &[
+                Vector2::new(roll_ref, 0.0),
+                Vector2::new(pitch_ref, 0.0),
+                Vector2::new(yaw_ref, 0.0),
+            ],
+        );
         // (3.55) with the sign that rejects a constant torque, anti-windup by clamping.
         let ki = self.config.integrator_gain;
         if ki > 0.0 {
@@ -612,14 +673,6 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
         let input = Input::new(thrust, torque.x, torque.y, torque.z);
         let mixed = mixer::mix(&p, &input);
         let status_of = |s: Result<Status, Error>| s.unwrap_or(Status::Fallback);
-        let steps =
-            |axes: &[Fmpc<U3, U1, HP>]| axes.iter().map(|a| a.solution.newton_steps).sum::<usize>();
-        let attitude_steps = self
-            .attitude
-            .axes
-            .iter()
-            .map(|a| a.solution.newton_steps)
-            .sum::<usize>();
         self.last = CascadeOutput {
             pwm: mixed.pwm,
             clipped: mixed.clipped,
@@ -635,7 +688,11 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
                 status_of(attitude_status),
                 status_of(altitude_status),
             ],
-            newton_steps: [steps(&self.position.axes), attitude_steps, altitude_steps],
+            newton_steps: [
+                self.position.newton_steps(),
+                self.attitude.newton_steps(),
+                altitude_steps,
+            ],
             valid: true,
         };
         &self.last
@@ -931,6 +988,81 @@ mod tests {
                 ..
             }
         ));
+    }
+
+    #[test]
+    fn axis_solves_equal_the_split_solve() {
+        // The cascade's per-axis solves against `Split::solve` on the full-size data, over a
+        // sequence of warm-started solves with moving boxes and references: identical bits.
+        let p = Params::default();
+        let config = CascadeConfig::thesis_simulation();
+        let att: LinearModel<6, 3> = linear::attitude(&p).discretize_euler(config.dt());
+        let (q, r) = (diagonal(&config.attitude.q), diagonal(&config.attitude.r));
+        let qf = dare(&att.a, &att.b, &q, &r, 1e-12, 200).unwrap().x;
+        let problem = Problem::new(att.a, att.b, q, r, qf, ConstHorizon::<20>).unwrap();
+        let mut split: Split<U6, U3, U2, U1, ConstHorizon<20>, 3> = Split::new(
+            &problem,
+            config.attitude.settings(),
+            [&[0, 1], &[2, 3], &[4, 5]],
+            [&[0], &[1], &[2]],
+            U2,
+            U1,
+        )
+        .unwrap();
+        let mut axes = Axes::new(split.axes.clone(), ConstHorizon::<20>);
+        let mut bounds = Bounds::inputs(
+            ConstHorizon::<20>,
+            Vector3::repeat(-0.1),
+            Vector3::repeat(0.1),
+            U6,
+        );
+        let mut reference = Reference::zero(ConstHorizon::<20>, U6, U3);
+        let mut newton_steps = 0;
+        for k in 0..60 {
+            let s = k as f64 * 0.37;
+            let limit = Vector3::new(0.05, 0.05, 0.01) * (1.0 + 0.2 * libm::sin(s));
+            let x0 = SVector::<f64, 6>::new(
+                0.1 * libm::sin(s),
+                0.3 * libm::cos(1.3 * s),
+                -0.05 * libm::cos(s),
+                0.2 * libm::sin(0.7 * s),
+                0.4 * libm::sin(0.2 * s),
+                0.0,
+            );
+            let x_ref = SVector::<f64, 6>::new(0.1, 0.0, -0.1 * libm::sin(s), 0.0, 0.5, 0.0);
+            for stage in bounds.stages.iter_mut() {
+                stage.u_min = -limit;
+                stage.u_max = limit;
+            }
+            for stage in reference.stages.iter_mut() {
+                stage.x = x_ref;
+            }
+            let expected = split.solve(&x0, &bounds, &reference).unwrap();
+            let got = axes
+                .solve(
+                    &[
+                        x0.fixed_rows::<2>(0).into(),
+                        x0.fixed_rows::<2>(2).into(),
+                        x0.fixed_rows::<2>(4).into(),
+                    ],
+                    &[-limit.x, -limit.y, -limit.z],
+                    &[limit.x, limit.y, limit.z],
+                    &[
+                        x_ref.fixed_rows::<2>(0).into(),
+                        x_ref.fixed_rows::<2>(2).into(),
+                        x_ref.fixed_rows::<2>(4).into(),
+                    ],
+                )
+                .unwrap();
+            assert_eq!(got, expected, "step {k}");
+            assert_eq!(axes.u0, split.u0, "step {k}");
+            for (a, b) in axes.solvers.iter().zip(&split.axes) {
+                assert_eq!(a.solution.x, b.solution.x, "step {k}");
+                assert_eq!(a.solution.newton_steps, b.solution.newton_steps, "step {k}");
+            }
+            newton_steps += axes.newton_steps();
+        }
+        assert!(newton_steps > 60, "{newton_steps}");
     }
 
     #[test]
