@@ -139,6 +139,9 @@ pub struct EkfStats {
     pub gated: u32,
     /// Blocks rejected because they contained NaN or infinity.
     pub non_finite: u32,
+    /// Disturbance measurements fused ([`DecoupledEkf::update_disturbance`],
+    /// [`Ekf15::update_disturbance`]).
+    pub disturbance_updates: u32,
 }
 
 /// Full-state feedback and disturbance estimate.
@@ -160,6 +163,43 @@ pub fn wrap_pi(a: f64) -> f64 {
     }
     let w = a - 2.0 * PI * libm::floor((a + PI) / (2.0 * PI));
     if w <= -PI { w + 2.0 * PI } else { w }
+}
+
+/// The disturbance `d̃` that an accelerometer sample shows, for the model of (3.69)/(3.74): the
+/// accelerometer measures the specific force `f_b = Rᵀ (v̇ + g e₃)` in the body frame, and with
+/// `v̇ = (T/m) R e₃ − g e₃ − (k_d/m) v + d̃` that is `f_b = (T/m) e₃ + Rᵀ (d̃ − (k_d/m) v)`, so
+///
+/// ```text
+/// d̃ = R(φ,θ,ψ) (f_b − (T/m) e₃) + (k_d/m) v
+/// ```
+///
+/// `angles` = (φ, θ, ψ) and `velocity` are the estimates, `thrust` the thrust `T` acting at the
+/// sample \[N\]. An attitude error enters only through the small vector `f_b − (T/m) e₃` (drag
+/// and disturbance), so the result is insensitive to it — unlike the tilt read from the
+/// accelerometer, which a thrusting vehicle does not show.
+pub fn accelerometer_disturbance(
+    p: &Params,
+    angles: &Vector3<f64>,
+    velocity: &Vector3<f64>,
+    thrust: f64,
+    accel: &Vector3<f64>,
+) -> Vector3<f64> {
+    let t = Trig::new(angles[0], angles[1], angles[2]);
+    let (sf, cf, st, ct, sp, cp) = (t.sf, t.cf, t.st, t.ct, t.sp, t.cp);
+    // R(φ,θ,ψ) = Rz(ψ) Ry(θ) Rx(φ), body → world.
+    let r = Matrix3::new(
+        cp * ct,
+        cp * st * sf - sp * cf,
+        cp * st * cf + sp * sf,
+        sp * ct,
+        sp * st * sf + cp * cf,
+        sp * st * cf - cp * sf,
+        -st,
+        ct * sf,
+        ct * cf,
+    );
+    let specific = accel - Vector3::new(0.0, 0.0, thrust / p.mass);
+    r * specific + velocity * (p.air_friction / p.mass)
 }
 
 // ---- models -------------------------------------------------------------------------------
@@ -545,6 +585,42 @@ fn block_update<const N: usize>(
     Ok(Block::Accepted)
 }
 
+/// Sequential scalar updates of states `off..off + 3` with `y` and variances `r` (axes with an
+/// infinite variance skipped), Joseph form `P⁺ = (I − kh) P (I − kh)ᵀ + k r kᵀ` per axis.
+/// `Ok(false)`: `y` not finite, nothing changed.
+fn disturbance_update<const N: usize>(
+    x: &mut SVector<f64, N>,
+    p: &mut SMatrix<f64, N, N>,
+    off: usize,
+    y: &Vector3<f64>,
+    r: &Vector3<f64>,
+) -> Result<bool, EkfError> {
+    if !all_finite(y.as_slice()) {
+        return Ok(false);
+    }
+    if !r.iter().all(|v| *v > 0.0 && !v.is_nan()) {
+        return Err(EkfError::BadSettings);
+    }
+    for a in 0..3 {
+        if r[a].is_infinite() {
+            continue;
+        }
+        let i = off + a;
+        let s = p[(i, i)] + r[a];
+        let pc: SVector<f64, N> = p.column(i).into_owned(); // P hᵀ
+        let k = pc / s;
+        *x += k * (y[a] - x[i]);
+        // Joseph form expanded for h = e_i: P − k (P h)ᵀ − (P h) kᵀ + s k kᵀ, then symmetric.
+        let kp = k * pc.transpose();
+        *p += k * k.transpose() * s - kp - kp.transpose();
+        *p = (*p + p.transpose()) * 0.5;
+    }
+    if !all_finite(x.as_slice()) || !all_finite(p.as_slice()) {
+        return Err(KfError::NonFinite.into());
+    }
+    Ok(true)
+}
+
 /// Whether every element is finite; no early exit, so the check vectorises.
 fn all_finite(v: &[f64]) -> bool {
     v.iter().fold(true, |ok, e| ok & e.is_finite())
@@ -677,6 +753,29 @@ impl Ekf15 {
         }
         self.stats.steps = self.stats.steps.saturating_add(1);
         Ok(())
+    }
+
+    /// A measurement `d` of the disturbance `d̃`; see [`DecoupledEkf::update_disturbance`].
+    pub fn update_disturbance(
+        &mut self,
+        d: &Vector3<f64>,
+        r: &Vector3<f64>,
+    ) -> Result<bool, EkfError> {
+        let (x, p) = (self.x, self.p);
+        match disturbance_update(&mut self.x, &mut self.p, 12, d, r) {
+            Ok(true) => {
+                self.stats.disturbance_updates = self.stats.disturbance_updates.saturating_add(1);
+                Ok(true)
+            }
+            Ok(false) => {
+                self.stats.non_finite = self.stats.non_finite.saturating_add(1);
+                Ok(false)
+            }
+            Err(e) => {
+                (self.x, self.p) = (x, p);
+                Err(e)
+            }
+        }
     }
 
     /// Current estimate.
@@ -823,6 +922,31 @@ impl DecoupledEkf {
         Ok(())
     }
 
+    /// A measurement `d` of the disturbance `d̃` with per-axis variances `r` (for example from
+    /// [`accelerometer_disturbance`]); an axis with an infinite variance is not updated. Joseph
+    /// form, no gate. Returns whether it was fused (false: `d` not finite).
+    pub fn update_disturbance(
+        &mut self,
+        d: &Vector3<f64>,
+        r: &Vector3<f64>,
+    ) -> Result<bool, EkfError> {
+        let (x, p) = (self.x_pos, self.p_pos);
+        match disturbance_update(&mut self.x_pos, &mut self.p_pos, 6, d, r) {
+            Ok(true) => {
+                self.stats.disturbance_updates = self.stats.disturbance_updates.saturating_add(1);
+                Ok(true)
+            }
+            Ok(false) => {
+                self.stats.non_finite = self.stats.non_finite.saturating_add(1);
+                Ok(false)
+            }
+            Err(e) => {
+                (self.x_pos, self.p_pos) = (x, p);
+                Err(e)
+            }
+        }
+    }
+
     /// Current estimate.
     pub fn output(&self) -> EkfOutput {
         let mut st = State::zeros();
@@ -842,6 +966,35 @@ impl DecoupledEkf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn accelerometer_disturbance_is_fused_per_axis() {
+        let p = Params::default();
+        // Hover, level, a 0.5 N push in x: the accelerometer reads (d_x, 0, T/m) in the body.
+        let thrust = p.mass * p.gravity;
+        let accel = Vector3::new(0.5 / p.mass, 0.0, thrust / p.mass);
+        let d = accelerometer_disturbance(&p, &Vector3::zeros(), &Vector3::zeros(), thrust, &accel);
+        assert!((d - Vector3::new(0.5 / p.mass, 0.0, 0.0)).norm() < 1e-12);
+        let mut ekf = DecoupledEkf::new(p, EkfSettings::default(), &State::zeros()).unwrap();
+        let r = Vector3::new(4e-4, f64::INFINITY, 4e-4);
+        for _ in 0..100 {
+            assert!(
+                ekf.update_disturbance(&Vector3::new(1.0, 1.0, 1.0), &r)
+                    .unwrap()
+            );
+        }
+        assert!((ekf.x_pos[6] - 1.0).abs() < 1e-3 && (ekf.x_pos[8] - 1.0).abs() < 1e-3);
+        assert_eq!(
+            ekf.x_pos[7], 0.0,
+            "an infinite variance leaves the axis alone"
+        );
+        assert!((ekf.p_pos - ekf.p_pos.transpose()).norm() == 0.0 && ekf.p_pos[(6, 6)] > 0.0);
+        assert!(
+            !ekf.update_disturbance(&Vector3::new(f64::NAN, 0.0, 0.0), &r)
+                .unwrap()
+        );
+        assert_eq!(ekf.stats.disturbance_updates, 100);
+    }
     use crate::testutil::{normal, rk4};
     use rand::{Rng, SeedableRng, rngs::SmallRng};
 

@@ -6,12 +6,19 @@
 //! 1. start-up: the first [`ObserverSettings::calibration_samples`] samples feed Madgwick's
 //!    [`GyroBiasCalibrator`]; when it is complete the bias is set. If the rest detector refuses
 //!    (the vehicle moved) the bias stays zero and [`ObserverStats::calibration_refused`] is set.
-//! 2. [`Madgwick`] (β = 0.05) with the bias-corrected gyro and the accelerometer; a sample with a
-//!    saturated accelerometer axis only integrates the gyro (counted).
+//!    With [`ObserverSettings::level_at_calibration`] roll and pitch are then set from the mean
+//!    accelerometer of the calibration samples (at rest it reads gravity).
+//! 2. [`Madgwick`] (β = 0.002, see [`ObserverSettings::default`]) with the bias-corrected gyro and
+//!    the accelerometer; a sample with a saturated accelerometer axis only integrates the gyro
+//!    (counted).
 //! 3. the [`DecoupledEkf`] (attitude 6 + position-and-disturbance 9, thesis 3.4.2) steps with the
 //!    last commanded input ([`Observer::set_input`]) and the measurements: attitude from Madgwick,
 //!    rates from the bias-corrected gyro, and the newest position fix if one arrived since the
-//!    last step (otherwise the missing-measurement rule (2.10)).
+//!    last step (otherwise the missing-measurement rule (2.10)); then the disturbance d̃ that the
+//!    accelerometer shows ([`estimator::ekf::accelerometer_disturbance`]: specific force minus
+//!    the commanded thrust, rotated to the world) is fused, by default for z only
+//!    ([`ObserverSettings::accel_disturbance_variance`]). Without it the vertical filter had to
+//!    learn d̃_z from the fixes, whose noise then double-integrated into a z error of ±0.1 m.
 //!
 //! Per UWB fix (nominally 10 Hz): weighted least squares over the anchors
 //! ([`estimator::multilaterate`], weights `1/σ²`), refused when a range is not finite, when fewer
@@ -32,8 +39,8 @@
 
 use estimator::madgwick::RestDetectorSettings;
 use estimator::{
-    DecoupledEkf, EkfSettings, GyroBiasCalibrator, Madgwick, MadgwickError, MadgwickSettings,
-    Measurement, multilaterate,
+    DecoupledEkf, Ekf15, EkfSettings, GyroBiasCalibrator, Madgwick, MadgwickError,
+    MadgwickSettings, Measurement, multilaterate,
 };
 use model::{Input, Params, State};
 use nalgebra::Vector3;
@@ -65,6 +72,74 @@ pub fn hover_output(
     }
 }
 
+/// The EKF in the loop: the 15-state filter (3.69)–(3.71) or the decoupled 6 + 9 (3.72)–(3.75).
+#[derive(Clone, Debug)]
+enum Filter {
+    Full(Box<Ekf15>),
+    Decoupled(Box<DecoupledEkf>),
+}
+
+impl Filter {
+    fn step(&mut self, u: &Input, y: &Measurement) -> bool {
+        match self {
+            Filter::Full(f) => f.step(u, y).is_ok(),
+            Filter::Decoupled(f) => f.step(u, y).is_ok(),
+        }
+    }
+
+    fn update_disturbance(&mut self, d: &Vector3<f64>, r: &Vector3<f64>) -> bool {
+        match self {
+            Filter::Full(f) => f.update_disturbance(d, r).is_ok(),
+            Filter::Decoupled(f) => f.update_disturbance(d, r).is_ok(),
+        }
+    }
+
+    fn output(&self) -> estimator::EkfOutput {
+        match self {
+            Filter::Full(f) => f.output(),
+            Filter::Decoupled(f) => f.output(),
+        }
+    }
+
+    /// Variance of position component `i`.
+    fn position_variance(&self, i: usize) -> f64 {
+        match self {
+            Filter::Full(f) => f.p[(i, i)],
+            Filter::Decoupled(f) => f.p_pos[(i, i)],
+        }
+    }
+
+    fn set_r_position(&mut self, r: Vector3<f64>) {
+        match self {
+            Filter::Full(f) => f.settings.r_position = r,
+            Filter::Decoupled(f) => f.settings.r_position = r,
+        }
+    }
+
+    fn stats(&self) -> estimator::EkfStats {
+        match self {
+            Filter::Full(f) => f.stats,
+            Filter::Decoupled(f) => f.stats,
+        }
+    }
+
+    /// The model prediction of the 12 states over `dt` with input `u`.
+    fn predict(&self, params: &Params, u: &Input, dt: f64) -> State {
+        match self {
+            Filter::Full(f) => {
+                let x = estimator::ekf::model15(params, &f.x, u, dt);
+                State::from_fn(|i, _| x[i])
+            }
+            Filter::Decoupled(f) => {
+                let ang = Vector3::new(f.x_att[0], f.x_att[1], f.x_att[2]);
+                let xa = estimator::ekf::model_att(params, &f.x_att, u, dt);
+                let xp = estimator::ekf::model_pos(params, &f.x_pos, u[0], &ang, dt);
+                State::from_fn(|i, _| if i < 6 { xp[i] } else { xa[i - 6] })
+            }
+        }
+    }
+}
+
 /// Observer tuning.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ObserverSettings {
@@ -72,6 +147,18 @@ pub struct ObserverSettings {
     pub madgwick: MadgwickSettings,
     /// EKF noise and period; its `dt` must equal the IMU period.
     pub ekf: EkfSettings,
+    /// Variances \[(m/s²)²\] of the disturbance measurement from each accelerometer sample
+    /// ([`estimator::ekf::accelerometer_disturbance`]), world x, y, z; an infinite entry is not
+    /// fused. Default: z only.
+    pub accel_disturbance_variance: Vector3<f64>,
+    /// The 15-state EKF (3.69)–(3.71) instead of the decoupled 6 + 9 filter (default false:
+    /// with Madgwick's attitude trusted the two agree, and with it weak the 15-state filter's
+    /// forward-Euler attitude integration wandered by ±15 mrad in closed loop, measured).
+    pub full_ekf: bool,
+    /// Set roll and pitch from the mean accelerometer of the calibration samples (the vehicle
+    /// is at rest, so the accelerometer reads gravity) when the calibration completes; the
+    /// raw-gyro integration during calibration is discarded.
+    pub level_at_calibration: bool,
     /// IMU samples used for the gyro-bias calibration at start-up (default 50 = 0.5 s).
     pub calibration_samples: u32,
     /// UWB range standard deviation used for the least-squares weights \[m\].
@@ -93,21 +180,36 @@ impl Default for ObserverSettings {
     fn default() -> Self {
         let defaults = EkfSettings::default();
         let mut process_noise = defaults.process_noise;
-        // Per-step variances of v_z and d̃_z 100 times below the defaults: the prediction uses
-        // the commanded thrust on the plant's model, and the z fixes scatter more than x-y.
-        process_noise[5] = 1e-7;
-        process_noise[14] = 1e-6;
+        // Per-step variances (100 Hz). The prediction runs on the commanded thrust and the
+        // gyro-integrated attitude of the same model as the plant, so it is trusted far more
+        // than the estimator defaults (tuned for open-loop disturbance tracking): horizontal
+        // velocity and d̃ 1e-7 (d̃_x,y absorbs the slow tilt drift of the gyro integration),
+        // vertical velocity and d̃_z 1e-9 (d̃_z is measured by the accelerometer).
+        for i in 0..2 {
+            process_noise[3 + i] = 1e-7;
+            process_noise[12 + i] = 1e-7;
+        }
+        process_noise[5] = 1e-9;
+        process_noise[14] = 1e-9;
         let mut initial_covariance = defaults.initial_covariance;
         // The vehicle holds still until initialisation: zero velocity is known to ~1 cm/s.
         for i in 3..6 {
             initial_covariance[i] = 1e-4;
         }
+        // No disturbance is expected at start-up: σ(d̃) = 0.01 m/s² (≈ 1 mrad of tilt). The
+        // estimator default (1 (m/s²)²) lets the first fixes' noise into d̃, which then
+        // double-integrates into drifts of several centimetres (measured).
+        for i in 12..15 {
+            initial_covariance[i] = 1e-4;
+        }
         Self {
-            // β = 0.01 instead of the thesis' 0.05: under thrust the accelerometer reads the
-            // thrust direction, not gravity, so a strong gravity correction tilts the estimate
-            // towards level during horizontal accelerations.
+            // β = 0.002 instead of the thesis' 0.05: a thrusting quadcopter's accelerometer
+            // reads the thrust axis, not gravity, so the gravity correction pulls the attitude
+            // towards level whenever the vehicle tilts to accelerate (0.01 still left several
+            // mrad, i.e. several cm/s² of phantom acceleration in the position filter). A small
+            // β only bounds the gyro-bias drift.
             madgwick: MadgwickSettings {
-                beta: 0.01,
+                beta: 0.002,
                 ..MadgwickSettings::default()
             },
             ekf: EkfSettings {
@@ -123,6 +225,12 @@ impl Default for ObserverSettings {
                 gate: None,
                 ..defaults
             },
+            // Vertical: Table 3.7's z noise (0.0196 m/s²)² ≈ 4e-4. Horizontal: not fused, so
+            // that d̃_x,y can absorb the tilt error of the attitude estimate (the decoupled
+            // filter cannot correct the tilt from the fixes).
+            accel_disturbance_variance: Vector3::new(f64::INFINITY, f64::INFINITY, 4e-4),
+            full_ekf: false,
+            level_at_calibration: true,
             calibration_samples: 50,
             range_std: 0.1,
             max_rms_residual: 0.25,
@@ -167,12 +275,13 @@ pub struct Observer {
     calibrator: GyroBiasCalibrator,
     calibrated: bool,
     madgwick: Madgwick,
-    ekf: Option<DecoupledEkf>,
+    ekf: Option<Filter>,
     input: Input,
     /// The input before the last [`Observer::set_input`] and when that call came.
     previous_input: Input,
     input_t: f64,
     fix_sum: Vector3<f64>,
+    accel_sum: Vector3<f64>,
     /// Dead-reckoned velocity and displacement since the start, until initialisation.
     dr_v: Vector3<f64>,
     dr_s: Vector3<f64>,
@@ -217,6 +326,7 @@ impl Observer {
             previous_input: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
             input_t: f64::NEG_INFINITY,
             fix_sum: Vector3::zeros(),
+            accel_sum: Vector3::zeros(),
             dr_v: Vector3::zeros(),
             dr_s: Vector3::zeros(),
             fix_variance: settings.ekf.r_position,
@@ -276,9 +386,16 @@ impl Observer {
         if !self.calibrated {
             // Finite by the check above, so push cannot fail.
             let _ = self.calibrator.push(&sample.gyro, &sample.accel);
+            self.accel_sum += sample.accel;
             if self.calibrator.is_complete() {
                 if self.madgwick.calibrate(&self.calibrator).is_err() {
                     self.stats.calibration_refused = true;
+                } else if self.settings.level_at_calibration {
+                    let a = self.accel_sum;
+                    let roll = a.y.atan2(a.z);
+                    let pitch = (-a.x).atan2((a.y * a.y + a.z * a.z).sqrt());
+                    let (_, _, yaw) = self.madgwick.euler_zyx();
+                    self.madgwick.q = estimator::Quaternion::from_euler_zyx(roll, pitch, yaw);
                 }
                 self.calibrated = true;
             }
@@ -311,8 +428,25 @@ impl Observer {
                     attitude: Some(attitude),
                     rates: Some(rates),
                 };
-                if ekf.step(&u, &y).is_err() {
+                if !ekf.step(&u, &y) {
                     self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1);
+                }
+                // The disturbance the accelerometer shows, with the thrust acting at the sample.
+                let r = self.settings.accel_disturbance_variance;
+                if !saturated && r.iter().any(|v| v.is_finite()) {
+                    let x = ekf.output().state;
+                    let ang = Vector3::new(x[6], x[7], x[8]);
+                    let vel = Vector3::new(x[3], x[4], x[5]);
+                    let d = estimator::ekf::accelerometer_disturbance(
+                        &self.params,
+                        &ang,
+                        &vel,
+                        self.input[0],
+                        &sample.accel,
+                    );
+                    if !ekf.update_disturbance(&d, &r) {
+                        self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1);
+                    }
                 }
             }
             None => {
@@ -349,7 +483,13 @@ impl Observer {
                     p0[i] = self.fix_variance[i] / f64::from(self.fix_count);
                 }
                 settings.initial_covariance = p0;
-                match DecoupledEkf::new(self.params, settings, &x0) {
+                let filter = if self.settings.full_ekf {
+                    Ekf15::new(self.params, settings, &x0).map(|f| Filter::Full(Box::new(f)))
+                } else {
+                    DecoupledEkf::new(self.params, settings, &x0)
+                        .map(|f| Filter::Decoupled(Box::new(f)))
+                };
+                match filter {
                     Ok(ekf) => self.ekf = Some(ekf),
                     Err(_) => self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1),
                 }
@@ -398,7 +538,8 @@ impl Observer {
                 if let Some(ekf) = &self.ekf {
                     let d2: f64 = (0..3)
                         .map(|i| {
-                            (fix.position[i] - ekf.x_pos[i]).powi(2) / (ekf.p_pos[(i, i)] + r[i])
+                            (fix.position[i] - ekf.output().state[i]).powi(2)
+                                / (ekf.position_variance(i) + r[i])
                         })
                         .sum();
                     if !(d2 <= self.settings.fix_gate)
@@ -412,7 +553,7 @@ impl Observer {
                 self.gated_in_a_row = 0;
                 self.fix_variance = r;
                 if let Some(ekf) = &mut self.ekf {
-                    ekf.settings.r_position = r;
+                    ekf.set_r_position(r);
                 }
                 if self.pending_fix.replace(fix.position).is_some() {
                     self.stats.fixes_overwritten = self.stats.fixes_overwritten.saturating_add(1);
@@ -456,14 +597,7 @@ impl Observer {
         if !(dt > 0.0 && dt <= 0.1) {
             return Some(ekf.output().state);
         }
-        let ang = Vector3::new(ekf.x_att[0], ekf.x_att[1], ekf.x_att[2]);
-        let xa = estimator::ekf::model_att(&self.params, &ekf.x_att, &self.input, dt);
-        let xp = estimator::ekf::model_pos(&self.params, &ekf.x_pos, self.input[0], &ang, dt);
-        let mut x = State::zeros();
-        for i in 0..6 {
-            x[i] = xp[i];
-            x[6 + i] = xa[i];
-        }
+        let x = ekf.predict(&self.params, &self.input, dt);
         x.iter()
             .all(|v| v.is_finite())
             .then_some(x)
@@ -502,6 +636,6 @@ impl Observer {
 
     /// The EKF's counters, once initialised.
     pub fn ekf_stats(&self) -> Option<estimator::EkfStats> {
-        self.ekf.as_ref().map(|e| e.stats)
+        self.ekf.as_ref().map(|e| e.stats())
     }
 }
