@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
 /// The crates that must build without std, and the features that keep them so.
-const NO_STD_CRATES: &[&str] = &["model", "fmpc", "estimator", "planner"];
+const NO_STD_CRATES: &[&str] = &["model", "fmpc", "estimator", "planner", "drivers"];
 const EMBEDDED_TARGET: &str = "thumbv7em-none-eabihf";
 /// Python packages the pyquad tests need in the virtualenv.
 const PYTHON_PACKAGES: &[&str] = &["maturin>=1.9.4,<2", "numpy", "pytest", "mcap"];
