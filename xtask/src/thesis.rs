@@ -16,6 +16,8 @@ struct Job {
     key: String,
     scenario: &'static str,
     overrides: Vec<String>,
+    /// `--profile` (a controller profile file), when not the scenario's own.
+    profile: Option<PathBuf>,
 }
 
 fn job(key: impl Into<String>, scenario: &'static str, overrides: &[String]) -> Job {
@@ -23,7 +25,39 @@ fn job(key: impl Into<String>, scenario: &'static str, overrides: &[String]) -> 
         key: key.into(),
         scenario,
         overrides: overrides.to_vec(),
+        profile: None,
     }
+}
+
+/// The line of the `[attitude]` table changed by the damped diagnostic profiles: the roll and
+/// pitch torque weights of Table 4.1, 1000 → 100 (a faster inner loop).
+const ATTITUDE_R: &str = "r = [1000.0, 1000.0, 1000.0]";
+const ATTITUDE_R_DAMPED: &str = "r = [100.0, 100.0, 1000.0]";
+
+/// Writes `<dir>/controller_<name>_damped.toml`: profile `config/controller_<name>.toml` with the
+/// attitude loop's roll and pitch input weights lowered 10× ([`ATTITUDE_R_DAMPED`]). With the
+/// shipped weights the position → attitude cascade has a self-sustained ≈3.3 Hz limit cycle
+/// (pitch ±0.12 rad, position ±3 mm, already in `x_step`); the damped profile has none, which
+/// separates the strategies' effect from the limit cycle's (docs/deviations.md, N7).
+fn damped_profile(root: &Path, dir: &Path, name: &str) -> Result<PathBuf, String> {
+    let src = root.join("config").join(format!("controller_{name}.toml"));
+    let text = std::fs::read_to_string(&src).map_err(|e| format!("{}: {e}", src.display()))?;
+    let start = text
+        .find("[attitude]")
+        .ok_or_else(|| format!("{}: no [attitude] table", src.display()))?;
+    let at = text[start..]
+        .find(ATTITUDE_R)
+        .map(|i| start + i)
+        .ok_or_else(|| format!("{}: [attitude] has no `{ATTITUDE_R}`", src.display()))?;
+    let damped = format!(
+        "# Made by `cargo xtask thesis` from config/controller_{name}.toml: attitude roll/pitch\n\
+         # input weights 1000 -> 100 (diagnostic: no cascade limit cycle).\n{}{ATTITUDE_R_DAMPED}{}",
+        &text[..at],
+        &text[at + ATTITUDE_R.len()..]
+    );
+    let path = dir.join(format!("controller_{name}_damped.toml"));
+    std::fs::write(&path, damped).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(path)
 }
 
 /// The strategies compared in Figs 4.5–4.6.
@@ -34,10 +68,16 @@ const VARIANTS: &[(&str, &str, &str)] = &[
     ("centralized", "centralized", "delay"),
 ];
 
-fn jobs() -> Vec<Job> {
+fn jobs(sim_damped: &Path, table_damped: &Path) -> Vec<Job> {
     let mut jobs = Vec::new();
+    // The centralized strategy has no links: one run serves every t_z.
+    jobs.push(job(
+        "a/centralized",
+        "formation_targets",
+        &["network.strategy=centralized".to_string()],
+    ));
     for tz in 1..=15 {
-        for (name, strategy, index) in VARIANTS {
+        for (name, strategy, index) in &VARIANTS[..3] {
             let overrides = [
                 format!("network.strategy={strategy}"),
                 format!("network.delay_steps={tz}"),
@@ -62,17 +102,68 @@ fn jobs() -> Vec<Job> {
             &[format!("network.strategy={strategy}")],
         ));
     }
+    jobs.push(job(
+        "c/none",
+        "formation_stationary",
+        &["network.strategy=none".to_string()],
+    ));
     jobs.push(job("d/single", "oca_single", &[]));
     jobs.push(job("d/formation", "formation_obstacle", &[]));
     jobs.push(job("e/crossing", "ivca_crossing", &[]));
     jobs.push(job("f/square", "formation_square", &[]));
     jobs.push(job("f/pentagon", "formation_pentagon", &[]));
+    for strategy in ["distributed", "decentralized"] {
+        jobs.push(job(
+            format!("g/{strategy}"),
+            "formation_crossing",
+            &[format!("network.strategy={strategy}")],
+        ));
+    }
+    // Diagnostics with the damped profiles (no cascade limit cycle).
+    let damped = |mut j: Job, profile: &Path| {
+        j.profile = Some(profile.to_path_buf());
+        j
+    };
+    jobs.push(damped(
+        job(
+            "a'/centralized",
+            "formation_targets",
+            &["network.strategy=centralized".to_string()],
+        ),
+        sim_damped,
+    ));
+    for tz in 1..=15 {
+        for (name, strategy, index) in &VARIANTS[..2] {
+            let overrides = [
+                format!("network.strategy={strategy}"),
+                format!("network.delay_steps={tz}"),
+                format!("network.prediction_index={index}"),
+            ];
+            jobs.push(damped(
+                job(format!("a'/{name}/{tz}"), "formation_targets", &overrides),
+                sim_damped,
+            ));
+        }
+    }
+    for (name, strategy, _) in &VARIANTS[..2] {
+        jobs.push(damped(
+            job(
+                format!("c'/{name}"),
+                "formation_stationary",
+                &[format!("network.strategy={strategy}")],
+            ),
+            table_damped,
+        ));
+    }
     jobs
 }
 
 fn run_job(flight: &Path, job: &Job) -> Result<Value, String> {
     let mut cmd = Command::new(flight);
     cmd.args(["sim", job.scenario, "--json", "--no-log", "--quiet"]);
+    if let Some(profile) = &job.profile {
+        cmd.arg("--profile").arg(profile);
+    }
     for o in &job.overrides {
         cmd.args(["--set", o]);
     }
@@ -98,7 +189,11 @@ fn fmt(v: Option<f64>, digits: usize) -> String {
 /// Runs the sweep with `workers` processes at a time; writes `results/thesis.md` and
 /// `results/thesis/*.csv`; returns the report path.
 pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, String> {
-    let jobs = jobs();
+    let dir = root.join("results").join("thesis");
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let sim_damped = damped_profile(root, &dir, "sim")?;
+    let table_damped = damped_profile(root, &dir, "table4_1")?;
+    let jobs = jobs(&sim_damped, &table_damped);
     let results: Mutex<Vec<Option<Value>>> = Mutex::new(vec![None; jobs.len()]);
     let next = AtomicUsize::new(0);
     let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
@@ -136,8 +231,14 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
             .unwrap_or(&Value::Null)
     };
 
-    let dir = root.join("results").join("thesis");
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    // Sweep key of strategy `n` at delay `tz` (the centralized run has no delay).
+    let akey = |prefix: &str, n: &str, tz: u32| {
+        if n == "centralized" {
+            format!("{prefix}/centralized")
+        } else {
+            format!("{prefix}/{n}/{tz}")
+        }
+    };
     let mut md = String::new();
     let _ = writeln!(md, "# Thesis 4.1 reproduced\n");
     let _ = writeln!(
@@ -166,15 +267,15 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     let mut dist_beats_dec = true;
     let mut dist_toa_le = true;
-    let mut cent_best = true;
-    for tz in 1..=15 {
+    let mut cent_not_best = Vec::new();
+    for tz in 1..=15u32 {
         let e: Vec<Option<f64>> = VARIANTS
             .iter()
-            .map(|(n, _, _)| num(&get(&format!("a/{n}/{tz}"))["e_f"]))
+            .map(|(n, _, _)| num(&get(&akey("a", n, tz))["e_f"]))
             .collect();
         let toa: Vec<Option<f64>> = VARIANTS
             .iter()
-            .map(|(n, _, _)| num(&get(&format!("a/{n}/{tz}"))["toa_final"]))
+            .map(|(n, _, _)| num(&get(&akey("a", n, tz))["toa_final"]))
             .collect();
         let _ = write!(csv, "{tz}");
         for (a, b) in e.iter().zip(&toa) {
@@ -203,8 +304,8 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
         if !le(inf(toa[1]), inf(toa[0])) {
             dist_toa_le = false;
         }
-        if !(le(e[3], e[0]) && le(e[3], e[1])) {
-            cent_best = false;
+        if !(le(e[3], e[0]) && le(e[3], e[1]) && le(e[3], e[2])) {
+            cent_not_best.push(tz.to_string());
         }
     }
     let verdict = |ok: bool| {
@@ -225,16 +326,94 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
         "| distributed has the better (smaller) TOA for all delays | {} |",
         verdict(dist_toa_le)
     );
+    let cent_verdict = if cent_not_best.is_empty() {
+        "holds".to_string()
+    } else {
+        format!(
+            "does not hold at t_z = {} (the cascade's limit cycle, below)",
+            cent_not_best.join(", ")
+        )
+    };
     let _ = writeln!(
         md,
-        "| (future work) centralized is the best case | {} |",
-        verdict(cent_best)
+        "| (future work) centralized e_f ≤ every other strategy | {cent_verdict} |"
     );
     let _ = writeln!(
         md,
         "| p = t_z − 1 better than p = t_z for all delays | see the table |\n"
     );
     std::fs::write(dir.join("delay_sweep.csv"), csv).map_err(|e| e.to_string())?;
+
+    // (a') the same without the cascade's limit cycle.
+    let cent = get("a/centralized");
+    let _ = writeln!(
+        md,
+        "Why the centralized strategy is not the best at small t_z: with the shipped weights the position → \
+         attitude cascade has a self-sustained ≈3.3 Hz limit cycle (pitch ±0.12 rad, position ±3 mm, already in \
+         the single-vehicle `x_step`). In this scenario the three formations' references are translates of one \
+         another, so with zero delay the formation reference of a synchronised formation is the agent's own \
+         position (e_f = 0). With delayed links the three limit cycles stay in phase; with zero delay they lock \
+         120° apart and the formation shakes: centralized pair-distance error {} m and e_f {} m, against {} m and \
+         {} m for the distributed strategy at t_z = 3. Below, the same sweep with the attitude loop's roll/pitch \
+         input weights lowered 1000 → 100 (`results/thesis/controller_sim_damped.toml`, a diagnostic, not a \
+         shipped profile), which has no limit cycle.\n",
+        fmt(num(&cent["formation_distance_error"]), 4),
+        fmt(num(&cent["e_f"]), 4),
+        fmt(
+            num(&get("a/distributed p=t_z/3")["formation_distance_error"]),
+            4
+        ),
+        fmt(num(&get("a/distributed p=t_z/3")["e_f"]), 4),
+    );
+    let _ = writeln!(
+        md,
+        "### (a′) Diagnostic: the sweep without the limit cycle (profile `sim`, attitude r_φ = r_θ = 100)\n"
+    );
+    let _ = writeln!(
+        md,
+        "| t_z | e_f dec. | e_f dist. p=t_z | e_f cent. | TOA dec. | TOA dist. p=t_z | TOA cent. |\n|---|---|---|---|---|---|---|"
+    );
+    let damped_variants = ["decentralized", "distributed p=t_z", "centralized"];
+    let mut damped_cent_not_best = Vec::new();
+    let mut damped_dist_not_better = Vec::new();
+    for tz in 1..=15u32 {
+        let v: Vec<&Value> = damped_variants
+            .iter()
+            .map(|n| get(&akey("a'", n, tz)))
+            .collect();
+        let e: Vec<Option<f64>> = v.iter().map(|v| num(&v["e_f"])).collect();
+        let toa: Vec<Option<f64>> = v.iter().map(|v| num(&v["toa_final"])).collect();
+        let _ = writeln!(
+            md,
+            "| {tz} | {} | {} | {} | {} | {} | {} |",
+            fmt(e[0], 4),
+            fmt(e[1], 4),
+            fmt(e[2], 4),
+            fmt(toa[0], 2),
+            fmt(toa[1], 2),
+            fmt(toa[2], 2)
+        );
+        let le = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a <= b);
+        if !(le(e[2], e[0]) && le(e[2], e[1])) {
+            damped_cent_not_best.push(tz.to_string());
+        }
+        if !matches!((e[1], e[0]), (Some(a), Some(b)) if a < b) {
+            damped_dist_not_better.push(tz.to_string());
+        }
+    }
+    let list = |v: &[String]| {
+        if v.is_empty() {
+            "holds at every t_z".to_string()
+        } else {
+            format!("does not hold at t_z = {}", v.join(", "))
+        }
+    };
+    let _ = writeln!(
+        md,
+        "\nWithout the limit cycle: centralized e_f ≤ both — {}; distributed e_f < decentralized — {}.\n",
+        list(&damped_cent_not_best),
+        list(&damped_dist_not_better)
+    );
 
     // (b) without the ramp.
     let _ = writeln!(
@@ -269,43 +448,79 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
     ];
     let _ = writeln!(
         md,
-        "## (c) Stationary formation, t_z = 5: position variances [m²] (Table 4.2; profile `table4_1`)\n"
+        "## (c) Stationary formation, t_z = 5: position variances [m²] (Table 4.2)\n\n\
+         Variance of the true x and y of each agent over the second half of the 20 s run (the thesis names \
+         no window; the window moves single ratios — agent 2, y: whole run 2.4, last 5 s 29 — but agent 3's x \
+         ratio is below 1 in every window: whole run 0.75, second half 0.4, last 5 s 0.6). \
+         Without any formation coupling (strategy `none`) the `table4_1` agents already hold a limit cycle \
+         of {} m² (agent 1, x, y) at tilts up to 0.14 rad; coupled, both strategies saturate the 10° tilt box.\n",
+        fmt(
+            num(&get("c/none")["vehicles"][0]["position_variance"][0]),
+            5
+        ) + ", "
+            + &fmt(
+                num(&get("c/none")["vehicles"][0]["position_variance"][1]),
+                5
+            ),
     );
-    let _ = writeln!(
-        md,
-        "| agent | σx² dec. (thesis) | σy² dec. (thesis) | σx² dist. (thesis) | σy² dist. (thesis) | ratio dec./dist. x, y |\n|---|---|---|---|---|---|"
-    );
-    for agent in 0..3 {
-        let var = |s: &str, axis: usize| {
-            num(&get(&format!("c/{s}"))["vehicles"][agent]["position_variance"][axis])
-        };
-        let (dx, dy, sx, sy) = (
-            var(thesis_42[0].0, 0),
-            var(thesis_42[0].0, 1),
-            var(thesis_42[1].0, 0),
-            var(thesis_42[1].0, 1),
-        );
-        let ratio = |a: Option<f64>, b: Option<f64>| fmt(a.zip(b).map(|(a, b)| a / b), 1);
-        let t = |k: usize, a: usize| thesis_42[k].1[agent][a];
+    for (prefix, title) in [
+        ("c", "profile `table4_1`"),
+        (
+            "c'",
+            "diagnostic: `table4_1` with attitude r_φ = r_θ = 100, `results/thesis/controller_table4_1_damped.toml`",
+        ),
+    ] {
         let _ = writeln!(
             md,
-            "| {} | {} ({}) | {} ({}) | {} ({}) | {} ({}) | {}, {} |",
-            agent + 1,
-            fmt(dx, 5),
-            t(0, 0),
-            fmt(dy, 5),
-            t(0, 1),
-            fmt(sx, 5),
-            t(1, 0),
-            fmt(sy, 5),
-            t(1, 1),
-            ratio(dx, sx),
-            ratio(dy, sy)
+            "{title}:\n\n| agent | σx² dec. (thesis) | σy² dec. (thesis) | σx² dist. (thesis) | σy² dist. (thesis) | ratio dec./dist. x, y |\n|---|---|---|---|---|---|"
+        );
+        let mut ratios = Vec::new();
+        for agent in 0..3 {
+            let var = |s: &str, axis: usize| {
+                num(&get(&format!("{prefix}/{s}"))["vehicles"][agent]["position_variance"][axis])
+            };
+            let (dx, dy, sx, sy) = (
+                var(thesis_42[0].0, 0),
+                var(thesis_42[0].0, 1),
+                var(thesis_42[1].0, 0),
+                var(thesis_42[1].0, 1),
+            );
+            let r = |a: Option<f64>, b: Option<f64>| a.zip(b).map(|(a, b)| a / b);
+            ratios.extend([r(dx, sx), r(dy, sy)]);
+            let t = |k: usize, a: usize| thesis_42[k].1[agent][a];
+            let _ = writeln!(
+                md,
+                "| {} | {} ({}) | {} ({}) | {} ({}) | {} ({}) | {}, {} |",
+                agent + 1,
+                fmt(dx, 5),
+                t(0, 0),
+                fmt(dy, 5),
+                t(0, 1),
+                fmt(sx, 5),
+                t(1, 0),
+                fmt(sy, 5),
+                t(1, 1),
+                fmt(r(dx, sx), 1),
+                fmt(r(dy, sy), 1)
+            );
+        }
+        let below = ratios
+            .iter()
+            .filter(|r| !r.is_some_and(|r| r >= 5.0))
+            .count();
+        let _ = writeln!(
+            md,
+            "\nratio ≥ 5 for every agent and axis: {}\n",
+            if below == 0 {
+                "holds".to_string()
+            } else {
+                format!("does not hold ({below} of 6 below 5)")
+            }
         );
     }
     let _ = writeln!(
         md,
-        "\nThesis: distributed damps the variance by 8.8 to 31.8 times.\n"
+        "Thesis: distributed damps the variance by 8.8 to 31.8 times.\n"
     );
 
     // (d)–(f).
@@ -335,8 +550,45 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
     let _ = writeln!(
         md,
         "\nr_obs = 0.5 m, r_obs,lim = 0.8 m. Thesis: the single agent enters r_obs at t ≈ 10–15 s with Table 4.1's \
-         weights; the crossing agents never come closer than r_obs,lim.\n\n(g), two formations crossing and \
-         sharing formation predictions (future work), is not simulated yet.\n"
+         weights; the crossing agents never come closer than r_obs,lim.\n"
+    );
+
+    // (g).
+    let _ = writeln!(
+        md,
+        "## (g) Two formations crossing (future work of 4.1.5 and chapter 6)\n\n\
+         `formation_crossing`: triangle A (agents 1–3) flies +6 m in x, triangle B (agents 4–6, inverted) −6 m, \
+         passing each other; the apexes (agents 3 and 6) meet head-on on y = 2 m, every other cross pair stays \
+         ≥ 2.4 m apart. Pair distances are constrained only inside a formation; every agent avoids every other \
+         (IVCA) at the position its strategy gives — for the distributed strategy the shared formation \
+         prediction at p = t_z = 5.\n\n\
+         | strategy | min inter-vehicle distance [m] | pair-distance error [m] | e_f | TOA [s] |\n|---|---|---|---|---|"
+    );
+    for strategy in ["distributed", "decentralized"] {
+        let v = get(&format!("g/{strategy}"));
+        let _ = writeln!(
+            md,
+            "| {strategy} | {} | {} | {} | {} |",
+            fmt(num(&v["min_distance"]), 3),
+            fmt(num(&v["formation_distance_error"]), 4),
+            fmt(num(&v["e_f"]), 4),
+            fmt(num(&v["toa_final"]), 2)
+        );
+    }
+    let g = |s: &str| num(&get(&format!("g/{s}"))["min_distance"]);
+    let side = |d: Option<f64>| match d {
+        Some(d) if d >= 0.8 => "outside r_obs,lim = 0.8 m",
+        Some(d) if d >= 0.5 => "inside r_obs,lim = 0.8 m but outside r_obs = 0.5 m",
+        Some(_) => "inside r_obs = 0.5 m",
+        None => "–",
+    };
+    let _ = writeln!(
+        md,
+        "\nClosest approach (the head-on apexes): distributed {} ({}), decentralized {} ({}).\n",
+        fmt(g("distributed"), 3),
+        side(g("distributed")),
+        fmt(g("decentralized"), 3),
+        side(g("decentralized"))
     );
     let path = root.join("results").join("thesis.md");
     std::fs::write(&path, md).map_err(|e| format!("{}: {e}", path.display()))?;

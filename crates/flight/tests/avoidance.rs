@@ -103,3 +103,51 @@ fn crossing_agents_keep_r_obs_lim_and_the_lower_priority_one_yields() {
         deviation(1)
     );
 }
+
+fn fly_with(scenario: &str, overrides: &[(&str, &str)]) -> SimOutcome {
+    let options = SimOptions {
+        no_log: true,
+        overrides: overrides
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
+        ..SimOptions::default()
+    };
+    run_scenario(scenario, &options, &mut |_| {}).unwrap_or_else(|e| panic!("{scenario}: {e}"))
+}
+
+#[test]
+fn two_formations_cross_without_collision_and_reform() {
+    // Scenario (g): two triangles pass each other, their apexes head-on. Measured closest
+    // approach: distributed 0.772 m, decentralized 0.733 m — inside r_obs,lim = 0.8 m (which the
+    // two-agent crossing keeps) but never inside r_obs = 0.5 m.
+    let mut closest = Vec::new();
+    for strategy in ["\"distributed\"", "\"decentralized\""] {
+        let out = fly_with("formation_crossing", &[("network.strategy", strategy)]);
+        let r_obs = out.scenario.coordination.planner.r_obs;
+        let d = out.run.metrics.min_inter_vehicle_distance.unwrap();
+        assert!(d >= r_obs, "{strategy}: agents came within {d} m");
+        for i in 0..6 {
+            assert!(
+                final_error(&out, i) < 0.02,
+                "{strategy}: vehicle {i} did not arrive"
+            );
+        }
+        let last: Vec<_> = out
+            .run
+            .vehicles
+            .iter()
+            .map(|v| *v.states.last().unwrap())
+            .collect();
+        for (a, b) in [(0, 1), (1, 2), (0, 2), (3, 4), (4, 5), (3, 5)] {
+            let side = (last[a][0] - last[b][0]).hypot(last[a][1] - last[b][1]);
+            assert!(
+                (side - 3.4641).abs() < 0.02,
+                "{strategy}: side {a}-{b} = {side}"
+            );
+        }
+        closest.push(d);
+    }
+    // Sharing the predictions keeps the head-on pair farther apart than the delayed states.
+    assert!(closest[0] > closest[1], "closest approaches {closest:?}");
+}

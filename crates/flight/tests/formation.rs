@@ -23,6 +23,11 @@ fn fly(scenario: &str, profile: Option<&str>, overrides: &[(&str, String)]) -> M
 
 /// Fig. 4.1 with a 1 m leg (instead of the file's 3 m) and 20 s, to keep the test short.
 fn targets(strategy: &str, delay: u32) -> Metrics {
+    targets_with(strategy, delay, None)
+}
+
+/// [`targets`] with a controller profile (name or file).
+fn targets_with(strategy: &str, delay: u32, profile: Option<&str>) -> Metrics {
     let leg = 1.0;
     let mut o = vec![
         ("duration", "20".to_string()),
@@ -38,7 +43,31 @@ fn targets(strategy: &str, delay: u32) -> Metrics {
     for (key, (x, y)) in keys.iter().zip(starts) {
         o.push((key, format!("[{}, {y}, 2.0]", x + leg)));
     }
-    fly("formation_targets", None, &o)
+    fly("formation_targets", profile, &o)
+}
+
+/// Profile `config/controller_<name>.toml` with the attitude loop's roll and pitch input weights
+/// lowered 1000 → 100, written to a temporary file (the diagnostic profile of `cargo xtask
+/// thesis`): the shipped weights give the position → attitude cascade a ≈3.3 Hz limit cycle
+/// (pitch ±0.12 rad, ±3 mm), this one has none.
+fn damped_profile(name: &str) -> String {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let text =
+        std::fs::read_to_string(root.join(format!("config/controller_{name}.toml"))).unwrap();
+    let at = text.find("[attitude]").unwrap();
+    let (head, tail) = text.split_at(at);
+    let tail = tail.replacen(
+        "r = [1000.0, 1000.0, 1000.0]",
+        "r = [100.0, 100.0, 1000.0]",
+        1,
+    );
+    assert_ne!(tail, text[at..], "profile {name}: attitude r not found");
+    let path = std::env::temp_dir().join(format!(
+        "quadswarm_controller_{name}_damped_{}.toml",
+        std::process::id()
+    ));
+    std::fs::write(&path, format!("{head}{tail}")).unwrap();
+    path.to_string_lossy().into_owned()
 }
 
 fn toa(m: &Metrics) -> f64 {
@@ -75,9 +104,11 @@ fn distributed_beats_decentralized_and_centralized_is_best() {
             toa(&dist),
             toa(&dec)
         );
-        // Measured: at t_z = 1 all three are within 0.002 m of each other and the order is
-        // decentralized < centralized < distributed (e_f is dominated by a ~2 mm formation
-        // distortion, not by the lag); the claim is asserted where the lag matters.
+        // With the shipped profile the claim fails at t_z = 1–4 (full sweep: e_f centralized
+        // 0.0133 against distributed 0.0071–0.0123 at t_z = 2–4): the cascade's ≈3.3 Hz limit
+        // cycle locks 120° out of phase between the agents with zero delay (pair-distance error
+        // 0.0026 m centralized, 0.0000 distributed t_z = 3), while delayed links keep it in
+        // phase. Without the limit cycle it holds at every t_z (the next test).
         if tz >= 5 {
             assert!(
                 c_ef <= s_ef && c_ef <= d_ef,
@@ -90,6 +121,31 @@ fn distributed_beats_decentralized_and_centralized_is_best() {
             assert!(m.formation_distance_error.unwrap() < 0.01, "{m:?}");
             assert!(m.min_distance.unwrap() > 3.4);
         }
+    }
+}
+
+#[test]
+fn without_the_cascade_limit_cycle_centralized_is_best_at_every_delay() {
+    let profile = damped_profile("sim");
+    let central = targets_with("centralized", 1, Some(&profile));
+    let c_ef = central.e_f.unwrap();
+    // The formations are translates of one another: with zero delay and no limit cycle the
+    // formation reference is the agent's own position.
+    assert!(c_ef < 1e-4, "centralized e_f {c_ef}");
+    for tz in [1, 2, 3, 4, 5, 10] {
+        let dec = targets_with("decentralized", tz, Some(&profile));
+        let dist = targets_with("distributed", tz, Some(&profile));
+        let (d_ef, s_ef) = (dec.e_f.unwrap(), dist.e_f.unwrap());
+        println!("t_z {tz}: e_f dec {d_ef:.5} dist {s_ef:.5} cent {c_ef:.5}");
+        assert!(c_ef <= s_ef && c_ef <= d_ef, "t_z = {tz}");
+        assert!(
+            s_ef < d_ef,
+            "t_z = {tz}: distributed {s_ef} ≥ decentralized {d_ef}"
+        );
+        assert!(
+            toa(&central) <= toa(&dist) && toa(&dist) <= toa(&dec),
+            "t_z = {tz}"
+        );
     }
 }
 
@@ -123,8 +179,13 @@ fn without_network_there_is_no_formation_reference() {
 #[test]
 fn distributed_damps_the_stationary_chain_reaction() {
     // Table 4.2: summed position variance over agents and axes (second half of the run), with
-    // the Table 4.1 weights of the scenario's profile. Per agent it does not hold everywhere:
-    // agent 3's x variance is larger distributed (see the printout).
+    // the Table 4.1 weights of the scenario's profile. The thesis' per agent and axis ratio
+    // (8.8–31.8, the issue asks ≥ 5) does not hold in this model: ratios 5.2, 2.5 / 5.2, 3.6 /
+    // 0.4, 3.0 (agents 1–3, x, y). Both strategies ride a limit cycle saturating the 10° tilt
+    // box (the uncoupled `table4_1` agents already oscillate, 4e-5 m²); agent 3's x ratio stays
+    // below 1 in every window (whole run 0.75, second half 0.4, last 5 s 0.6). With the damped
+    // attitude loop of `cargo xtask thesis` (c′) the ratios are 102, 10 / 102, 14 / 0.0, 12:
+    // the decentralized chain reaction is then mirror-symmetric and leaves agent 3's x at rest.
     let total = |strategy: &str| {
         let m = fly(
             "formation_stationary",

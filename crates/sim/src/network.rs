@@ -18,7 +18,10 @@
 //!
 //! For the **centralized** strategy (2.3.1) the runner instead hands every vehicle the *current*
 //! state of every other vehicle (zero delay), stamped with the current step, with the prediction
-//! of that vehicle's latest packet. `none` passes no peers.
+//! of that vehicle's latest packet (computed one step earlier: its entry 0 is `x_{k | k−1}`, not
+//! `x_{k+1 | k}`; the agent reads only the state). A zero-delay distributed strategy would give
+//! the same formation positions: the prediction index p = t_z = 0 is the current state
+//! (`docs/deviations.md`, N7). `none` passes no peers.
 
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
