@@ -152,6 +152,32 @@ fn schema(name: &str) -> Value {
             "altitude_newton_steps": {"type": "integer"}, "valid": {"type": "boolean"},
             "avoidance": {"type": "string"},
             "prediction": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}}}}),
+        "quad.PayloadState" => {
+            let mut s = numbers(&[
+                "t",
+                "x",
+                "y",
+                "z",
+                "vx",
+                "vy",
+                "vz",
+                "roll",
+                "pitch",
+                "yaw",
+                "wx",
+                "wy",
+                "wz",
+                "x_ref",
+                "y_ref",
+                "z_ref",
+                "roll_ref",
+                "pitch_ref",
+                "yaw_ref",
+            ]);
+            s["properties"]["tensions"] = json!({"type": "array", "items": {"type": "number"}});
+            s["title"] = json!(name);
+            s
+        }
         _ => json!({"title": name, "type": "object"}),
     }
 }
@@ -327,6 +353,90 @@ fn empty_entity(t: f64, id: String) -> Value {
         "texts": [], "models": []})
 }
 
+/// The payload at control step `k`: `/payload/pose`, its transform, `/payload/state` (pose,
+/// velocities, reference, tensions) and, in the scene, the plate as a triangle fan and the
+/// tethers as lines coloured from slack (grey) to taut (red at twice the static share).
+fn write_payload(
+    log: &mut McapLog,
+    scene: &mut Vec<Value>,
+    run: &RunResult<AgentTelemetry>,
+    payload: &sim::PayloadTrace,
+    k: usize,
+    t: f64,
+) -> Result<(), LogError> {
+    let s = &payload.states[k];
+    let q = s.orientation;
+    let pose = json!({
+        "position": {"x": num(s.position.x), "y": num(s.position.y), "z": num(s.position.z)},
+        "orientation": {"x": num(q.i), "y": num(q.j), "z": num(q.k), "w": num(q.w)},
+    });
+    log.write(
+        "/payload/pose",
+        "foxglove.PoseInFrame",
+        t,
+        &json!({"timestamp": stamp(t), "frame_id": "world", "pose": pose}),
+    )?;
+    log.write(
+        "/tf",
+        "foxglove.FrameTransform",
+        t,
+        &json!({"timestamp": stamp(t), "parent_frame_id": "world", "child_frame_id": "payload",
+            "translation": pose["position"], "rotation": pose["orientation"]}),
+    )?;
+    let (roll, pitch, yaw) = s.euler();
+    let r = &payload.references[k];
+    let tensions: Vec<Value> = payload
+        .tensions
+        .iter()
+        .map(|series| num(series[k]))
+        .collect();
+    log.write("/payload/state", "quad.PayloadState", t, &json!({
+        "t": t, "x": num(s.position.x), "y": num(s.position.y), "z": num(s.position.z),
+        "vx": num(s.velocity.x), "vy": num(s.velocity.y), "vz": num(s.velocity.z),
+        "roll": num(roll), "pitch": num(pitch), "yaw": num(yaw),
+        "wx": num(s.angular_velocity.x), "wy": num(s.angular_velocity.y), "wz": num(s.angular_velocity.z),
+        "x_ref": num(r.position.x), "y_ref": num(r.position.y), "z_ref": num(r.position.z),
+        "roll_ref": num(r.roll), "pitch_ref": num(r.pitch), "yaw_ref": num(r.yaw),
+        "tensions": tensions}))?;
+    let attach: Vec<_> = payload
+        .body
+        .attachments
+        .iter()
+        .map(|p| s.position + s.orientation * p)
+        .collect();
+    let point = |v: &nalgebra::Vector3<f64>| json!({"x": num(v.x), "y": num(v.y), "z": num(v.z)});
+    let identity = json!({"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}});
+    let mut plate = empty_entity(t, "payload/plate".to_string());
+    // A fan from the centre of mass over consecutive attachment points.
+    let mut points = Vec::new();
+    for i in 0..attach.len() {
+        points.push(point(&s.position));
+        points.push(point(&attach[i]));
+        points.push(point(&attach[(i + 1) % attach.len()]));
+    }
+    plate["triangles"] = json!([{"pose": identity, "points": points,
+        "color": {"r": 0.9, "g": 0.75, "b": 0.2, "a": 0.8}, "colors": [], "indices": []}]);
+    scene.push(plate);
+    let share = payload.body.mass * 9.81 / attach.len() as f64;
+    let mut tethers = empty_entity(t, "payload/tethers".to_string());
+    let lines: Vec<Value> = attach
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let x = &run.vehicles[i].states[k];
+            let agent = nalgebra::Vector3::new(x[0], x[1], x[2]);
+            let load = (payload.tensions[i][k] / (2.0 * share)).clamp(0.0, 1.0);
+            json!({"type": 0, "pose": identity, "thickness": 0.015, "scale_invariant": false,
+                "points": [point(a), point(&agent)],
+                "color": {"r": num(0.5 + 0.5 * load), "g": num(0.5 * (1.0 - load)), "b": num(0.5 * (1.0 - load)), "a": 1.0},
+                "colors": [], "indices": []})
+        })
+        .collect();
+    tethers["lines"] = json!(lines);
+    scene.push(tethers);
+    Ok(())
+}
+
 /// Writes a whole simulated run: per vehicle pose, transform, state, setpoint, PWM, MPC
 /// diagnostics and a scene with the target and the predicted path; events as log lines;
 /// `metadata` entries as one `run` metadata record plus the metrics.
@@ -472,6 +582,9 @@ pub fn write_run(
                 cylinder(coordination.planner.r_obs_lim, 0.15)
             ]);
             scene.push(entity);
+        }
+        if let Some(payload) = &run.payload {
+            write_payload(&mut log, &mut scene, run, payload, k, t)?;
         }
         log.write(
             "/scene",

@@ -3,7 +3,7 @@
 use crate::value_error;
 use flight::{SimOptions, run_scenario};
 use numpy::IntoPyArray;
-use numpy::ndarray::{Array1, Array3};
+use numpy::ndarray::{Array1, Array2, Array3};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
@@ -11,7 +11,9 @@ use std::path::PathBuf;
 /// Runs scenario `name_or_path` with `overrides` (dotted key paths and TOML values as text);
 /// returns a dict of numpy arrays: `t (K,)`, `x (V, K, 12)`, `pwm (V, K, 4)`,
 /// `refs (V, K, 4)` = target x, y, z, yaw, `disturbance (V, K, 3)`, plus `metrics` as JSON text,
-/// `log_path` (or None), `scenario`, `description`.
+/// `log_path` (or None), `scenario`, `description`; with a payload also `payload_pose (K, 6)` =
+/// x, y, z, roll, pitch, yaw, `payload_reference (K, 6)` and `tensions (N, K)` (tether × sample),
+/// else None for those three.
 #[pyfunction]
 #[pyo3(signature = (scenario, overrides = Vec::new(), profile = None, log_path = None, no_log = false))]
 pub fn run<'py>(
@@ -53,6 +55,32 @@ pub fn run<'py>(
     out.set_item("pwm", pwm.into_pyarray(py))?;
     out.set_item("refs", refs.into_pyarray(py))?;
     out.set_item("disturbance", disturbance.into_pyarray(py))?;
+    let pose_row = |p: &model::payload::PayloadPose, i: usize| match i {
+        0..=2 => p.position[i],
+        3 => p.roll,
+        4 => p.pitch,
+        _ => p.yaw,
+    };
+    match &run.payload {
+        Some(payload) => {
+            let pose = Array2::from_shape_fn((samples, 6), |(k, i)| {
+                pose_row(&payload.states[k].pose(), i)
+            });
+            let reference =
+                Array2::from_shape_fn((samples, 6), |(k, i)| pose_row(&payload.references[k], i));
+            let tensions = Array2::from_shape_fn((payload.tensions.len(), samples), |(j, k)| {
+                payload.tensions[j][k]
+            });
+            out.set_item("payload_pose", pose.into_pyarray(py))?;
+            out.set_item("payload_reference", reference.into_pyarray(py))?;
+            out.set_item("tensions", tensions.into_pyarray(py))?;
+        }
+        None => {
+            for key in ["payload_pose", "payload_reference", "tensions"] {
+                out.set_item(key, py.None())?;
+            }
+        }
+    }
     out.set_item(
         "metrics",
         serde_json::to_string(&run.metrics).map_err(value_error)?,

@@ -66,3 +66,26 @@ def test_strategies_through_keywords():
     assert dist.metrics["e_f"] < dec.metrics["e_f"]
     with pytest.raises(ValueError, match="strategy"):
         pyquad.sim.run("formation_targets", strategy="telepathy", no_log=True)
+
+
+def test_payload_arrays_are_in_the_result():
+    res = pyquad.sim.run("payload_hover", no_log=True, duration=3.0)
+    samples = res.t.shape[0]
+    assert res.payload_pose.shape == (samples, 6)
+    assert res.payload_reference.shape == (samples, 6)
+    assert res.tensions.shape == (3, samples)
+    # The plate hangs level at its reference; each tether carries a third of 1 kg (3.27 N).
+    assert np.allclose(res.payload_pose[-1, :3], [0.0, 0.0, 1.0], atol=0.02)
+    assert np.allclose(res.tensions[:, -1], 9.81 / 3.0, rtol=0.02)
+    payload = res.metrics["payload"]
+    assert payload["slack_events"] == 0
+    assert payload["final_position_error"] < 0.02
+    # Without a payload the arrays are absent.
+    plain = pyquad.sim.run("hover", no_log=True, duration=1.0)
+    assert plain.payload_pose is None and plain.tensions is None
+    assert plain.metrics["payload"] is None
+
+
+def test_a_payload_too_heavy_is_refused_naming_the_field():
+    with pytest.raises(ValueError, match="payload.mass"):
+        pyquad.sim.run("payload_hover", no_log=True, overrides={"payload.mass": 6.0})

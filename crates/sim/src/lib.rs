@@ -10,6 +10,8 @@
 //! * [`scenario`]: the TOML schema below, validation naming the offending field, overrides.
 //! * [`runner`]: the deterministic multi-rate [`run`].
 //! * [`metrics`]: step metrics per axis and per vehicle, inter-vehicle distance, as data.
+//! * [`payload`]: the hanging payload as a rapier3d rigid body on rope joints, coupled both
+//!   ways with the vehicles.
 //!
 //! # Conventions
 //!
@@ -100,21 +102,24 @@
 pub mod autopilot;
 pub mod metrics;
 pub mod network;
+pub mod payload;
 pub mod plant;
 pub mod runner;
 pub mod scenario;
 pub mod sensors;
 
 pub use autopilot::{Autopilot, Observation, Reference};
-pub use metrics::{AxisMetrics, Metrics, VehicleMetrics};
+pub use metrics::{AxisMetrics, Metrics, PayloadMetrics, VehicleMetrics};
 pub use network::{
     Advance, Coordination, Network, NetworkConfig, PREDICTION_CAPACITY, Packet, PlannerConfig,
     PredictionIndex, ScheduleConfig, Strategy,
 };
+pub use payload::{PayloadBody, PayloadState, PayloadWorld};
 pub use plant::{CommandReport, GroundContact, Plant};
-pub use runner::{Event, RunResult, VehicleTrace, run};
+pub use runner::{Event, PayloadTrace, RunResult, VehicleTrace, run};
 pub use scenario::{
-    Disturbance, Scenario, TimedReference, VehicleSpec, list_scenarios, scenarios_dir,
+    Disturbance, PayloadSpec, Scenario, TimedPayloadPose, TimedReference, VehicleSpec,
+    list_scenarios, scenarios_dir,
 };
 pub use sensors::{ImuSample, Measurement, RangeSample, SensorConfig};
 

@@ -124,6 +124,38 @@ pub struct Metrics {
     /// Smallest x-y distance of any vehicle to any static obstacle over the run \[m\] (None
     /// without obstacles).
     pub min_obstacle_distance: Option<f64>,
+    /// Payload metrics (None without a payload).
+    pub payload: Option<PayloadMetrics>,
+    /// Smallest PWM headroom over the run and the vehicles: `min(u − u_min, u_max − u)` of the
+    /// applied commands \[%\] (negative never: commands are clamped; 0 = saturated).
+    pub pwm_headroom: f64,
+}
+
+/// How the payload was carried.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PayloadMetrics {
+    /// Distance of the payload's centre of mass from its reference at the end \[m\].
+    pub final_position_error: f64,
+    /// Largest distance from its reference over the run \[m\].
+    pub max_position_error: f64,
+    /// RMS distance from the reference over the run \[m\].
+    pub position_error_rms: f64,
+    /// Largest rotation angle between the payload's orientation and its reference \[deg\].
+    pub max_orientation_error_deg: f64,
+    /// Largest tilt (angle of the payload's normal from its reference's normal) \[deg\].
+    pub max_tilt_error_deg: f64,
+    /// Largest angular rate of the payload: its swing \[rad/s\].
+    pub max_swing_rate: f64,
+    /// Tethers going from taut to slack (tension below [`crate::payload::SLACK_TENSION`]),
+    /// counted at the plant rate.
+    pub slack_events: usize,
+    /// Smallest tether tension at the plant rate \[N\].
+    pub min_tension: f64,
+    /// Largest tether tension \[N\].
+    pub max_tension: f64,
+    /// Time from the last payload reference change until the payload is within 0.1 m of it
+    /// for good \[s\] (None: never).
+    pub arrival_time: Option<f64>,
 }
 
 fn options_as_nan<S: serde::Serializer>(v: &[Option<f64>], s: S) -> Result<S::Ok, S::Error> {
@@ -308,6 +340,61 @@ fn vehicle_metrics<T>(
     }
 }
 
+/// Payload metrics from its trace (`t`: the control-step times).
+pub fn payload_metrics(t: &[f64], trace: &crate::runner::PayloadTrace) -> PayloadMetrics {
+    let errors: Vec<f64> = trace
+        .states
+        .iter()
+        .zip(&trace.references)
+        .map(|(s, r)| (s.position - r.position).norm())
+        .collect();
+    let mut max_orientation: f64 = 0.0;
+    let mut max_tilt: f64 = 0.0;
+    for (s, r) in trace.states.iter().zip(&trace.references) {
+        let desired = crate::payload::pose_orientation(r);
+        max_orientation = max_orientation.max(desired.angle_to(&s.orientation));
+        let normal = s.orientation * nalgebra::Vector3::z();
+        let desired_normal = desired * nalgebra::Vector3::z();
+        max_tilt = max_tilt.max(normal.angle(&desired_normal));
+    }
+    let last_change = (1..trace.references.len())
+        .rev()
+        .find(|&k| trace.references[k] != trace.references[k - 1])
+        .unwrap_or(0);
+    let arrival = errors
+        .iter()
+        .rposition(|&e| e > 0.1)
+        .map_or(Some(last_change), |k| {
+            (k + 1 < errors.len()).then_some(k + 1)
+        })
+        .filter(|&k| k >= last_change)
+        .map(|k| t[k] - t[last_change]);
+    PayloadMetrics {
+        final_position_error: errors.last().copied().unwrap_or(0.0),
+        max_position_error: errors.iter().copied().fold(0.0, f64::max),
+        position_error_rms: if errors.is_empty() {
+            0.0
+        } else {
+            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+        },
+        max_orientation_error_deg: max_orientation.to_degrees(),
+        max_tilt_error_deg: max_tilt.to_degrees(),
+        max_swing_rate: trace
+            .states
+            .iter()
+            .map(|s| s.angular_velocity.norm())
+            .fold(0.0, f64::max),
+        slack_events: trace.slack_events,
+        min_tension: if trace.min_tension.is_finite() {
+            trace.min_tension
+        } else {
+            0.0
+        },
+        max_tension: trace.max_tension,
+        arrival_time: arrival,
+    }
+}
+
 impl Metrics {
     /// Computes the metrics from the traces of a run (see the module docs), with the default TOA
     /// vicinity and no desired formation distances.
@@ -431,6 +518,17 @@ impl Metrics {
             toa_final,
             toa_vicinity: vicinity,
             min_obstacle_distance: None,
+            payload: None,
+            pwm_headroom: vehicles
+                .iter()
+                .flat_map(|trace| {
+                    let (lo, hi) = (trace.params.pwm_min, trace.params.pwm_max);
+                    trace
+                        .pwm
+                        .iter()
+                        .flat_map(move |u| u.iter().map(move |&v| (v - lo).min(hi - v)))
+                })
+                .fold(f64::INFINITY, f64::min),
         }
     }
 
@@ -517,6 +615,29 @@ impl Metrics {
                 opt(self.toa_final, 3)
             );
         }
+        if let Some(p) = &self.payload {
+            let _ = writeln!(
+                out,
+                "payload: final error {:.4} m (rms {:.4}, max {:.4}), orientation error max {:.2}° \
+                 (tilt {:.2}°), swing max {:.3} rad/s, tensions [{:.3}, {:.3}] N, slack events {}, \
+                 within 0.1 m after {} s",
+                p.final_position_error,
+                p.position_error_rms,
+                p.max_position_error,
+                p.max_orientation_error_deg,
+                p.max_tilt_error_deg,
+                p.max_swing_rate,
+                p.min_tension,
+                p.max_tension,
+                p.slack_events,
+                opt(p.arrival_time, 3)
+            );
+        }
+        let _ = writeln!(
+            out,
+            "PWM headroom (min over the run): {:.2} %",
+            self.pwm_headroom
+        );
         out
     }
 }

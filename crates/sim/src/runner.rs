@@ -4,9 +4,11 @@ use crate::SimError;
 use crate::autopilot::{Autopilot, Observation, Reference};
 use crate::metrics::Metrics;
 use crate::network::{Network, Packet, Strategy};
+use crate::payload::{PayloadBody, PayloadState, PayloadWorld, SLACK_TENSION};
 use crate::plant::{GroundContact, Plant};
 use crate::scenario::Scenario;
 use crate::sensors::{Measurement, Sensors};
+use model::payload::PayloadPose;
 use model::{Params, Pwm, State};
 use nalgebra::Vector3;
 
@@ -72,6 +74,25 @@ pub struct VehicleTrace<T> {
     pub range_fixes: usize,
 }
 
+/// The payload's record, one entry per control step (aligned with [`RunResult::t`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PayloadTrace {
+    /// The payload.
+    pub body: PayloadBody,
+    /// Pose and velocities at the control steps.
+    pub states: Vec<PayloadState>,
+    /// Pose reference in force.
+    pub references: Vec<PayloadPose>,
+    /// Tether tensions, `tensions[i][k]` for tether i at control step k \[N\].
+    pub tensions: Vec<Vec<f64>>,
+    /// Tethers going from taut to slack, counted at the plant rate.
+    pub slack_events: usize,
+    /// Smallest tension at the plant rate (after the first payload step) \[N\].
+    pub min_tension: f64,
+    /// Largest tension at the plant rate \[N\].
+    pub max_tension: f64,
+}
+
 /// The record of a run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunResult<T> {
@@ -87,6 +108,8 @@ pub struct RunResult<T> {
     pub vehicles: Vec<VehicleTrace<T>>,
     /// Ground contacts and saturation intervals, by start time.
     pub events: Vec<Event>,
+    /// The payload's record, with a scenario payload.
+    pub payload: Option<PayloadTrace>,
     /// Metrics computed from the above.
     pub metrics: Metrics,
 }
@@ -163,6 +186,48 @@ pub fn run<A: Autopilot>(
     let sets = scenario.reference_sets();
     let vicinity = coordination.schedule.vicinity;
     let mut set = 0usize;
+    // The payload hangs from the vehicles' centres; tether forces act on them from the next
+    // plant step on (crate::payload, two-way coupling).
+    let mut payload_world = match &scenario.payload {
+        None => None,
+        Some(p) => {
+            let agents: Vec<Vector3<f64>> = plants
+                .iter()
+                .map(|p| p.state().fixed_rows::<3>(0).into_owned())
+                .collect();
+            Some(
+                PayloadWorld::new(
+                    p.body.clone(),
+                    &p.initial_pose,
+                    &agents,
+                    scenario.vehicles[0].params.gravity,
+                    h,
+                    p.solver_iterations,
+                )
+                .map_err(|message| SimError::Invalid {
+                    origin: format!("`{}`", scenario.name),
+                    field: "payload".to_string(),
+                    message,
+                })?,
+            )
+        }
+    };
+    // The payload starts at rest in its static equilibrium: its tether forces act from t = 0.
+    let mut tether_forces = payload_world.as_ref().map_or_else(
+        || vec![Vector3::<f64>::zeros(); n],
+        |w| w.forces_on_agents(),
+    );
+    let mut payload_trace = scenario.payload.as_ref().map(|p| PayloadTrace {
+        body: p.body.clone(),
+        states: Vec::with_capacity(steps + 1),
+        references: Vec::with_capacity(steps + 1),
+        tensions: vec![Vec::with_capacity(steps + 1); p.body.tethers()],
+        slack_events: 0,
+        min_tension: f64::INFINITY,
+        max_tension: 0.0,
+    });
+    let mut taut = vec![true; n];
+    let payload_feedforward = scenario.payload.as_ref().is_some_and(|p| p.feedforward);
 
     for k in 0..=steps {
         let t = k as f64 / rate;
@@ -180,6 +245,20 @@ pub fn run<A: Autopilot>(
             });
             if due && arrived {
                 set += 1;
+            }
+        }
+        if let (Some(world), Some(trace)) = (&payload_world, &mut payload_trace) {
+            trace.states.push(world.state());
+            let reference = if on_arrival {
+                scenario.payload_reference_of_set(set)
+            } else {
+                scenario.payload_reference_at(t)
+            };
+            trace
+                .references
+                .push(reference.unwrap_or_else(|| world.state().pose()));
+            for (series, &tension) in trace.tensions.iter_mut().zip(world.tensions()) {
+                series.push(tension);
             }
         }
         network.deliver(k as u64);
@@ -214,7 +293,11 @@ pub fn run<A: Autopilot>(
                 t,
                 state: &state,
                 reference: &reference,
-                known_disturbance: scenario.known_disturbance_at(i, t),
+                known_disturbance: match (scenario.known_disturbance_at(i, t), payload_feedforward)
+                {
+                    (known, false) => known,
+                    (known, true) => Some(known.unwrap_or_else(Vector3::zeros) + tether_forces[i]),
+                },
                 peers: &peers,
                 coordination,
             };
@@ -256,7 +339,9 @@ pub fn run<A: Autopilot>(
             trace.motor_pwm.push(motors);
             trace.saturated.push(saturated);
             trace.references.push(reference);
-            trace.disturbances.push(scenario.disturbance_at(i, t));
+            trace
+                .disturbances
+                .push(scenario.disturbance_at(i, t) + tether_forces[i]);
             trace.telemetry.push(telemetry);
             trace.out_of_range_commands = plant.out_of_range_commands();
         }
@@ -270,17 +355,38 @@ pub fn run<A: Autopilot>(
             let step = k * sub + s;
             let tp = step as f64 * h;
             for (i, plant) in plants.iter_mut().enumerate() {
-                let d = scenario.disturbance_at(i, tp);
+                let d = scenario.disturbance_at(i, tp) + tether_forces[i];
                 if let Some(contact) = plant.step(&d)? {
                     events.push(Event::GroundContact(contact));
                 }
+            }
+            if let Some(world) = &mut payload_world {
+                let agents: Vec<Vector3<f64>> = plants
+                    .iter()
+                    .map(|p| p.state().fixed_rows::<3>(0).into_owned())
+                    .collect();
+                world.step(&agents);
+                tether_forces = world.forces_on_agents();
+                if let Some(trace) = &mut payload_trace {
+                    for (i, &tension) in world.tensions().iter().enumerate() {
+                        trace.min_tension = trace.min_tension.min(tension);
+                        trace.max_tension = trace.max_tension.max(tension);
+                        let now_taut = tension >= SLACK_TENSION;
+                        if taut[i] && !now_taut {
+                            trace.slack_events += 1;
+                        }
+                        taut[i] = now_taut;
+                    }
+                }
+            }
+            for (i, plant) in plants.iter_mut().enumerate() {
                 // Sensors sample the state reached at the end of this plant step.
                 let t_end = (step + 1) as f64 * h;
                 if imu_every.is_some_and(|e| (step + 1).is_multiple_of(e)) {
                     let state = *plant.state();
                     let params = *plant.params();
                     let input = model::mixer::thrust_torque(&params, &plant.motor_pwm());
-                    let d = scenario.disturbance_at(i, t_end);
+                    let d = scenario.disturbance_at(i, t_end) + tether_forces[i];
                     let derivative = model::dynamics::derivative(&params, &state, &input, &d);
                     let acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
                     if let Some(sample) =
@@ -335,6 +441,9 @@ pub fn run<A: Autopilot>(
             })
             .reduce(f64::min);
     }
+    if let Some(trace) = &payload_trace {
+        metrics.payload = Some(crate::metrics::payload_metrics(&times, trace));
+    }
     Ok(RunResult {
         scenario: scenario.name.clone(),
         seed: scenario.seed,
@@ -343,5 +452,6 @@ pub fn run<A: Autopilot>(
         vehicles: traces,
         events,
         metrics,
+        payload: payload_trace,
     })
 }

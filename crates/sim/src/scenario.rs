@@ -6,6 +6,8 @@ use crate::autopilot::Reference;
 use crate::network::{
     Advance, Coordination, NetworkConfig, PlannerConfig, ScheduleConfig, regular_polygon_distances,
 };
+use crate::payload::{PayloadBody, inverse_kinematics};
+use model::payload::PayloadPose;
 use model::{Params, State};
 use nalgebra::Vector3;
 use serde::Deserialize;
@@ -68,6 +70,32 @@ impl Disturbance {
     }
 }
 
+/// One entry of the payload's pose schedule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedPayloadPose {
+    /// Start of this reference \[s\].
+    pub t: f64,
+    /// Desired payload pose.
+    pub pose: PayloadPose,
+}
+
+/// The `[payload]` of a scenario: a rigid body hanging from every vehicle (tether i to
+/// vehicle i), simulated by [`crate::payload::PayloadWorld`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PayloadSpec {
+    /// Mass, attachment points, tethers, inertia.
+    pub body: PayloadBody,
+    /// Pose at t = 0 (at rest).
+    pub initial_pose: PayloadPose,
+    /// Desired poses; the vehicles' references and the formation distances are derived from
+    /// them by inverse kinematics when the file does not give them.
+    pub references: Vec<TimedPayloadPose>,
+    /// Pass the true tether forces to the autopilots as a known disturbance (3.36).
+    pub feedforward: bool,
+    /// Rapier solver substeps per plant step.
+    pub solver_iterations: usize,
+}
+
 /// A validated scenario.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -96,6 +124,8 @@ pub struct Scenario {
     /// `[network]`, `[formation]`, `[planner]`, `[schedule]` (defaults: no network, no formation,
     /// no ramp, time schedule).
     pub coordination: Coordination,
+    /// The hanging payload, if any.
+    pub payload: Option<PayloadSpec>,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -142,6 +172,57 @@ struct RawScenario {
     schedule: ScheduleConfig,
     #[serde(default)]
     obstacles: Vec<RawObstacle>,
+    #[serde(default)]
+    payload: Option<RawPayload>,
+}
+
+fn default_payload_mass() -> f64 {
+    1.0
+}
+fn default_solver_iterations() -> usize {
+    crate::payload::DEFAULT_SOLVER_ITERATIONS
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPayload {
+    #[serde(default = "default_payload_mass")]
+    mass: f64,
+    #[serde(default)]
+    attachments: Option<Vec<[f64; 3]>>,
+    #[serde(default)]
+    tether_length: Option<f64>,
+    #[serde(default)]
+    tether_lengths: Option<Vec<f64>>,
+    #[serde(default)]
+    inertia: Option<[f64; 3]>,
+    initial_position: [f64; 3],
+    #[serde(default)]
+    initial_attitude: [f64; 3],
+    #[serde(default)]
+    feedforward: bool,
+    #[serde(default = "default_solver_iterations")]
+    solver_iterations: usize,
+    #[serde(default)]
+    references: Vec<RawPayloadReference>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPayloadReference {
+    t: f64,
+    position: [f64; 3],
+    #[serde(default)]
+    attitude: [f64; 3],
+}
+
+fn pose_of(position: [f64; 3], attitude: [f64; 3]) -> PayloadPose {
+    PayloadPose {
+        position: Vector3::from(position),
+        roll: attitude[0],
+        pitch: attitude[1],
+        yaw: attitude[2],
+    }
 }
 
 #[derive(Deserialize)]
@@ -195,7 +276,8 @@ impl Default for RawController {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawVehicle {
-    initial_position: [f64; 3],
+    #[serde(default)]
+    initial_position: Option<[f64; 3]>,
     #[serde(default)]
     initial_yaw: f64,
     #[serde(default)]
@@ -246,6 +328,8 @@ enum Kind {
     Planner,
     Obstacle,
     Schedule,
+    Payload,
+    PayloadReference,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -274,7 +358,21 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("planner", Table(Kind::Planner)),
             ("schedule", Table(Kind::Schedule)),
             ("obstacles", Array(Kind::Obstacle)),
+            ("payload", Table(Kind::Payload)),
         ],
+        Kind::Payload => vec![
+            ("mass", Leaf),
+            ("attachments", Leaf),
+            ("tether_length", Leaf),
+            ("tether_lengths", Leaf),
+            ("inertia", Leaf),
+            ("initial_position", Leaf),
+            ("initial_attitude", Leaf),
+            ("feedforward", Leaf),
+            ("solver_iterations", Leaf),
+            ("references", Array(Kind::PayloadReference)),
+        ],
+        Kind::PayloadReference => vec![("t", Leaf), ("position", Leaf), ("attitude", Leaf)],
         Kind::Obstacle => vec![("position", Leaf)],
         Kind::Network => vec![
             ("strategy", Leaf),
@@ -526,6 +624,66 @@ fn positive(v: f64, field: &str) -> Result<(), (String, String)> {
     }
 }
 
+fn payload_from_raw(p: &RawPayload, n_vehicles: usize) -> Result<PayloadSpec, (String, String)> {
+    let attachments: Vec<Vector3<f64>> = match &p.attachments {
+        Some(a) => a.iter().map(|v| Vector3::from(*v)).collect(),
+        None if n_vehicles == 3 => PayloadBody::thesis_triangle().attachments,
+        None => {
+            return Err((
+                "payload.attachments".to_string(),
+                format!(
+                    "is required with {n_vehicles} vehicles (the default is the thesis' triangle for 3)"
+                ),
+            ));
+        }
+    };
+    if attachments.len() != n_vehicles {
+        return Err((
+            "payload.attachments".to_string(),
+            format!(
+                "{} attachment points for {n_vehicles} vehicles (tether i goes to vehicle i)",
+                attachments.len()
+            ),
+        ));
+    }
+    let lengths = match (&p.tether_length, &p.tether_lengths) {
+        (Some(_), Some(_)) => {
+            return Err((
+                "payload.tether_length".to_string(),
+                "give tether_length or tether_lengths, not both".to_string(),
+            ));
+        }
+        (Some(l), None) => vec![*l; n_vehicles],
+        (None, Some(l)) => l.clone(),
+        (None, None) => vec![1.0; n_vehicles],
+    };
+    let inertia = p
+        .inertia
+        .map(|j| nalgebra::Matrix3::from_diagonal(&Vector3::from(j)));
+    let body = PayloadBody::new(p.mass, attachments, lengths, inertia)
+        .map_err(|e| ("payload".to_string(), e))?;
+    if !(1..=64).contains(&p.solver_iterations) {
+        return Err((
+            "payload.solver_iterations".to_string(),
+            format!("must be in 1 ..= 64 (is {})", p.solver_iterations),
+        ));
+    }
+    Ok(PayloadSpec {
+        body,
+        initial_pose: pose_of(p.initial_position, p.initial_attitude),
+        references: p
+            .references
+            .iter()
+            .map(|r| TimedPayloadPose {
+                t: r.t,
+                pose: pose_of(r.position, r.attitude),
+            })
+            .collect(),
+        feedforward: p.feedforward,
+        solver_iterations: p.solver_iterations,
+    })
+}
+
 impl Scenario {
     /// Parses and validates a scenario from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
@@ -590,7 +748,12 @@ impl Scenario {
 
     fn from_raw(raw: RawScenario) -> Result<Self, (String, String)> {
         let n_vehicles = raw.vehicles.len();
+        let payload = match &raw.payload {
+            None => None,
+            Some(p) => Some(payload_from_raw(p, n_vehicles)?),
+        };
         let mut vehicles = Vec::with_capacity(raw.vehicles.len());
+        let mut derived_initial = Vec::new();
         for (i, v) in raw.vehicles.into_iter().enumerate() {
             let mut params = Params::default();
             for (key, value) in &v.params {
@@ -603,8 +766,19 @@ impl Scenario {
                 };
                 *field = *value;
             }
+            if v.initial_position.is_none() {
+                if payload.is_none() {
+                    return Err((
+                        format!("vehicles[{i}].initial_position"),
+                        "is required (it can be left out only with a [payload], whose inverse \
+                         kinematics then places the vehicle)"
+                            .to_string(),
+                    ));
+                }
+                derived_initial.push(i);
+            }
             vehicles.push(VehicleSpec {
-                initial_position: Vector3::from(v.initial_position),
+                initial_position: Vector3::from(v.initial_position.unwrap_or([0.0; 3])),
                 initial_yaw: v.initial_yaw,
                 params,
                 references: v
@@ -619,6 +793,54 @@ impl Scenario {
                     })
                     .collect(),
             });
+        }
+        let mut formation_from_payload = None;
+        if let Some(p) = &payload {
+            let gravity = vehicles.first().map_or(9.81, |v| v.params.gravity);
+            let place = |pose: &PayloadPose, field: String| {
+                inverse_kinematics(&p.body, pose, gravity)
+                    .map(|(agents, _)| agents)
+                    .map_err(|e| (field, format!("no hanging configuration: {e}")))
+            };
+            if !derived_initial.is_empty() {
+                let agents = place(&p.initial_pose, "payload.initial_position".to_string())?;
+                for &i in &derived_initial {
+                    vehicles[i].initial_position = agents[i];
+                }
+            }
+            if !p.references.is_empty() {
+                for (i, v) in vehicles.iter().enumerate() {
+                    if !v.references.is_empty() {
+                        return Err((
+                            format!("vehicles[{i}].references"),
+                            "give the payload's references or the vehicles', not both".to_string(),
+                        ));
+                    }
+                }
+                for (j, r) in p.references.iter().enumerate() {
+                    let agents = place(&r.pose, format!("payload.references[{j}]"))?;
+                    for (v, agent) in vehicles.iter_mut().zip(&agents) {
+                        v.references.push(TimedReference {
+                            t: r.t,
+                            reference: Reference {
+                                position: *agent,
+                                yaw: v.initial_yaw,
+                            },
+                        });
+                    }
+                    if j == 0 && n_vehicles >= 2 {
+                        formation_from_payload = Some(
+                            (0..n_vehicles)
+                                .map(|a| {
+                                    (0..n_vehicles)
+                                        .map(|b| (agents[a] - agents[b]).xy().norm())
+                                        .collect()
+                                })
+                                .collect::<Vec<Vec<f64>>>(),
+                        );
+                    }
+                }
+            }
         }
         Ok(Self {
             name: raw.name,
@@ -645,7 +867,7 @@ impl Scenario {
             coordination: Coordination {
                 network: raw.network,
                 formation: match raw.formation {
-                    None => None,
+                    None => formation_from_payload,
                     Some(RawFormation {
                         distances: Some(_),
                         side: Some(_),
@@ -676,6 +898,7 @@ impl Scenario {
                 schedule: raw.schedule,
                 obstacles: raw.obstacles.iter().map(|o| o.position).collect(),
             },
+            payload,
         })
     }
 
@@ -724,6 +947,7 @@ impl Scenario {
                 "the scenario needs at least one vehicle ([[vehicles]])".to_string(),
             ));
         }
+        self.check_payload_references()?;
         for (i, v) in self.vehicles.iter().enumerate() {
             let at = format!("vehicles[{i}]");
             above_ground(&v.initial_position, &format!("{at}.initial_position"))?;
@@ -767,6 +991,7 @@ impl Scenario {
             }
         }
         self.check_coordination()?;
+        self.check_payload()?;
         for (k, d) in self.disturbances.iter().enumerate() {
             let at = format!("disturbances[{k}]");
             if d.vehicle >= self.vehicles.len() {
@@ -792,6 +1017,140 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// The payload's reference schedule, checked before the vehicles' schedules derived from it.
+    fn check_payload_references(&self) -> Result<(), (String, String)> {
+        let Some(p) = &self.payload else {
+            return Ok(());
+        };
+        for (j, r) in p.references.iter().enumerate() {
+            let at = format!("payload.references[{j}]");
+            let pose = &r.pose;
+            let finite = pose.position.iter().all(|v| v.is_finite())
+                && [pose.roll, pose.pitch, pose.yaw]
+                    .iter()
+                    .all(|v| v.is_finite());
+            if !(r.t.is_finite() && finite) {
+                return Err((at, "is not finite".to_string()));
+            }
+            if j == 0 && r.t != 0.0 {
+                return Err((
+                    format!("{at}.t"),
+                    format!("the first reference must be at t = 0 (is {})", r.t),
+                ));
+            }
+            if j > 0 && !(r.t > p.references[j - 1].t) {
+                return Err((
+                    format!("{at}.t"),
+                    format!(
+                        "reference times must increase ({} after {})",
+                        r.t,
+                        p.references[j - 1].t
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_payload(&self) -> Result<(), (String, String)> {
+        let Some(p) = &self.payload else {
+            return Ok(());
+        };
+        let n = self.vehicles.len();
+        if p.body.tethers() != n {
+            return Err((
+                "payload.attachments".to_string(),
+                format!("{} tethers for {n} vehicles", p.body.tethers()),
+            ));
+        }
+        let pose_finite = |pose: &PayloadPose| {
+            pose.position.iter().all(|v| v.is_finite())
+                && [pose.roll, pose.pitch, pose.yaw]
+                    .iter()
+                    .all(|v| v.is_finite())
+        };
+        if !pose_finite(&p.initial_pose) {
+            return Err((
+                "payload.initial_position".to_string(),
+                "the initial pose is not finite".to_string(),
+            ));
+        }
+        for (i, a) in p.body.attachment_points(&p.initial_pose).iter().enumerate() {
+            if a.z < 0.0 {
+                return Err((
+                    "payload.initial_position".to_string(),
+                    format!("attachment point {i} is below the ground (z = {:.3})", a.z),
+                ));
+            }
+            let distance = (self.vehicles[i].initial_position - a).norm();
+            let length = p.body.tether_lengths[i];
+            if distance > length * (1.0 + 1e-3) {
+                return Err((
+                    "payload.tether_lengths".to_string(),
+                    format!(
+                        "tether {i} is {length} m long but vehicle {i} starts {distance:.4} m from its \
+                         attachment point: the tether is shorter than the geometry needs"
+                    ),
+                ));
+            }
+        }
+        // Thrust: each vehicle must hold its weight and its tether's pull with 10 % to spare
+        // for control, at the initial pose and at every reference.
+        let gravity = self.vehicles[0].params.gravity;
+        let poses = core::iter::once(("payload.mass".to_string(), p.initial_pose)).chain(
+            p.references
+                .iter()
+                .enumerate()
+                .map(|(j, r)| (format!("payload.references[{j}]"), r.pose)),
+        );
+        for (field, pose) in poses {
+            let (agents, tensions) = inverse_kinematics(&p.body, &pose, gravity)
+                .map_err(|e| (field.clone(), format!("no hanging configuration: {e}")))?;
+            let attach = p.body.attachment_points(&pose);
+            for i in 0..n {
+                let params = &self.vehicles[i].params;
+                let pull =
+                    model::payload::tether_force_on_agent(&agents[i], &attach[i], tensions[i]);
+                let needed = (Vector3::new(0.0, 0.0, params.mass * params.gravity) - pull).norm();
+                let available = 0.9 * params.max_thrust();
+                if needed > available {
+                    return Err((
+                        "payload.mass".to_string(),
+                        format!(
+                            "the payload is too heavy: vehicle {i} needs {needed:.2} N of thrust to hold \
+                             itself and its tether ({:.2} N) but has {available:.2} N (90 % of its \
+                             maximum thrust)",
+                            tensions[i]
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The payload pose reference in force at `t` (the initial pose without references).
+    pub fn payload_reference_at(&self, t: f64) -> Option<PayloadPose> {
+        let p = self.payload.as_ref()?;
+        Some(
+            p.references
+                .iter()
+                .rev()
+                .find(|r| r.t <= t + TIME_EPS)
+                .map_or(p.initial_pose, |r| r.pose),
+        )
+    }
+
+    /// Payload pose reference of schedule set `set` (on-arrival schedules).
+    pub fn payload_reference_of_set(&self, set: usize) -> Option<PayloadPose> {
+        let p = self.payload.as_ref()?;
+        Some(if p.references.is_empty() {
+            p.initial_pose
+        } else {
+            p.references[set.min(p.references.len() - 1)].pose
+        })
     }
 
     fn check_coordination(&self) -> Result<(), (String, String)> {

@@ -42,6 +42,11 @@ class SimResult:
     disturbance: np.ndarray  # (V, K, 3) external force, N
     metrics: dict
     log_path: str | None
+    #: With a ``[payload]``: (K, 6) x, y, z, roll, pitch, yaw of the payload, its reference, and
+    #: the tether tensions (N, K) in N, tether × sample; None without a payload.
+    payload_pose: np.ndarray | None = None
+    payload_reference: np.ndarray | None = None
+    tensions: np.ndarray | None = None
 
 
 def toml_value(value: Any) -> str:
@@ -71,7 +76,9 @@ def run(
     Any scenario field can be overridden: as a keyword for top-level keys (``duration=3``),
     with ``__`` for nesting (``plant__rate_hz=800``), by dotted path in ``overrides``, and the
     network keys by name (``strategy="distributed", delay_steps=5``; see ``ALIASES``).
-    ``metrics`` carries ``e_f``, ``toa``, ``toa_final`` and ``min_distance`` for multi-agent runs.
+    ``metrics`` carries ``e_f``, ``toa``, ``toa_final`` and ``min_distance`` for multi-agent runs,
+    and ``metrics["payload"]`` (position and orientation error, swing, slack events, tensions)
+    with a payload, whose arrays are ``payload_pose``, ``payload_reference`` and ``tensions``.
     Bad fields raise ``ValueError`` naming them.
     """
     pairs = [(ALIASES.get(key, key.replace("__", ".")), toml_value(v)) for key, v in fields.items()]
@@ -87,6 +94,9 @@ def run(
         disturbance=out["disturbance"],
         metrics=json.loads(out["metrics"]),
         log_path=out["log_path"],
+        payload_pose=out["payload_pose"],
+        payload_reference=out["payload_reference"],
+        tensions=out["tensions"],
     )
 
 
