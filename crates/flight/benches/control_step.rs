@@ -1,5 +1,5 @@
 //! One full control step of the agent (three MPCs, feed-forward, bounds, mixer) in a closed loop
-//! on the nonlinear plant, and the hover scenario's speed against real time.
+//! on the nonlinear plant, and the hover and payload-transport scenarios' speed against real time.
 //!
 //! Prints a markdown table and writes it to `target/flight-bench.md` (`cargo xtask bench` shows it).
 //!
@@ -140,12 +140,26 @@ fn main() {
         let _ = std::fs::remove_file(path);
         wall
     };
+    // The payload transport (three vehicles, rapier payload, network), best of three.
+    let (transport_best, transport_simulated) = {
+        let mut best = f64::INFINITY;
+        let mut simulated = 0.0;
+        for _ in 0..3 {
+            let start = Instant::now();
+            let outcome = run_scenario("payload_transport", &options, &mut |_| {})
+                .expect("payload_transport scenario");
+            best = best.min(start.elapsed().as_secs_f64());
+            simulated = outcome.run.t.last().copied().unwrap_or(0.0);
+        }
+        (best, simulated)
+    };
     let table = format!(
         "| measurement | median | p99 | max | Newton steps (mean): position, attitude, altitude |\n|---|---|---|---|---|\n\
          | full control step, sim profile (µs, {} closed-loop steps) | {median:.2} | {p99:.2} | {max:.2} | {:.2}, {:.2}, {:.2} |\n\n\
          | scenario | simulated | wall (best of 3) | × real time |\n|---|---|---|---|\n\
          | hover, no log | {simulated:.1} s | {:.4} s | {:.0} |\n\
-         | hover, with MCAP log | {simulated:.1} s | {with_log:.4} s | {:.0} |\n",
+         | hover, with MCAP log | {simulated:.1} s | {with_log:.4} s | {:.0} |\n\
+         | payload_transport (3 vehicles + payload), no log | {transport_simulated:.1} s | {transport_best:.4} s | {:.0} |\n",
         times.len(),
         newton_steps[0],
         newton_steps[1],
@@ -153,6 +167,7 @@ fn main() {
         best,
         simulated / best,
         simulated / with_log,
+        transport_simulated / transport_best,
     );
     println!("\n{table}");
     let target = std::env::var_os("CARGO_TARGET_DIR")

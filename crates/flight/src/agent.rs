@@ -399,7 +399,11 @@ impl Autopilot for Agent {
             .or(estimated_force)
             .unwrap_or_else(Vector3::zeros);
         let output = if holding {
-            crate::observer::hover_output(self.cascade.params(), self.cascade.last_output())
+            crate::observer::hover_output(
+                self.cascade.params(),
+                self.cascade.last_output(),
+                self.observer.as_ref().map_or(0.0, |o| o.hold_force_z()),
+            )
         } else {
             *self.cascade.step(state, &cascade_target, &disturbance)
         };

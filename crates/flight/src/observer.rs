@@ -51,14 +51,28 @@ use sim::sensors::{ImuSample, MAX_ANCHORS, RangeSample};
 /// every fix refused) it falls back to the true state and records no estimate.
 pub const INIT_TIMEOUT: f64 = 2.0;
 
-/// The command the agent holds while the observer initialises: hover thrust `m g`, zero torques
-/// (the vehicle starts at rest and level), as a cascade output built on `last` with the MPC
-/// inputs zeroed.
+/// Time constant of the low-pass on the accelerometer's disturbance before the EKF runs \[s\]:
+/// a few IMU samples, so the hover hold takes up a payload's pull within tens of milliseconds.
+pub const HOLD_DISTURBANCE_TIME_CONSTANT: f64 = 0.03;
+
+/// The command the agent holds while the observer initialises: hover thrust `m g` plus the
+/// vertical pull the accelerometer shows (`external_force_z`, negative when pulled down), zero
+/// torques (the vehicle starts at rest and level), as a cascade output built on `last` with the
+/// MPC inputs zeroed.
 pub fn hover_output(
     params: &Params,
     last: &fmpc::cascade::CascadeOutput,
+    external_force_z: f64,
 ) -> fmpc::cascade::CascadeOutput {
-    let input = Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0);
+    // Weight minus the measured vertical pull (a payload pulls down: more thrust), within the
+    // motors' range.
+    let thrust = (params.mass * params.gravity - external_force_z).clamp(0.0, params.max_thrust());
+    let thrust = if thrust.is_finite() {
+        thrust
+    } else {
+        params.mass * params.gravity
+    };
+    let input = Input::new(thrust, 0.0, 0.0, 0.0);
     let hover = model::mixer::mix(params, &input);
     fmpc::cascade::CascadeOutput {
         pwm: hover.pwm,
@@ -285,6 +299,10 @@ pub struct Observer {
     /// Dead-reckoned velocity and displacement since the start, until initialisation.
     dr_v: Vector3<f64>,
     dr_s: Vector3<f64>,
+    /// Before the EKF runs: the disturbance d̃ the accelerometer shows, low-passed
+    /// ([`HOLD_DISTURBANCE_TIME_CONSTANT`]) — a hanging payload's pull, for the hover hold and
+    /// the EKF's initial d̃_z.
+    hold_disturbance: Vector3<f64>,
     fix_variance: Vector3<f64>,
     fix_count: u32,
     pending_fix: Option<Vector3<f64>>,
@@ -329,6 +347,7 @@ impl Observer {
             accel_sum: Vector3::zeros(),
             dr_v: Vector3::zeros(),
             dr_s: Vector3::zeros(),
+            hold_disturbance: Vector3::zeros(),
             fix_variance: settings.ekf.r_position,
             fix_count: 0,
             pending_fix: None,
@@ -453,12 +472,34 @@ impl Observer {
                 // Dead reckoning from rest at the start (scenario contract: the vehicle starts
                 // at rest) with the commanded thrust and Madgwick's attitude, so that a command
                 // given before the first sample (the agent's first step) is accounted for.
+                // An external force (a payload's pull) shows in the accelerometer: it enters the
+                // dead reckoning and, low-passed, the hover hold and the EKF's initial d̃_z.
                 let h = sample.t - t_prev;
+                // The accelerometer reads the thrust acting at the sample, not the interval's mean.
+                let thrust_now = if self.input_t <= sample.t {
+                    self.input[0]
+                } else {
+                    self.previous_input[0]
+                };
+                let shown = if saturated {
+                    Vector3::zeros()
+                } else {
+                    estimator::ekf::accelerometer_disturbance(
+                        &self.params,
+                        &attitude,
+                        &self.dr_v,
+                        thrust_now,
+                        &sample.accel,
+                    )
+                };
                 if h > 0.0 && h <= 0.1 {
+                    let blend = h / (HOLD_DISTURBANCE_TIME_CONSTANT + h);
+                    self.hold_disturbance += (shown - self.hold_disturbance) * blend;
                     let axis = model::rotation::zyx_thrust_axis(roll, pitch, yaw);
                     let a = axis * (u[0] / self.params.mass)
                         - self.dr_v * (self.params.air_friction / self.params.mass)
-                        - Vector3::z() * self.params.gravity;
+                        - Vector3::z() * self.params.gravity
+                        + Vector3::z() * self.hold_disturbance.z;
                     self.dr_s += self.dr_v * h + a * (0.5 * h * h);
                     self.dr_v += a * h;
                 }
@@ -489,6 +530,15 @@ impl Observer {
                     DecoupledEkf::new(self.params, settings, &x0)
                         .map(|f| Filter::Decoupled(Box::new(f)))
                 };
+                // The accelerometer has shown the vertical pull since the start: begin there.
+                let filter = filter.map(|mut f| {
+                    let dz = self.hold_disturbance.z;
+                    match &mut f {
+                        Filter::Full(e) => e.x[14] = dz,
+                        Filter::Decoupled(e) => e.x_pos[8] = dz,
+                    }
+                    f
+                });
                 match filter {
                     Ok(ekf) => self.ekf = Some(ekf),
                     Err(_) => self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1),
@@ -602,6 +652,17 @@ impl Observer {
             .all(|v| v.is_finite())
             .then_some(x)
             .or(Some(ekf.output().state))
+    }
+
+    /// Before the EKF runs, the vertical external force the accelerometer has shown
+    /// `m d̃_z` \[N\] (low-passed; 0 once the EKF runs or without samples): what the hover hold
+    /// must carry besides the vehicle's weight.
+    pub fn hold_force_z(&self) -> f64 {
+        if self.ekf.is_some() {
+            0.0
+        } else {
+            self.params.mass * self.hold_disturbance.z
+        }
     }
 
     /// The estimated external force `m d̃` \[N, world frame\], once initialised.

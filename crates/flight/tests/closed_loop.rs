@@ -129,6 +129,20 @@ fn flagship_scenario_flies_three_vehicles_within_bounds() {
         assert_eq!(m.ground_contacts, 0);
     }
     assert!(out.run.metrics.min_inter_vehicle_distance.unwrap() > 3.0);
+    // Three quadcopters carrying the payload in formation past an obstacle.
+    let payload = out
+        .run
+        .metrics
+        .payload
+        .expect("the flagship carries the payload");
+    assert!(payload.final_position_error < 0.1, "{payload:?}");
+    assert_eq!(payload.slack_events, 0);
+    assert!(payload.max_tilt_error_deg < 5.0, "{payload:?}");
+    let obstacle = out.run.metrics.min_obstacle_distance.unwrap();
+    assert!(
+        obstacle >= out.scenario.coordination.planner.r_obs - 0.05,
+        "{obstacle}"
+    );
 }
 
 #[test]
