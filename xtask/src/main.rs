@@ -4,7 +4,9 @@
 //!   for `thumbv7em-none-eabihf`, and the Python tests of `pyquad` in a project-local virtualenv.
 //! * `bench`: the solver benchmarks, printing their summary table.
 //! * `thesis`: the simulations of thesis 4.1 and a report beside the thesis' numbers.
+//! * `payload`: the tethered-payload scenarios, `results/payload.md` and their figures.
 
+mod payload;
 mod thesis;
 
 use clap::{Parser, Subcommand};
@@ -42,6 +44,8 @@ enum Task {
         #[arg(long, default_value_t = 2)]
         jobs: usize,
     },
+    /// Run the tethered-payload scenarios and write results/payload.md (+ figures).
+    Payload,
 }
 
 fn main() -> ExitCode {
@@ -51,6 +55,7 @@ fn main() -> ExitCode {
         Task::Bench => bench(),
         Task::Python => python_env().map(|_| ()),
         Task::Thesis { jobs } => run_thesis(jobs),
+        Task::Payload => run_payload(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -246,6 +251,32 @@ fn run_thesis(jobs: usize) -> Result<(), String> {
             .current_dir(root())
             .arg("xtask/thesis_figures.py")
             .arg(root().join("results/thesis")),
+    )?;
+    println!("report: {}", report.display());
+    Ok(())
+}
+
+fn run_payload() -> Result<(), String> {
+    run(
+        "build flight",
+        cargo().args(["build", "--release", "-p", "flight"]),
+    )?;
+    let flight = root().join("target").join("release").join("flight");
+    let report = payload::payload(&root(), &flight)?;
+    println!("{}", std::fs::read_to_string(&report).unwrap_or_default());
+    let python = venv_python()?;
+    if output(Command::new(&python).args(["-c", "import matplotlib, mcap"])).is_none() {
+        run(
+            "install matplotlib and mcap",
+            Command::new(&python).args(["-m", "pip", "install", "-q", "matplotlib", "mcap"]),
+        )?;
+    }
+    run(
+        "payload figures",
+        Command::new(&python)
+            .current_dir(root())
+            .arg("xtask/payload_figures.py")
+            .arg(root().join("results/payload")),
     )?;
     println!("report: {}", report.display());
     Ok(())
