@@ -106,7 +106,7 @@ pub fn payload(root: &Path, flight: &Path) -> Result<PathBuf, String> {
         let p = &m["payload"];
         let _ = writeln!(
             rows,
-            "| {key} | {what} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {key} | {what} | {} | {} | {} | {} | {} | {} | {}–{} | {} | {} | {} |",
             fmt(num(&p["final_position_error"]), 3),
             fmt(num(&p["arrival_time"]), 2),
             fmt(num(&p["max_tilt_error_deg"]), 2),
@@ -115,11 +115,8 @@ pub fn payload(root: &Path, flight: &Path) -> Result<PathBuf, String> {
             p["slack_events"]
                 .as_u64()
                 .map_or("–".to_string(), |v| v.to_string()),
-            format!(
-                "{}–{}",
-                fmt(num(&p["min_tension"]), 2),
-                fmt(num(&p["max_tension"]), 2)
-            ),
+            fmt(num(&p["min_tension"]), 2),
+            fmt(num(&p["max_tension"]), 2),
             fmt(altitude_error(&m), 4),
             fmt(num(&m["pwm_headroom"]), 1),
             fmt(Some(wall), 2),
