@@ -29,37 +29,6 @@ fn job(key: impl Into<String>, scenario: &'static str, overrides: &[String]) -> 
     }
 }
 
-/// The line of the `[attitude]` table changed by the damped diagnostic profiles: the roll and
-/// pitch torque weights of Table 4.1, 1000 → 100 (a faster inner loop).
-const ATTITUDE_R: &str = "r = [1000.0, 1000.0, 1000.0]";
-const ATTITUDE_R_DAMPED: &str = "r = [100.0, 100.0, 1000.0]";
-
-/// Writes `<dir>/controller_<name>_damped.toml`: profile `config/controller_<name>.toml` with the
-/// attitude loop's roll and pitch input weights lowered 10× ([`ATTITUDE_R_DAMPED`]). With the
-/// shipped weights the position → attitude cascade has a self-sustained ≈3.3 Hz limit cycle
-/// (pitch ±0.12 rad, position ±3 mm, already in `x_step`); the damped profile has none, which
-/// separates the strategies' effect from the limit cycle's (docs/deviations.md, N7).
-fn damped_profile(root: &Path, dir: &Path, name: &str) -> Result<PathBuf, String> {
-    let src = root.join("config").join(format!("controller_{name}.toml"));
-    let text = std::fs::read_to_string(&src).map_err(|e| format!("{}: {e}", src.display()))?;
-    let start = text
-        .find("[attitude]")
-        .ok_or_else(|| format!("{}: no [attitude] table", src.display()))?;
-    let at = text[start..]
-        .find(ATTITUDE_R)
-        .map(|i| start + i)
-        .ok_or_else(|| format!("{}: [attitude] has no `{ATTITUDE_R}`", src.display()))?;
-    let damped = format!(
-        "# Made by `cargo xtask thesis` from config/controller_{name}.toml: attitude roll/pitch\n\
-         # input weights 1000 -> 100 (diagnostic: no cascade limit cycle).\n{}{ATTITUDE_R_DAMPED}{}",
-        &text[..at],
-        &text[at + ATTITUDE_R.len()..]
-    );
-    let path = dir.join(format!("controller_{name}_damped.toml"));
-    std::fs::write(&path, damped).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(path)
-}
-
 /// The strategies compared in Figs 4.5–4.6.
 const VARIANTS: &[(&str, &str, &str)] = &[
     ("decentralized", "decentralized", "delay"),
@@ -68,7 +37,7 @@ const VARIANTS: &[(&str, &str, &str)] = &[
     ("centralized", "centralized", "delay"),
 ];
 
-fn jobs(sim_damped: &Path, table_damped: &Path) -> Vec<Job> {
+fn jobs() -> Vec<Job> {
     let mut jobs = Vec::new();
     // The centralized strategy has no links: one run serves every t_z.
     jobs.push(job(
@@ -96,17 +65,24 @@ fn jobs(sim_damped: &Path, table_damped: &Path) -> Vec<Job> {
             "planner.ramp=false".to_string(),
         ];
         jobs.push(job(format!("b/{name}"), "formation_targets", &overrides));
-        jobs.push(job(
-            format!("c/{name}"),
-            "formation_stationary",
-            &[format!("network.strategy={strategy}")],
-        ));
     }
-    jobs.push(job(
-        "c/none",
-        "formation_stationary",
-        &["network.strategy=none".to_string()],
-    ));
+    // (c) with the shipped profile and with the scenario's own `table4_1` (the exact Table 4.1,
+    // whose cascade limit-cycles: docs/deviations.md, C14).
+    for (prefix, profile) in [("c", Some("sim")), ("c_table", None)] {
+        for (name, strategy) in [
+            ("decentralized", "decentralized"),
+            ("distributed p=t_z", "distributed"),
+            ("none", "none"),
+        ] {
+            let mut j = job(
+                format!("{prefix}/{name}"),
+                "formation_stationary",
+                &[format!("network.strategy={strategy}")],
+            );
+            j.profile = profile.map(PathBuf::from);
+            jobs.push(j);
+        }
+    }
     jobs.push(job("d/single", "oca_single", &[]));
     jobs.push(job("d/formation", "formation_obstacle", &[]));
     jobs.push(job("e/crossing", "ivca_crossing", &[]));
@@ -117,42 +93,6 @@ fn jobs(sim_damped: &Path, table_damped: &Path) -> Vec<Job> {
             format!("g/{strategy}"),
             "formation_crossing",
             &[format!("network.strategy={strategy}")],
-        ));
-    }
-    // Diagnostics with the damped profiles (no cascade limit cycle).
-    let damped = |mut j: Job, profile: &Path| {
-        j.profile = Some(profile.to_path_buf());
-        j
-    };
-    jobs.push(damped(
-        job(
-            "a'/centralized",
-            "formation_targets",
-            &["network.strategy=centralized".to_string()],
-        ),
-        sim_damped,
-    ));
-    for tz in 1..=15 {
-        for (name, strategy, index) in &VARIANTS[..2] {
-            let overrides = [
-                format!("network.strategy={strategy}"),
-                format!("network.delay_steps={tz}"),
-                format!("network.prediction_index={index}"),
-            ];
-            jobs.push(damped(
-                job(format!("a'/{name}/{tz}"), "formation_targets", &overrides),
-                sim_damped,
-            ));
-        }
-    }
-    for (name, strategy, _) in &VARIANTS[..2] {
-        jobs.push(damped(
-            job(
-                format!("c'/{name}"),
-                "formation_stationary",
-                &[format!("network.strategy={strategy}")],
-            ),
-            table_damped,
         ));
     }
     jobs
@@ -186,14 +126,29 @@ fn fmt(v: Option<f64>, digits: usize) -> String {
     v.map_or("–".to_string(), |x| format!("{x:.digits$}"))
 }
 
+/// A variance in m²: 5 decimals, or scientific below 1e-5 (the shipped profile's stationary
+/// formation is at rest to ~1e-9 m²).
+fn fmt_var(v: Option<f64>) -> String {
+    match v {
+        Some(x) if x.abs() < 1e-5 => format!("{x:.1e}"),
+        _ => fmt(v, 5),
+    }
+}
+
 /// Runs the sweep with `workers` processes at a time; writes `results/thesis.md` and
 /// `results/thesis/*.csv`; returns the report path.
 pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, String> {
     let dir = root.join("results").join("thesis");
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let sim_damped = damped_profile(root, &dir, "sim")?;
-    let table_damped = damped_profile(root, &dir, "table4_1")?;
-    let jobs = jobs(&sim_damped, &table_damped);
+    // The damped diagnostic profiles of earlier reports are no longer made: the shipped profile
+    // has no cascade limit cycle (docs/deviations.md, C14).
+    for stale in [
+        "controller_sim_damped.toml",
+        "controller_table4_1_damped.toml",
+    ] {
+        let _ = std::fs::remove_file(dir.join(stale));
+    }
+    let jobs = jobs();
     let results: Mutex<Vec<Option<Value>>> = Mutex::new(vec![None; jobs.len()]);
     let next = AtomicUsize::new(0);
     let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
@@ -329,10 +284,7 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
     let cent_verdict = if cent_not_best.is_empty() {
         "holds".to_string()
     } else {
-        format!(
-            "does not hold at t_z = {} (the cascade's limit cycle, below)",
-            cent_not_best.join(", ")
-        )
+        format!("does not hold at t_z = {}", cent_not_best.join(", "))
     };
     let _ = writeln!(
         md,
@@ -344,75 +296,17 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
     );
     std::fs::write(dir.join("delay_sweep.csv"), csv).map_err(|e| e.to_string())?;
 
-    // (a') the same without the cascade's limit cycle.
     let cent = get("a/centralized");
     let _ = writeln!(
         md,
-        "Why the centralized strategy is not the best at small t_z: with the shipped weights the position → \
-         attitude cascade has a self-sustained ≈3.3 Hz limit cycle (pitch ±0.12 rad, position ±3 mm, already in \
-         the single-vehicle `x_step`). In this scenario the three formations' references are translates of one \
-         another, so with zero delay the formation reference of a synchronised formation is the agent's own \
-         position (e_f = 0). With delayed links the three limit cycles stay in phase; with zero delay they lock \
-         120° apart and the formation shakes: centralized pair-distance error {} m and e_f {} m, against {} m and \
-         {} m for the distributed strategy at t_z = 3. Below, the same sweep with the attitude loop's roll/pitch \
-         input weights lowered 1000 → 100 (`results/thesis/controller_sim_damped.toml`, a diagnostic, not a \
-         shipped profile), which has no limit cycle.\n",
-        fmt(num(&cent["formation_distance_error"]), 4),
+        "The three formations' references are translates of one another, so with zero delay the formation \
+         reference of a synchronised formation is the agent's own position: centralized e_f {} m, pair-distance \
+         error {} m. (With the position input weights of Table 4.1, r = 100, the position → attitude cascade \
+         has a ≈3.3 Hz limit cycle, pitch ±0.12 rad, which zero delay locks 120° out of phase between the \
+         agents: centralized e_f was 0.0133 m and not the smallest at t_z = 1–4. The shipped `sim` profile \
+         uses r = 500; docs/deviations.md, C14.)\n",
         fmt(num(&cent["e_f"]), 4),
-        fmt(
-            num(&get("a/distributed p=t_z/3")["formation_distance_error"]),
-            4
-        ),
-        fmt(num(&get("a/distributed p=t_z/3")["e_f"]), 4),
-    );
-    let _ = writeln!(
-        md,
-        "### (a′) Diagnostic: the sweep without the limit cycle (profile `sim`, attitude r_φ = r_θ = 100)\n"
-    );
-    let _ = writeln!(
-        md,
-        "| t_z | e_f dec. | e_f dist. p=t_z | e_f cent. | TOA dec. | TOA dist. p=t_z | TOA cent. |\n|---|---|---|---|---|---|---|"
-    );
-    let damped_variants = ["decentralized", "distributed p=t_z", "centralized"];
-    let mut damped_cent_not_best = Vec::new();
-    let mut damped_dist_not_better = Vec::new();
-    for tz in 1..=15u32 {
-        let v: Vec<&Value> = damped_variants
-            .iter()
-            .map(|n| get(&akey("a'", n, tz)))
-            .collect();
-        let e: Vec<Option<f64>> = v.iter().map(|v| num(&v["e_f"])).collect();
-        let toa: Vec<Option<f64>> = v.iter().map(|v| num(&v["toa_final"])).collect();
-        let _ = writeln!(
-            md,
-            "| {tz} | {} | {} | {} | {} | {} | {} |",
-            fmt(e[0], 4),
-            fmt(e[1], 4),
-            fmt(e[2], 4),
-            fmt(toa[0], 2),
-            fmt(toa[1], 2),
-            fmt(toa[2], 2)
-        );
-        let le = |a: Option<f64>, b: Option<f64>| matches!((a, b), (Some(a), Some(b)) if a <= b);
-        if !(le(e[2], e[0]) && le(e[2], e[1])) {
-            damped_cent_not_best.push(tz.to_string());
-        }
-        if !matches!((e[1], e[0]), (Some(a), Some(b)) if a < b) {
-            damped_dist_not_better.push(tz.to_string());
-        }
-    }
-    let list = |v: &[String]| {
-        if v.is_empty() {
-            "holds at every t_z".to_string()
-        } else {
-            format!("does not hold at t_z = {}", v.join(", "))
-        }
-    };
-    let _ = writeln!(
-        md,
-        "\nWithout the limit cycle: centralized e_f ≤ both — {}; distributed e_f < decentralized — {}.\n",
-        list(&damped_cent_not_best),
-        list(&damped_dist_not_better)
+        fmt(num(&cent["formation_distance_error"]), 4),
     );
 
     // (b) without the ramp.
@@ -446,28 +340,29 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
             [[0.00010, 0.00004], [0.00010, 0.00005], [0.00009, 0.00010]],
         ),
     ];
+    let var1 = |key: &str| {
+        fmt_var(num(&get(key)["vehicles"][0]["position_variance"][0]))
+            + ", "
+            + &fmt_var(num(&get(key)["vehicles"][0]["position_variance"][1]))
+    };
     let _ = writeln!(
         md,
         "## (c) Stationary formation, t_z = 5: position variances [m²] (Table 4.2)\n\n\
          Variance of the true x and y of each agent over the second half of the 20 s run (the thesis names \
-         no window; the window moves single ratios — agent 2, y: whole run 2.4, last 5 s 29 — but agent 3's x \
-         ratio is below 1 in every window: whole run 0.75, second half 0.4, last 5 s 0.6). \
-         Without any formation coupling (strategy `none`) the `table4_1` agents already hold a limit cycle \
-         of {} m² (agent 1, x, y) at tilts up to 0.14 rad; coupled, both strategies saturate the 10° tilt box.\n",
-        fmt(
-            num(&get("c/none")["vehicles"][0]["position_variance"][0]),
-            5
-        ) + ", "
-            + &fmt(
-                num(&get("c/none")["vehicles"][0]["position_variance"][1]),
-                5
-            ),
+         no window). The scenario has no sensor noise: with the shipped profile the initial offsets have \
+         died out by then, and the variances compare what is left of the chain reaction (≈1e-9 m², tens of \
+         µm), not the noise-driven 1e-5–1e-3 m² of the thesis. Without any formation coupling (strategy `none`) the agents are at rest with the shipped \
+         profile ({} m², agent 1, x, y); with the exact Table 4.1 weights (`table4_1`, the scenario file's \
+         profile) they already hold the cascade's limit cycle ({} m², tilts up to 0.14 rad) and, coupled, \
+         both strategies saturate the 10° tilt box.\n",
+        var1("c/none"),
+        var1("c_table/none"),
     );
     for (prefix, title) in [
-        ("c", "profile `table4_1`"),
+        ("c", "profile `sim` (shipped)"),
         (
-            "c'",
-            "diagnostic: `table4_1` with attitude r_φ = r_θ = 100, `results/thesis/controller_table4_1_damped.toml`",
+            "c_table",
+            "profile `table4_1` (exact Table 4.1: cascade limit cycle, docs/deviations.md C14, N8)",
         ),
     ] {
         let _ = writeln!(
@@ -492,13 +387,13 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
                 md,
                 "| {} | {} ({}) | {} ({}) | {} ({}) | {} ({}) | {}, {} |",
                 agent + 1,
-                fmt(dx, 5),
+                fmt_var(dx),
                 t(0, 0),
-                fmt(dy, 5),
+                fmt_var(dy),
                 t(0, 1),
-                fmt(sx, 5),
+                fmt_var(sx),
                 t(1, 0),
-                fmt(sy, 5),
+                fmt_var(sy),
                 t(1, 1),
                 fmt(r(dx, sx), 1),
                 fmt(r(dy, sy), 1)

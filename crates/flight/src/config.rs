@@ -89,11 +89,13 @@ mod tests {
     }
 
     #[test]
-    fn shipped_sim_profile_differs_from_table_4_1_only_in_the_velocity_weights() {
+    fn shipped_sim_profile_differs_from_table_4_1_only_in_the_position_weights() {
+        // C1: velocity weights 1 → 5000; C14: input weights 100 → 500 (no limit cycle).
         let (config, _) = load_profile("sim").unwrap();
         let mut expected = CascadeConfig::thesis_simulation();
         expected.position.q[1] = 5000.0;
         expected.position.q[3] = 5000.0;
+        expected.position.r = [500.0, 500.0];
         assert_eq!(config, expected);
     }
 

@@ -119,8 +119,9 @@ fn fly_with(scenario: &str, overrides: &[(&str, &str)]) -> SimOutcome {
 #[test]
 fn two_formations_cross_without_collision_and_reform() {
     // Scenario (g): two triangles pass each other, their apexes head-on. Measured closest
-    // approach: distributed 0.772 m, decentralized 0.733 m — inside r_obs,lim = 0.8 m (which the
-    // two-agent crossing keeps) but never inside r_obs = 0.5 m.
+    // approach: distributed 0.803 m, decentralized 0.756 m — the latter inside r_obs,lim = 0.8 m
+    // (which the two-agent crossing keeps) but never inside r_obs = 0.5 m. (Before the position
+    // input weights of the `sim` profile went 100 → 500, docs/deviations.md C14: 0.772, 0.733 m.)
     let mut closest = Vec::new();
     for strategy in ["\"distributed\"", "\"decentralized\""] {
         let out = fly_with("formation_crossing", &[("network.strategy", strategy)]);

@@ -23,11 +23,6 @@ fn fly(scenario: &str, profile: Option<&str>, overrides: &[(&str, String)]) -> M
 
 /// Fig. 4.1 with a 1 m leg (instead of the file's 3 m) and 20 s, to keep the test short.
 fn targets(strategy: &str, delay: u32) -> Metrics {
-    targets_with(strategy, delay, None)
-}
-
-/// [`targets`] with a controller profile (name or file).
-fn targets_with(strategy: &str, delay: u32, profile: Option<&str>) -> Metrics {
     let leg = 1.0;
     let mut o = vec![
         ("duration", "20".to_string()),
@@ -43,31 +38,7 @@ fn targets_with(strategy: &str, delay: u32, profile: Option<&str>) -> Metrics {
     for (key, (x, y)) in keys.iter().zip(starts) {
         o.push((key, format!("[{}, {y}, 2.0]", x + leg)));
     }
-    fly("formation_targets", profile, &o)
-}
-
-/// Profile `config/controller_<name>.toml` with the attitude loop's roll and pitch input weights
-/// lowered 1000 → 100, written to a temporary file (the diagnostic profile of `cargo xtask
-/// thesis`): the shipped weights give the position → attitude cascade a ≈3.3 Hz limit cycle
-/// (pitch ±0.12 rad, ±3 mm), this one has none.
-fn damped_profile(name: &str) -> String {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let text =
-        std::fs::read_to_string(root.join(format!("config/controller_{name}.toml"))).unwrap();
-    let at = text.find("[attitude]").unwrap();
-    let (head, tail) = text.split_at(at);
-    let tail = tail.replacen(
-        "r = [1000.0, 1000.0, 1000.0]",
-        "r = [100.0, 100.0, 1000.0]",
-        1,
-    );
-    assert_ne!(tail, text[at..], "profile {name}: attitude r not found");
-    let path = std::env::temp_dir().join(format!(
-        "quadswarm_controller_{name}_damped_{}.toml",
-        std::process::id()
-    ));
-    std::fs::write(&path, format!("{head}{tail}")).unwrap();
-    path.to_string_lossy().into_owned()
+    fly("formation_targets", None, &o)
 }
 
 fn toa(m: &Metrics) -> f64 {
@@ -78,8 +49,11 @@ fn toa(m: &Metrics) -> f64 {
 fn distributed_beats_decentralized_and_centralized_is_best() {
     let central = targets("centralized", 5);
     let (c_ef, c_toa) = (central.e_f.unwrap(), toa(&central));
+    // The formations are translates of one another: with zero delay (and no cascade limit
+    // cycle, docs/deviations.md C14) the formation reference is the agent's own position.
+    assert!(c_ef < 1e-4, "centralized e_f {c_ef}");
     println!("t_z  e_f dec   e_f dist  e_f cent  TOA dec  TOA dist  TOA cent");
-    for tz in [1, 5, 10, 15] {
+    for tz in [1, 2, 3, 4, 5, 10, 15] {
         let dec = targets("decentralized", tz);
         let dist = targets("distributed", tz);
         let (d_ef, s_ef) = (dec.e_f.unwrap(), dist.e_f.unwrap());
@@ -104,48 +78,19 @@ fn distributed_beats_decentralized_and_centralized_is_best() {
             toa(&dist),
             toa(&dec)
         );
-        // With the shipped profile the claim fails at t_z = 1–4 (full sweep: e_f centralized
-        // 0.0133 against distributed 0.0071–0.0123 at t_z = 2–4): the cascade's ≈3.3 Hz limit
-        // cycle locks 120° out of phase between the agents with zero delay (pair-distance error
-        // 0.0026 m centralized, 0.0000 distributed t_z = 3), while delayed links keep it in
-        // phase. Without the limit cycle it holds at every t_z (the next test).
-        if tz >= 5 {
-            assert!(
-                c_ef <= s_ef && c_ef <= d_ef,
-                "t_z = {tz}: centralized e_f {c_ef} not ≤ {s_ef}, {d_ef}"
-            );
-            assert!(c_toa <= toa(&dec), "t_z = {tz}: centralized TOA {c_toa}");
-        }
+        // Issue 6 (future work of the thesis): centralized e_f ≤ both at every t_z. With the
+        // shipped profile before C14 (position r = 100) this failed at t_z = 1–4: the cascade's
+        // ≈3.3 Hz limit cycle locked 120° out of phase between the agents with zero delay.
+        assert!(
+            c_ef <= s_ef && c_ef <= d_ef,
+            "t_z = {tz}: centralized e_f {c_ef} not ≤ {s_ef}, {d_ef}"
+        );
+        assert!(c_toa <= toa(&dec), "t_z = {tz}: centralized TOA {c_toa}");
         // Moving in parallel the true formation stays within centimetres in all cases.
         for m in [&dec, &dist] {
             assert!(m.formation_distance_error.unwrap() < 0.01, "{m:?}");
             assert!(m.min_distance.unwrap() > 3.4);
         }
-    }
-}
-
-#[test]
-fn without_the_cascade_limit_cycle_centralized_is_best_at_every_delay() {
-    let profile = damped_profile("sim");
-    let central = targets_with("centralized", 1, Some(&profile));
-    let c_ef = central.e_f.unwrap();
-    // The formations are translates of one another: with zero delay and no limit cycle the
-    // formation reference is the agent's own position.
-    assert!(c_ef < 1e-4, "centralized e_f {c_ef}");
-    for tz in [1, 2, 3, 4, 5, 10] {
-        let dec = targets_with("decentralized", tz, Some(&profile));
-        let dist = targets_with("distributed", tz, Some(&profile));
-        let (d_ef, s_ef) = (dec.e_f.unwrap(), dist.e_f.unwrap());
-        println!("t_z {tz}: e_f dec {d_ef:.5} dist {s_ef:.5} cent {c_ef:.5}");
-        assert!(c_ef <= s_ef && c_ef <= d_ef, "t_z = {tz}");
-        assert!(
-            s_ef < d_ef,
-            "t_z = {tz}: distributed {s_ef} ≥ decentralized {d_ef}"
-        );
-        assert!(
-            toa(&central) <= toa(&dist) && toa(&dist) <= toa(&dec),
-            "t_z = {tz}"
-        );
     }
 }
 
@@ -176,33 +121,58 @@ fn without_network_there_is_no_formation_reference() {
     assert!(m.formation_distance_error.is_some());
 }
 
+/// Position variances `[x, y]` per agent of `formation_stationary` (second half of the run)
+/// with `strategy` and controller `profile` (`None`: the scenario's `table4_1`).
+fn stationary(strategy: &str, profile: Option<&str>) -> Vec<[f64; 2]> {
+    let m = fly(
+        "formation_stationary",
+        profile,
+        &[("network.strategy", format!("\"{strategy}\""))],
+    );
+    let per: Vec<[f64; 2]> = m
+        .vehicles
+        .iter()
+        .map(|v| [v.position_variance[0], v.position_variance[1]])
+        .collect();
+    println!("{strategy} ({profile:?}): variances [x, y] per agent {per:?}");
+    per
+}
+
 #[test]
 fn distributed_damps_the_stationary_chain_reaction() {
-    // Table 4.2: summed position variance over agents and axes (second half of the run), with
-    // the Table 4.1 weights of the scenario's profile. The thesis' per agent and axis ratio
-    // (8.8–31.8, the issue asks ≥ 5) does not hold in this model: ratios 5.2, 2.5 / 5.2, 3.6 /
-    // 0.4, 3.0 (agents 1–3, x, y). Both strategies ride a limit cycle saturating the 10° tilt
-    // box (the uncoupled `table4_1` agents already oscillate, 4e-5 m²); agent 3's x ratio stays
-    // below 1 in every window (whole run 0.75, second half 0.4, last 5 s 0.6). With the damped
-    // attitude loop of `cargo xtask thesis` (c′) the ratios are 102, 10 / 102, 14 / 0.0, 12:
-    // the decentralized chain reaction is then mirror-symmetric and leaves agent 3's x at rest.
-    let total = |strategy: &str| {
-        let m = fly(
-            "formation_stationary",
-            None,
-            &[("network.strategy", format!("\"{strategy}\""))],
-        );
-        let per: Vec<[f64; 2]> = m
-            .vehicles
-            .iter()
-            .map(|v| [v.position_variance[0], v.position_variance[1]])
-            .collect();
-        println!("{strategy}: variances [x, y] per agent {per:?}");
-        per.iter().flatten().sum::<f64>()
-    };
-    let (dec, dist) = (total("decentralized"), total("distributed"));
+    // Table 4.2 / issue 6: decentralized variance / distributed variance ≥ 5 for every agent and
+    // axis (the thesis reports 8.8–31.8), with the shipped `sim` profile: measured 9.0, 46 /
+    // 9.0, 44 / 39, 50 (agents 1–3, x, y; `cargo xtask thesis` (c)). The scenario has no sensor
+    // noise, so these are ratios of what is left of the initial offsets' chain reaction in the
+    // second half (decentralized ≈1e-11–2e-9 m², distributed ≈1e-12–4e-11 m²), not of the
+    // thesis' noise-driven 1e-5–1e-3 m² (docs/deviations.md, N8).
+    let (dec, dist) = (
+        stationary("decentralized", Some("sim")),
+        stationary("distributed", Some("sim")),
+    );
+    for (agent, (d, s)) in dec.iter().zip(&dist).enumerate() {
+        for axis in 0..2 {
+            let ratio = d[axis] / s[axis];
+            assert!(
+                ratio >= 5.0,
+                "agent {}, axis {axis}: ratio {ratio} (dec {}, dist {})",
+                agent + 1,
+                d[axis],
+                s[axis]
+            );
+        }
+    }
+    // With the exact Table 4.1 weights (the scenario's own `table4_1` profile) the cascade
+    // limit-cycles (2.1 Hz, docs/deviations.md C14, N8) and both strategies ride it at the 10°
+    // tilt box: per agent and axis the ratio is 5.2, 2.5 / 5.2, 3.6 / 0.4, 3.0, so only the
+    // sum over agents and axes is asserted there.
+    let total = |v: &[[f64; 2]]| v.iter().flatten().sum::<f64>();
+    let (dec, dist) = (
+        total(&stationary("decentralized", None)),
+        total(&stationary("distributed", None)),
+    );
     assert!(
         dist < 0.5 * dec,
-        "distributed {dist} vs decentralized {dec}"
+        "table4_1: distributed {dist} vs decentralized {dec}"
     );
 }
