@@ -3,7 +3,8 @@
 //!
 //! Per IMU sample (nominally 100 Hz, the thesis' sensor task):
 //!
-//! 1. start-up: the first [`ObserverSettings::calibration_samples`] samples feed Madgwick's
+//! 1. start-up: the first [`ObserverSettings::calibration_samples`] steady samples (a saturated
+//!    sample or a thrust change restarts the count) feed Madgwick's
 //!    [`GyroBiasCalibrator`]; when it is complete the bias is set. If the rest detector refuses
 //!    (the vehicle moved) the bias stays zero and [`ObserverStats::calibration_refused`] is set.
 //!    With [`ObserverSettings::level_at_calibration`] roll and pitch are then set from the mean
@@ -123,6 +124,76 @@ impl Filter {
         }
     }
 
+    /// Variances of the 9 position-filter states `[p, v, d̃]`.
+    fn position_filter_variances(&self) -> [f64; 9] {
+        const IDX: [usize; 9] = [0, 1, 2, 3, 4, 5, 12, 13, 14];
+        match self {
+            Filter::Full(f) => IDX.map(|i| f.p[(i, i)]),
+            Filter::Decoupled(f) => core::array::from_fn(|i| f.p_pos[(i, i)]),
+        }
+    }
+
+    /// Roll and pitch estimates lowered by `(d_roll, d_pitch)`, d̃_x,y raised by `(dx, dy)`.
+    fn shift_tilt(&mut self, d_roll: f64, d_pitch: f64, dx: f64, dy: f64) {
+        match self {
+            Filter::Full(f) => {
+                f.x[6] -= d_roll;
+                f.x[7] -= d_pitch;
+                f.x[12] += dx;
+                f.x[13] += dy;
+            }
+            Filter::Decoupled(f) => {
+                f.x_att[0] -= d_roll;
+                f.x_att[1] -= d_pitch;
+                f.x_pos[6] += dx;
+                f.x_pos[7] += dy;
+            }
+        }
+    }
+
+    /// Lock-out recovery: position set to `p` with variances `r`, velocity variance at least
+    /// `v_var`, d̃_x,y variance at least 1e-3, the cross-covariances of position and velocity
+    /// dropped.
+    fn reinitialise_position(&mut self, p: &Vector3<f64>, r: &Vector3<f64>, v_var: f64) {
+        fn reset<const N: usize>(
+            x: &mut nalgebra::SVector<f64, N>,
+            cov: &mut nalgebra::SMatrix<f64, N, N>,
+            idx: [usize; 5],
+            p: &Vector3<f64>,
+            r: &Vector3<f64>,
+            v_var: f64,
+        ) {
+            // idx: x, y, z, then the first velocity index and the first d̃ index.
+            let (v0, d0) = (idx[3], idx[4]);
+            for i in 0..3 {
+                x[idx[i]] = p[i];
+            }
+            let floors = [
+                (idx[0], r[0], true),
+                (idx[1], r[1], true),
+                (idx[2], r[2], true),
+                (v0, v_var, false),
+                (v0 + 1, v_var, false),
+                (v0 + 2, v_var, false),
+            ];
+            for (i, var, exact) in floors {
+                let old = cov[(i, i)];
+                for j in 0..N {
+                    cov[(i, j)] = 0.0;
+                    cov[(j, i)] = 0.0;
+                }
+                cov[(i, i)] = if exact { var } else { old.max(var) };
+            }
+            for i in d0..d0 + 2 {
+                cov[(i, i)] = cov[(i, i)].max(1e-3);
+            }
+        }
+        match self {
+            Filter::Full(f) => reset(&mut f.x, &mut f.p, [0, 1, 2, 3, 12], p, r, v_var),
+            Filter::Decoupled(f) => reset(&mut f.x_pos, &mut f.p_pos, [0, 1, 2, 3, 6], p, r, v_var),
+        }
+    }
+
     fn set_r_position(&mut self, r: Vector3<f64>) {
         match self {
             Filter::Full(f) => f.settings.r_position = r,
@@ -183,9 +254,26 @@ pub struct ObserverSettings {
     /// Innovation gate on a fix once the EKF runs: refused when
     /// `Σᵢ (p_fix − p̂)ᵢ² / (Pᵢᵢ + Rᵢᵢ)` exceeds this (default χ²₃(0.999) = 16.27).
     pub fix_gate: f64,
-    /// After this many consecutive gated fixes the next one is accepted anyway, so that a
-    /// drifted estimate cannot lock the fixes out (default 10, 1 s at 10 Hz).
-    pub max_gated_in_a_row: u32,
+    /// Lock-out recovery \[s\]: when the gate has refused every fix for longer than this
+    /// (default 1 s), the next gated fix re-initialises the position filter instead: position
+    /// set to the fix with the fix's variance, velocity variance raised to at least
+    /// [`ObserverSettings::recovery_velocity_variance`], cross-covariances dropped (counted in
+    /// [`ObserverStats::recoveries`]).
+    pub recover_after: f64,
+    /// Velocity variance after a lock-out recovery \[(m/s)²\].
+    pub recovery_velocity_variance: f64,
+    /// Tilt-error feedback gain \[1/s\]. The decoupled filter's d̃_x,y absorbs the tilt error of
+    /// the attitude estimate (gyro-bias residual, O1) together with a real horizontal force;
+    /// the accelerometer shows only the real force (its disturbance is insensitive to the tilt
+    /// error), so `(d̃_x,y − d̃_acc,x,y) / (T/m)` is the tilt error. Roll and pitch (Madgwick's
+    /// and the EKF's) are corrected by this gain times it per second, d̃_x,y shifted so that the
+    /// predicted acceleration is unchanged (0 disables the loop).
+    pub tilt_gain: f64,
+    /// Integral gain of the tilt-error loop on Madgwick's gyro bias \[1/s²\] (0 disables).
+    pub tilt_bias_gain: f64,
+    /// Time constant of the low-pass on the accelerometer's horizontal disturbance for the tilt
+    /// loop \[s\].
+    pub tilt_time_constant: f64,
 }
 
 impl Default for ObserverSettings {
@@ -199,11 +287,17 @@ impl Default for ObserverSettings {
         // than the estimator defaults (tuned for open-loop disturbance tracking): horizontal
         // velocity and d̃ 1e-7 (d̃_x,y absorbs the slow tilt drift of the gyro integration),
         // vertical velocity and d̃_z 1e-9 (d̃_z is measured by the accelerometer).
+        // d̃_x,y 1e-6: it must follow the tilt error of the attitude estimate until the tilt
+        // loop has removed it (with 1e-7 it lagged a growing tilt error, the fixes' NIS grew
+        // until the gate locked them out: 0.6 m off after 15 s). Vertical velocity 5e-7: the
+        // fused accelerometer d̃_z makes the vertical prediction an accelerometer integration
+        // whose small bias (cm/s², with the attitude limit cycle) the fixes must be able to
+        // correct (with 1e-9 the estimate sat 0.13 m below the truth after 20 s).
         for i in 0..2 {
             process_noise[3 + i] = 1e-7;
-            process_noise[12 + i] = 1e-7;
+            process_noise[12 + i] = 1e-6;
         }
-        process_noise[5] = 1e-9;
+        process_noise[5] = 5e-7;
         process_noise[14] = 1e-9;
         let mut initial_covariance = defaults.initial_covariance;
         // The vehicle holds still until initialisation: zero velocity is known to ~1 cm/s.
@@ -245,11 +339,15 @@ impl Default for ObserverSettings {
             accel_disturbance_variance: Vector3::new(f64::INFINITY, f64::INFINITY, 4e-4),
             full_ekf: false,
             level_at_calibration: true,
-            calibration_samples: 50,
+            calibration_samples: 45,
             range_std: 0.1,
             max_rms_residual: 0.25,
             fix_gate: 16.27,
-            max_gated_in_a_row: 10,
+            recover_after: 1.0,
+            recovery_velocity_variance: 0.04,
+            tilt_gain: 0.3,
+            tilt_bias_gain: 0.01,
+            tilt_time_constant: 1.0,
         }
     }
 }
@@ -271,6 +369,12 @@ pub struct ObserverStats {
     pub fixes_rejected_residual: u32,
     /// Fixes refused by the innovation gate ([`ObserverSettings::fix_gate`]).
     pub fixes_gated: u32,
+    /// Lock-out recoveries: the gate had refused every fix for longer than
+    /// [`ObserverSettings::recover_after`] and the position filter was re-initialised at a fix.
+    pub recoveries: u32,
+    /// Restarts of the start-up gyro calibration because a sample was saturated or the
+    /// commanded thrust changed (the accelerometer then does not read a steady vehicle).
+    pub calibration_restarts: u32,
     /// Fixes replaced by a newer one before an EKF step used them.
     pub fixes_overwritten: u32,
     /// Inputs refused by [`Observer::set_input`] (non-finite).
@@ -311,7 +415,17 @@ pub struct Observer {
     first_t: Option<f64>,
     last_t: f64,
     last_gyro: Option<Vector3<f64>>,
-    gated_in_a_row: u32,
+    /// Time of the newest accepted fix (for the lock-out recovery).
+    last_accepted_fix_t: f64,
+    /// Thrust acting at the previous IMU sample (start-up calibration).
+    last_thrust: Option<f64>,
+    /// The accelerometer's disturbance, low-passed ([`ObserverSettings::tilt_time_constant`]).
+    accel_disturbance_lp: Option<Vector3<f64>>,
+    /// Roll and pitch corrections applied by the tilt loop so far \[rad\].
+    tilt_corrected: Vector3<f64>,
+    /// Innovation `fix − p̂` and its normalised square of the newest fix tested by the gate.
+    last_innovation: Vector3<f64>,
+    last_nis: f64,
 }
 
 impl Observer {
@@ -356,7 +470,12 @@ impl Observer {
             first_t: None,
             last_t: 0.0,
             last_gyro: None,
-            gated_in_a_row: 0,
+            last_accepted_fix_t: f64::NEG_INFINITY,
+            last_thrust: None,
+            accel_disturbance_lp: None,
+            tilt_corrected: Vector3::zeros(),
+            last_innovation: Vector3::zeros(),
+            last_nis: 0.0,
         })
     }
 
@@ -402,7 +521,25 @@ impl Observer {
         } else {
             self.input
         };
+        // The accelerometer reads the thrust acting at the sample, not the interval's mean.
+        let thrust_now = if self.input_t <= sample.t {
+            self.input[0]
+        } else {
+            self.previous_input[0]
+        };
         if !self.calibrated {
+            // The rest detector needs a steady accelerometer: a saturated sample or a change of
+            // the commanded thrust (the agent's first full-state step, the hold taking up a
+            // payload's pull) restarts the calibration.
+            let changed = self.last_thrust.is_some_and(|t| {
+                (thrust_now - t).abs() > 0.02 * self.params.mass * self.params.gravity
+            });
+            self.last_thrust = Some(thrust_now);
+            if changed || sample.accel_saturated.iter().any(|s| *s) {
+                self.calibrator.reset();
+                self.accel_sum = Vector3::zeros();
+                self.stats.calibration_restarts = self.stats.calibration_restarts.saturating_add(1);
+            }
             // Finite by the check above, so push cannot fail.
             let _ = self.calibrator.push(&sample.gyro, &sample.accel);
             self.accel_sum += sample.accel;
@@ -452,7 +589,7 @@ impl Observer {
                 }
                 // The disturbance the accelerometer shows, with the thrust acting at the sample.
                 let r = self.settings.accel_disturbance_variance;
-                if !saturated && r.iter().any(|v| v.is_finite()) {
+                if !saturated {
                     let x = ekf.output().state;
                     let ang = Vector3::new(x[6], x[7], x[8]);
                     let vel = Vector3::new(x[3], x[4], x[5]);
@@ -460,12 +597,52 @@ impl Observer {
                         &self.params,
                         &ang,
                         &vel,
-                        self.input[0],
+                        thrust_now,
                         &sample.accel,
                     );
-                    if !ekf.update_disturbance(&d, &r) {
+                    if r.iter().any(|v| v.is_finite()) && !ekf.update_disturbance(&d, &r) {
                         self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1);
                     }
+                    if d.iter().all(|v| v.is_finite()) {
+                        let h = sample.t - t_prev;
+                        let lp = self.accel_disturbance_lp.get_or_insert(d);
+                        if h > 0.0 && h <= 0.1 {
+                            *lp += (d - *lp) * (h / (self.settings.tilt_time_constant + h));
+                        }
+                    }
+                }
+                // Tilt-error loop: d̃_x,y minus what the accelerometer shows is the tilt error
+                // times T/m (see [`ObserverSettings::tilt_gain`]).
+                let h = sample.t - t_prev;
+                let tm = thrust_now / self.params.mass;
+                if let Some(lp) = self.accel_disturbance_lp
+                    && h > 0.0
+                    && h <= 0.1
+                    && tm > 0.5 * self.params.gravity
+                    && (self.settings.tilt_gain > 0.0 || self.settings.tilt_bias_gain > 0.0)
+                {
+                    let out = ekf.output();
+                    let yaw = out.state[8];
+                    let (sp, cp) = yaw.sin_cos();
+                    let diff = out.disturbance - lp;
+                    // Heading frame; R e₃ ≈ (θ, −φ, 1) there.
+                    let (hx, hy) = (cp * diff.x + sp * diff.y, -sp * diff.x + cp * diff.y);
+                    let d_roll = (hy / tm).clamp(-0.05, 0.05);
+                    let d_pitch = (-hx / tm).clamp(-0.05, 0.05);
+                    let c = self.settings.tilt_gain * h;
+                    let (cr, cpit) = (c * d_roll, c * d_pitch);
+                    let (roll, pitch, yaw_m) = self.madgwick.euler_zyx();
+                    self.madgwick.q =
+                        estimator::Quaternion::from_euler_zyx(roll - cr, pitch - cpit, yaw_m);
+                    let ki = self.settings.tilt_bias_gain * h;
+                    self.madgwick.gyro_bias.x =
+                        (self.madgwick.gyro_bias.x + ki * d_roll).clamp(-0.05, 0.05);
+                    self.madgwick.gyro_bias.y =
+                        (self.madgwick.gyro_bias.y + ki * d_pitch).clamp(-0.05, 0.05);
+                    // d̃ shifted by (T/m) J Δ, J Δ = (Δθ, −Δφ) in the heading frame.
+                    let (a, b) = (tm * cpit, -tm * cr);
+                    ekf.shift_tilt(cr, cpit, cp * a - sp * b, sp * a + cp * b);
+                    self.tilt_corrected += Vector3::new(cr, cpit, 0.0);
                 }
             }
             None => {
@@ -475,12 +652,6 @@ impl Observer {
                 // An external force (a payload's pull) shows in the accelerometer: it enters the
                 // dead reckoning and, low-passed, the hover hold and the EKF's initial d̃_z.
                 let h = sample.t - t_prev;
-                // The accelerometer reads the thrust acting at the sample, not the interval's mean.
-                let thrust_now = if self.input_t <= sample.t {
-                    self.input[0]
-                } else {
-                    self.previous_input[0]
-                };
                 let shown = if saturated {
                     Vector3::zeros()
                 } else {
@@ -585,22 +756,31 @@ impl Observer {
                         self.stats.fixes_rejected_residual.saturating_add(1);
                     return;
                 }
-                if let Some(ekf) = &self.ekf {
+                if let Some(ekf) = &mut self.ekf {
                     let d2: f64 = (0..3)
                         .map(|i| {
                             (fix.position[i] - ekf.output().state[i]).powi(2)
                                 / (ekf.position_variance(i) + r[i])
                         })
                         .sum();
-                    if !(d2 <= self.settings.fix_gate)
-                        && self.gated_in_a_row < self.settings.max_gated_in_a_row
-                    {
-                        self.gated_in_a_row += 1;
-                        self.stats.fixes_gated = self.stats.fixes_gated.saturating_add(1);
-                        return;
+                    self.last_innovation = fix.position - ekf.output().state.fixed_rows::<3>(0);
+                    self.last_nis = d2;
+                    if !(d2 <= self.settings.fix_gate) {
+                        if !(sample.t - self.last_accepted_fix_t > self.settings.recover_after) {
+                            self.stats.fixes_gated = self.stats.fixes_gated.saturating_add(1);
+                            return;
+                        }
+                        // Locked out for longer than `recover_after`: the estimate, not the
+                        // fixes, is wrong. Re-initialise at this fix.
+                        ekf.reinitialise_position(
+                            &fix.position,
+                            &r,
+                            self.settings.recovery_velocity_variance,
+                        );
+                        self.stats.recoveries = self.stats.recoveries.saturating_add(1);
                     }
                 }
-                self.gated_in_a_row = 0;
+                self.last_accepted_fix_t = sample.t;
                 self.fix_variance = r;
                 if let Some(ekf) = &mut self.ekf {
                     ekf.set_r_position(r);
@@ -688,6 +868,23 @@ impl Observer {
     /// Variances of the newest accepted fix from the anchor geometry \[m²\].
     pub fn fix_variance(&self) -> Vector3<f64> {
         self.fix_variance
+    }
+
+    /// The innovation `fix − p̂` of the newest fix the gate tested and its normalised square
+    /// `Σᵢ vᵢ² / (Pᵢᵢ + Rᵢᵢ)` (zeros before the EKF runs).
+    pub fn last_innovation(&self) -> (Vector3<f64>, f64) {
+        (self.last_innovation, self.last_nis)
+    }
+
+    /// Variances of the position filter's states `[x y z v_x v_y v_z d̃_x d̃_y d̃_z]`, once
+    /// initialised.
+    pub fn position_filter_variances(&self) -> Option<[f64; 9]> {
+        self.ekf.as_ref().map(|e| e.position_filter_variances())
+    }
+
+    /// Roll and pitch corrections the tilt loop has applied so far \[rad\] (z unused).
+    pub fn tilt_corrected(&self) -> Vector3<f64> {
+        self.tilt_corrected
     }
 
     /// Counters.

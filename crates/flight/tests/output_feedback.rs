@@ -143,6 +143,103 @@ fn x_step_on_estimates() {
     }
 }
 
+/// `scenario` over `duration` s on `seed`.
+fn fly_long(scenario: &str, seed: u64, duration: f64) -> SimOutcome {
+    let options = SimOptions {
+        no_log: true,
+        overrides: vec![
+            ("seed".into(), seed.to_string()),
+            ("duration".into(), duration.to_string()),
+        ],
+        ..SimOptions::default()
+    };
+    run_scenario(scenario, &options, &mut |_| {}).unwrap_or_else(|e| panic!("{scenario}: {e}"))
+}
+
+/// Per axis over `t >= from`: RMS of the estimate error (estimate − truth).
+fn estimate_error_rms(out: &SimOutcome, from: f64) -> [f64; 3] {
+    [0, 1, 2].map(|i| rms_error(out, from, |x, e| e[i] - x[i]))
+}
+
+#[test]
+fn long_hover_on_estimates_does_not_diverge() {
+    // Regression: the estimate used to drift from the truth over longer runs (0.58 m in x
+    // after 15 s): the uncalibrated gyro bias tilted the attitude estimate, d̃_x,y could not
+    // follow the growing tilt, and the fix gate then locked the fixes out. 30 s, seeds 0-4:
+    // estimate error RMS < 0.05 m per axis over the last 10 s and position std < 0.05 m.
+    for seed in SEEDS {
+        let out = fly_long("hover_sensors", seed, 30.0);
+        let err = estimate_error_rms(&out, 20.0);
+        let (std, _) = hover_stats(&out, 20.0);
+        println!(
+            "hover_sensors 30 s seed {seed}: estimate error RMS x {:.4} y {:.4} z {:.4} m, \
+             position std x {:.4} y {:.4} z {:.4} m",
+            err[0], err[1], err[2], std[0], std[1], std[2]
+        );
+        for i in 0..3 {
+            assert!(
+                err[i] < 0.05,
+                "seed {seed}: axis {i} estimate error RMS {} m",
+                err[i]
+            );
+            assert!(std[i] < 0.05, "seed {seed}: axis {i} std {} m", std[i]);
+        }
+    }
+}
+
+#[test]
+#[ignore = "not met yet: seed 4 ends 0.062 m off (slow estimate bias, docs/deviations.md O12)"]
+fn long_x_step_on_estimates_ends_on_target() {
+    // Regression: 30 s of the 1 m x step flown on estimates ends within 0.05 m of its target.
+    for seed in SEEDS {
+        let out = fly_long("x_step_sensors", seed, 30.0);
+        let trace = &out.run.vehicles[0];
+        // Where it ends: the mean true position over the last second (the attitude limit
+        // cycle of the shipped weights moves it by ±2 cm at 3 Hz), and the final sample.
+        let target = trace.references.last().unwrap().position;
+        let t_end = *out.run.t.last().unwrap();
+        let (mut mean, mut n) = (Vector3::zeros(), 0.0);
+        for (t, x) in out.run.t.iter().zip(&trace.states) {
+            if *t >= t_end - 1.0 {
+                mean += x.fixed_rows::<3>(0);
+                n += 1.0;
+            }
+        }
+        let err = (mean / n - target).norm();
+        let last_err = (trace.states.last().unwrap().fixed_rows::<3>(0) - target).norm();
+        let est = estimate_error_rms(&out, 20.0);
+        println!(
+            "x_step_sensors 30 s seed {seed}: end error (last 1 s mean) {err:.4} m, final sample \
+             {last_err:.4} m, estimate error RMS (last 10 s) x {:.4} y {:.4} z {:.4} m",
+            est[0], est[1], est[2]
+        );
+        assert!(err < 0.05, "seed {seed}: ends {err} m from the target");
+        assert!(trace.states.iter().all(|x| x.iter().all(|v| v.is_finite())));
+    }
+}
+
+#[test]
+fn a_locked_out_filter_recovers() {
+    // The estimate is pushed 1 m away from the vehicle: every fix fails the gate; after
+    // `recover_after` (1 s) the position filter is re-initialised at a fix (counted).
+    let params = Params::default();
+    let p = Vector3::new(0.3, -0.2, 2.0);
+    let mut obs = Observer::new(params, ObserverSettings::default(), 0.0).unwrap();
+    obs.set_input(
+        0.0,
+        &model::Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
+    );
+    feed_rest(&mut obs, &params, &p, 0, 100);
+    assert!(obs.is_initialised());
+    let moved = p + Vector3::new(1.0, 0.0, 0.0);
+    feed_rest(&mut obs, &params, &moved, 100, 215);
+    let stats = obs.stats();
+    assert_eq!(stats.recoveries, 1, "{stats:?}");
+    assert_eq!(stats.fixes_gated, 10, "{stats:?}");
+    let x = obs.state().unwrap();
+    assert!((x.fixed_rows::<3>(0) - moved).norm() < 0.02, "{x}");
+}
+
 fn at_rest_imu(t: f64, params: &Params) -> ImuSample {
     ImuSample {
         t,
@@ -197,7 +294,8 @@ fn observer_calibrates_initialises_and_refuses_bad_samples() {
     feed_rest(&mut obs, &params, &p, 0, 100);
     let stats = obs.stats();
     assert!(!stats.calibration_refused);
-    assert!((obs.gyro_bias() - Vector3::new(-0.000851, 0.000795, 0.000706)).norm() < 1e-9);
+    // Calibrated, then trimmed by the tilt loop (0.5 s of it here, at rest: below 1e-6 rad/s).
+    assert!((obs.gyro_bias() - Vector3::new(-0.000851, 0.000795, 0.000706)).norm() < 1e-6);
     let x = obs
         .state()
         .expect("initialised after calibration and a fix");
@@ -411,4 +509,123 @@ fn diagnose_rest() {
         (fxy / n).sqrt(),
         (fz / n).sqrt()
     );
+}
+
+/// Per control step of vehicle 0: what the observer knew, for [`diagnose_filter`].
+struct Probe {
+    agent: flight::Agent,
+    every: usize,
+    steps: usize,
+}
+
+impl sim::Autopilot for Probe {
+    type Telemetry = flight::AgentTelemetry;
+
+    fn step(&mut self, observation: &sim::Observation<'_>) -> (model::Pwm, Self::Telemetry) {
+        let r = sim::Autopilot::step(&mut self.agent, observation);
+        self.steps += 1;
+        if observation.vehicle == 0
+            && self.steps.is_multiple_of(self.every)
+            && let (Some(obs), Some(e)) = (self.agent.observer(), r.1.estimate)
+        {
+            {
+                let x = observation.state;
+                let s = obs.stats();
+                let es = obs.ekf_stats().unwrap_or_default();
+                let (v, nis) = obs.last_innovation();
+                let pv = obs.position_filter_variances().unwrap_or([0.0; 9]);
+                let d = obs.disturbance_force().unwrap_or_default() / 1.0;
+                let b = obs.gyro_bias();
+                let tc = obs.tilt_corrected();
+                println!(
+                    "bias {:+.5} {:+.5} tilt {:+.4} {:+.4} rec {} calrst {}",
+                    b.x, b.y, tc.x, tc.y, s.recoveries, s.calibration_restarts
+                );
+                println!(
+                    "t {:5.2} e-x p {:+.3} {:+.3} {:+.3} v {:+.3} {:+.3} {:+.3} att {:+.4} {:+.4} | \
+                     d̃F {:+.3} {:+.3} {:+.3} | fixes {} gated {} resid {} ekf-gated {} | innov {:+.3} {:+.3} {:+.3} nis {:6.1} | \
+                     σp {:.3} {:.3} {:.3} σv {:.3} {:.3} σd {:.4} {:.4} {:.4}",
+                    observation.t,
+                    e[0] - x[0],
+                    e[1] - x[1],
+                    e[2] - x[2],
+                    e[3] - x[3],
+                    e[4] - x[4],
+                    e[5] - x[5],
+                    e[6] - x[6],
+                    e[7] - x[7],
+                    d[0],
+                    d[1],
+                    d[2],
+                    s.fixes,
+                    s.fixes_gated,
+                    s.fixes_rejected_residual,
+                    es.gated,
+                    v[0],
+                    v[1],
+                    v[2],
+                    nis,
+                    pv[0].sqrt(),
+                    pv[1].sqrt(),
+                    pv[2].sqrt(),
+                    pv[3].sqrt(),
+                    pv[4].sqrt(),
+                    pv[6].sqrt(),
+                    pv[7].sqrt(),
+                    pv[8].sqrt(),
+                );
+            }
+        }
+        r
+    }
+
+    fn sense(&mut self, measurement: &sim::Measurement) {
+        sim::Autopilot::sense(&mut self.agent, measurement);
+    }
+
+    fn packet(&self) -> Option<sim::Packet> {
+        sim::Autopilot::packet(&self.agent)
+    }
+
+    fn formation_reference(&self) -> Option<[f64; 2]> {
+        sim::Autopilot::formation_reference(&self.agent)
+    }
+}
+
+/// Diagnostic: the observer's innovations, gate counters and covariance over time (vehicle 0).
+/// `DIAG_SCEN`, `DIAG_SEEDS`, `DIAG_SET` as [`diagnose`], `DIAG_EVERY` control steps per line.
+#[test]
+#[ignore]
+fn diagnose_filter() {
+    let scen = std::env::var("DIAG_SCEN").unwrap_or("hover_sensors".into());
+    let seed = std::env::var("DIAG_SEEDS").unwrap_or("0".into());
+    let every: usize = std::env::var("DIAG_EVERY").map_or(20, |s| s.parse().unwrap());
+    let mut overrides = vec![("seed".to_string(), seed)];
+    for kv in std::env::var("DIAG_SET").unwrap_or_default().split(',') {
+        if let Some((k, v)) = kv.split_once('=') {
+            overrides.push((k.to_string(), v.to_string()));
+        }
+    }
+    let o: Vec<(&str, &str)> = overrides
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    let scenario =
+        sim::Scenario::load_with_overrides(flight::simulate::scenario_path(scen.as_str()), &o)
+            .unwrap();
+    let (mut config, _) = flight::config::load_profile(&scenario.controller_profile).unwrap();
+    config.rate_hz = scenario.controller_rate_hz;
+    let mut probes: Vec<Probe> = scenario
+        .vehicles
+        .iter()
+        .map(|v| Probe {
+            agent: flight::Agent::new(v.params, config).unwrap(),
+            every,
+            steps: 0,
+        })
+        .collect();
+    let run = sim::run(&scenario, &mut probes, &mut |_| {}).unwrap();
+    let obs = probes[0].agent.observer().unwrap();
+    println!("observer {:?}\nekf {:?}", obs.stats(), obs.ekf_stats());
+    let _ = run;
 }
