@@ -13,9 +13,12 @@
 
 pub mod agent;
 pub mod config;
+pub mod ipc;
 pub mod log;
 pub mod observer;
+pub mod rt;
 pub mod simulate;
+pub mod topics;
 
 pub use agent::{Agent, AgentTelemetry};
 pub use observer::{Observer, ObserverSettings, ObserverStats};

@@ -1,0 +1,1122 @@
+//! The topic catalogue: every message that crosses a task boundary of the vehicle (sensor,
+//! control and comm tasks, the logger) is defined here and nowhere else.
+//!
+//! Each message is `#[repr(C)]`, derives iceoryx2's [`ZeroCopySend`] (so it can live in shared
+//! memory and is identified across processes by its versioned `type_name`), holds only plain
+//! fixed-size fields (no heap, no `String`, no `Option`, no `bool`: an enum or a flag is a `u8`
+//! with documented values, so any byte pattern another process writes is a valid value and is
+//! checked on receipt) and starts with a [`Stamp`]: the `CLOCK_MONOTONIC` time of the data \[ns\]
+//! ([`crate::rt::now_ns`]) and a per-publisher sequence number.
+//!
+//! Units are SI, radians, world frame z up, PWM in percent (the project's conventions). Every
+//! topic implements [`Topic`]: its service name and a validation run at the boundary (finite
+//! values, codes in range), so a task never acts on a corrupt message. Conversions from the
+//! in-crate types ([`sim::ImuSample`], [`model::Pwm`], [`model::State`], [`sim::RangeSample`],
+//! [`planner::PeerInfo`]) validate too and return a typed [`TopicError`].
+//!
+//! Changing a layout means bumping the `.vN` suffix of its `type_name`: processes built from
+//! different layouts then refuse to connect (`IncompatibleTypes`) instead of misreading memory.
+
+use core::fmt::Debug;
+
+use iceoryx2::prelude::ZeroCopySend;
+use nalgebra::{Vector3, Vector4};
+
+/// Maximum number of points of a shared prediction: the position-MPC horizon T = 20 (Table 4.1).
+pub const MAX_PREDICTION: usize = planner::HORIZON;
+/// Maximum number of UWB anchors in a [`PositionFix`] (as the simulator's UWB model).
+pub const MAX_ANCHORS: usize = sim::sensors::MAX_ANCHORS;
+/// States of the model (3.11)–(3.22): x, y, z, v_x, v_y, v_z, φ, θ, ψ, ω_φ, ω_θ, ω_ψ.
+pub const STATES: usize = 12;
+/// Estimated states plus the 3 world-frame disturbance accelerations of the EKF (3.4.2).
+pub const ESTIMATED: usize = STATES + 3;
+/// Size of one shared prediction point: the XY state `[x, v_x, y, v_y]` of model (3.45), as
+/// [`planner::PeerInfo`] uses it.
+pub const XY_STATE: usize = planner::XY_STATE;
+
+/// Service names, one per topic, below a per-vehicle prefix ([`service_name`]).
+pub mod service {
+    /// [`super::ImuSample`]: sensor task → (sensor fusion, logger), 100 Hz.
+    pub const IMU: &str = "imu";
+    /// [`super::StateEstimate`]: sensor task → control task, 100 Hz.
+    pub const STATE_ESTIMATE: &str = "state_estimate";
+    /// [`super::PwmCommand`]: control task → sensor task (PWM thread), 40 Hz.
+    pub const PWM_COMMAND: &str = "pwm_command";
+    /// [`super::Prediction`]: control task → comm task (out to the peers), 40 Hz.
+    pub const PREDICTION: &str = "prediction";
+    /// [`super::PeerState`]: comm task → control task, one per received peer packet.
+    pub const PEER_STATE: &str = "peer_state";
+    /// [`super::PositionFix`]: comm task → sensor task, at the positioning system's rate.
+    pub const POSITION_FIX: &str = "position_fix";
+    /// [`super::FailsafeEvent`]: any task → all, on every mode change.
+    pub const FAILSAFE: &str = "failsafe";
+    /// [`super::LoopTiming`]: every periodic loop → logger, about once a second.
+    pub const LOOP_TIMING: &str = "loop_timing";
+    /// Suffix of the event service paired with each publish-subscribe service (wake-ups).
+    pub const EVENT_SUFFIX: &str = "/event";
+    /// Root of every service of this project.
+    pub const ROOT: &str = "quadswarm";
+}
+
+/// The service name of `topic` for vehicle `vehicle` under `namespace` (usually
+/// [`service::ROOT`]; tests use a unique one): `"{namespace}/v{vehicle}/{topic}"`.
+pub fn service_name(namespace: &str, vehicle: u8, topic: &str) -> String {
+    format!("{namespace}/v{vehicle}/{topic}")
+}
+
+/// Why a message or a conversion was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TopicError {
+    /// A field holds NaN or ±∞.
+    #[error("{topic}.{field} is not finite")]
+    NonFinite {
+        /// The topic.
+        topic: &'static str,
+        /// The field.
+        field: &'static str,
+    },
+    /// A field is outside its physical range.
+    #[error("{topic}.{field} = {value} is outside [{min}, {max}]")]
+    OutOfRange {
+        /// The topic.
+        topic: &'static str,
+        /// The field.
+        field: &'static str,
+        /// The value.
+        value: f64,
+        /// Lower bound.
+        min: f64,
+        /// Upper bound.
+        max: f64,
+    },
+    /// A `u8` code that names no variant.
+    #[error("{topic}.{field} = {value} is not a valid code")]
+    InvalidCode {
+        /// The topic.
+        topic: &'static str,
+        /// The field.
+        field: &'static str,
+        /// The code.
+        value: u8,
+    },
+    /// A length field above its array's capacity.
+    #[error("{topic}.{field} = {len} exceeds the capacity {max}")]
+    TooLong {
+        /// The topic.
+        topic: &'static str,
+        /// The field.
+        field: &'static str,
+        /// The length.
+        len: usize,
+        /// The capacity.
+        max: usize,
+    },
+}
+
+fn finite(topic: &'static str, field: &'static str, v: &[f64]) -> Result<(), TopicError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(TopicError::NonFinite { topic, field })
+    }
+}
+
+fn seconds_to_ns(topic: &'static str, t: f64) -> Result<u64, TopicError> {
+    if !t.is_finite() {
+        return Err(TopicError::NonFinite { topic, field: "t" });
+    }
+    // u64 ns hold 584 years.
+    let max = u64::MAX as f64 / 1e9;
+    if !(0.0..=max).contains(&t) {
+        return Err(TopicError::OutOfRange {
+            topic,
+            field: "t",
+            value: t,
+            min: 0.0,
+            max,
+        });
+    }
+    Ok((t * 1e9).round() as u64)
+}
+
+/// A message of the catalogue.
+pub trait Topic: ZeroCopySend + Copy + Debug + Send + 'static {
+    /// Service name below the vehicle prefix (one of [`service`]).
+    const SERVICE: &'static str;
+    /// The message's stamp.
+    fn stamp(&self) -> Stamp;
+    /// Checks the message at the boundary: finite values, codes and lengths in range.
+    fn validate(&self) -> Result<(), TopicError>;
+}
+
+/// Time and sequence number at the head of every message.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::Stamp.v1")]
+pub struct Stamp {
+    /// Time of the data (not of sending) \[ns, `CLOCK_MONOTONIC`\]; in simulation, the simulated
+    /// time.
+    pub t_ns: u64,
+    /// Sequence number, +1 per message of one publisher (a gap is a lost message).
+    pub seq: u64,
+}
+
+impl Stamp {
+    /// A stamp.
+    pub const fn new(t_ns: u64, seq: u64) -> Self {
+        Self { t_ns, seq }
+    }
+
+    /// Now ([`crate::rt::now_ns`]) with sequence number `seq`.
+    pub fn now(seq: u64) -> Self {
+        Self::new(crate::rt::now_ns(), seq)
+    }
+
+    /// Time in seconds.
+    pub fn seconds(&self) -> f64 {
+        self.t_ns as f64 * 1e-9
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// IMU
+// ---------------------------------------------------------------------------------------------
+
+/// Bits of [`ImuSample::saturation`].
+pub mod imu_saturation {
+    /// Accelerometer x at its range limit.
+    pub const ACCEL_X: u8 = 1 << 0;
+    /// Accelerometer y at its range limit.
+    pub const ACCEL_Y: u8 = 1 << 1;
+    /// Accelerometer z at its range limit.
+    pub const ACCEL_Z: u8 = 1 << 2;
+    /// Gyroscope x at its range limit.
+    pub const GYRO_X: u8 = 1 << 3;
+    /// Gyroscope y at its range limit.
+    pub const GYRO_Y: u8 = 1 << 4;
+    /// Gyroscope z at its range limit.
+    pub const GYRO_Z: u8 = 1 << 5;
+    /// Every defined bit.
+    pub const ALL: u8 = 0x3f;
+}
+
+/// One IMU sample (MPU9250 gyroscope and accelerometer), sensor task, 100 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::ImuSample.v1")]
+pub struct ImuSample {
+    /// Time of the sample and sequence number.
+    pub stamp: Stamp,
+    /// Body angular rates \[rad/s\].
+    pub gyro: [f64; 3],
+    /// Specific force in the body frame \[m/s²\] (≈ (0, 0, g) at hover).
+    pub accel: [f64; 3],
+    /// Axes at their range limit ([`imu_saturation`] bits).
+    pub saturation: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+impl Topic for ImuSample {
+    const SERVICE: &'static str = service::IMU;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        finite("ImuSample", "gyro", &self.gyro)?;
+        finite("ImuSample", "accel", &self.accel)?;
+        if self.saturation & !imu_saturation::ALL != 0 {
+            return Err(TopicError::InvalidCode {
+                topic: "ImuSample",
+                field: "saturation",
+                value: self.saturation,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl ImuSample {
+    /// From the simulator's sample (its time `t` \[s\] becomes the stamp), validated.
+    pub fn from_sim(s: &sim::ImuSample, seq: u64) -> Result<Self, TopicError> {
+        let mut saturation = 0;
+        for (i, bit) in [
+            imu_saturation::ACCEL_X,
+            imu_saturation::ACCEL_Y,
+            imu_saturation::ACCEL_Z,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if s.accel_saturated[i] {
+                saturation |= bit;
+            }
+        }
+        let m = Self {
+            stamp: Stamp::new(seconds_to_ns("ImuSample", s.t)?, seq),
+            gyro: s.gyro.into(),
+            accel: s.accel.into(),
+            saturation,
+            reserved: [0; 7],
+        };
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// To the simulator's sample (what the observer consumes), validated.
+    pub fn to_sim(&self) -> Result<sim::ImuSample, TopicError> {
+        self.validate()?;
+        let sat = |bit: u8| self.saturation & bit != 0;
+        Ok(sim::ImuSample {
+            t: self.stamp.seconds(),
+            gyro: Vector3::from(self.gyro),
+            accel: Vector3::from(self.accel),
+            accel_saturated: [
+                sat(imu_saturation::ACCEL_X),
+                sat(imu_saturation::ACCEL_Y),
+                sat(imu_saturation::ACCEL_Z),
+            ],
+        })
+    }
+}
+
+impl TryFrom<&sim::ImuSample> for ImuSample {
+    type Error = TopicError;
+    /// [`ImuSample::from_sim`] with sequence number 0.
+    fn try_from(s: &sim::ImuSample) -> Result<Self, TopicError> {
+        Self::from_sim(s, 0)
+    }
+}
+
+impl TryFrom<&ImuSample> for sim::ImuSample {
+    type Error = TopicError;
+    fn try_from(m: &ImuSample) -> Result<Self, TopicError> {
+        m.to_sim()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// State estimate
+// ---------------------------------------------------------------------------------------------
+
+/// Bits of [`StateEstimate::flags`].
+pub mod estimate_flags {
+    /// The gyro-bias calibration at start is done.
+    pub const CALIBRATED: u32 = 1 << 0;
+    /// Attitude from Madgwick is valid.
+    pub const ATTITUDE_VALID: u32 = 1 << 1;
+    /// Position has been corrected by a fix (UWB or mocap) at least once.
+    pub const POSITION_VALID: u32 = 1 << 2;
+    /// No position fix for longer than the failsafe's limit: position is dead reckoning.
+    pub const POSITION_STALE: u32 = 1 << 3;
+    /// The disturbance estimate is active.
+    pub const DISTURBANCE_VALID: u32 = 1 << 4;
+    /// Every defined bit.
+    pub const ALL: u32 = 0x1f;
+}
+
+/// The EKF's estimate (thesis 3.4): 12 states, the world-frame disturbance, and the diagonal of
+/// the covariance; sensor task → control task, 100 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::StateEstimate.v1")]
+pub struct StateEstimate {
+    /// Time the estimate refers to and sequence number.
+    pub stamp: Stamp,
+    /// x, y, z \[m\], v_x, v_y, v_z \[m/s\], φ, θ, ψ \[rad\], ω_φ, ω_θ, ω_ψ \[rad/s\]
+    /// ([`model::StateIndex`] order).
+    pub state: [f64; STATES],
+    /// Disturbance d̃ as a world-frame acceleration \[m/s²\] (3.4.2).
+    pub disturbance: [f64; 3],
+    /// Diagonal of the covariance: the 12 states, then the 3 disturbances (units squared).
+    pub covariance: [f64; ESTIMATED],
+    /// [`estimate_flags`] bits.
+    pub flags: u32,
+    /// Zero.
+    pub reserved: [u8; 4],
+}
+
+impl Topic for StateEstimate {
+    const SERVICE: &'static str = service::STATE_ESTIMATE;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        finite("StateEstimate", "state", &self.state)?;
+        finite("StateEstimate", "disturbance", &self.disturbance)?;
+        // A variance may be +∞ (unobserved), never NaN or negative.
+        if let Some(&v) = self.covariance.iter().find(|v| !(**v >= 0.0)) {
+            return Err(if v.is_nan() {
+                TopicError::NonFinite {
+                    topic: "StateEstimate",
+                    field: "covariance",
+                }
+            } else {
+                TopicError::OutOfRange {
+                    topic: "StateEstimate",
+                    field: "covariance",
+                    value: v,
+                    min: 0.0,
+                    max: f64::INFINITY,
+                }
+            });
+        }
+        if self.flags & !estimate_flags::ALL != 0 {
+            return Err(TopicError::InvalidCode {
+                topic: "StateEstimate",
+                field: "flags",
+                value: (self.flags & 0xff) as u8,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl StateEstimate {
+    /// From the model's state, disturbance and covariance diagonal, validated.
+    pub fn new(
+        stamp: Stamp,
+        state: &model::State,
+        disturbance: &Vector3<f64>,
+        covariance: &[f64; ESTIMATED],
+        flags: u32,
+    ) -> Result<Self, TopicError> {
+        let m = Self {
+            stamp,
+            state: (*state).into(),
+            disturbance: (*disturbance).into(),
+            covariance: *covariance,
+            flags,
+            reserved: [0; 4],
+        };
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// The 12 states as the model's vector, validated.
+    pub fn model_state(&self) -> Result<model::State, TopicError> {
+        finite("StateEstimate", "state", &self.state)?;
+        Ok(model::State::from(self.state))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// PWM
+// ---------------------------------------------------------------------------------------------
+
+/// The mixer's command to the four ESCs \[%\]; control task → sensor task (PWM thread), 40 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::PwmCommand.v1")]
+pub struct PwmCommand {
+    /// Time of the state the command was computed from, and sequence number.
+    pub stamp: Stamp,
+    /// PWM of motors 1–4 \[%\], each in [0, 100] (the mixer's order, [`model::mixer`]).
+    pub pwm: [f64; 4],
+    /// Motors the mixer clipped: bit i for motor i + 1.
+    pub clipped: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+impl Topic for PwmCommand {
+    const SERVICE: &'static str = service::PWM_COMMAND;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        finite("PwmCommand", "pwm", &self.pwm)?;
+        if let Some(&v) = self.pwm.iter().find(|v| !(0.0..=100.0).contains(*v)) {
+            return Err(TopicError::OutOfRange {
+                topic: "PwmCommand",
+                field: "pwm",
+                value: v,
+                min: 0.0,
+                max: 100.0,
+            });
+        }
+        if self.clipped & !0x0f != 0 {
+            return Err(TopicError::InvalidCode {
+                topic: "PwmCommand",
+                field: "clipped",
+                value: self.clipped,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl PwmCommand {
+    /// From the model's PWM vector, validated (finite, within [0, 100] %).
+    pub fn from_pwm(
+        stamp: Stamp,
+        pwm: &model::Pwm,
+        clipped: [bool; 4],
+    ) -> Result<Self, TopicError> {
+        let mut bits = 0;
+        for (i, c) in clipped.iter().enumerate() {
+            if *c {
+                bits |= 1 << i;
+            }
+        }
+        let m = Self {
+            stamp,
+            pwm: (*pwm).into(),
+            clipped: bits,
+            reserved: [0; 7],
+        };
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// From the mixer's output, validated.
+    pub fn from_mixer(stamp: Stamp, out: &model::MixerOutput) -> Result<Self, TopicError> {
+        Self::from_pwm(stamp, &out.pwm, out.clipped)
+    }
+
+    /// The model's PWM vector, validated.
+    pub fn to_pwm(&self) -> Result<model::Pwm, TopicError> {
+        self.validate()?;
+        Ok(Vector4::from(self.pwm))
+    }
+}
+
+impl TryFrom<&PwmCommand> for model::Pwm {
+    type Error = TopicError;
+    fn try_from(m: &PwmCommand) -> Result<Self, TopicError> {
+        m.to_pwm()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Predictions and peers
+// ---------------------------------------------------------------------------------------------
+
+/// A predicted XY trajectory of the position MPC: `points[k]` is `[x, v_x, y, v_y]` predicted
+/// k + 1 control steps after the stamp (3.2.6); only the first `len` are valid.
+///
+/// The brief asked for x-y points; the velocities ride along because the planner's
+/// [`planner::PeerInfo`] (delay compensation, avoidance) takes the XY state (3.45).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::Trajectory.v1")]
+pub struct Trajectory {
+    /// Step between points \[ns\] (the control period, 25 ms).
+    pub step_ns: u64,
+    /// Number of valid points (≤ [`MAX_PREDICTION`]); 0 for the decentralized strategy.
+    pub len: u32,
+    /// Zero.
+    pub reserved: [u8; 4],
+    /// The points `[x, v_x, y, v_y]` \[m, m/s\].
+    pub points: [[f64; XY_STATE]; MAX_PREDICTION],
+}
+
+impl Trajectory {
+    /// The valid points.
+    pub fn valid(&self) -> &[[f64; XY_STATE]] {
+        &self.points[..(self.len as usize).min(MAX_PREDICTION)]
+    }
+
+    fn validate(&self, topic: &'static str) -> Result<(), TopicError> {
+        if self.len as usize > MAX_PREDICTION {
+            return Err(TopicError::TooLong {
+                topic,
+                field: "len",
+                len: self.len as usize,
+                max: MAX_PREDICTION,
+            });
+        }
+        for p in self.valid() {
+            finite(topic, "points", p)?;
+        }
+        Ok(())
+    }
+
+    /// From XY states (at most [`MAX_PREDICTION`] kept), validated.
+    pub fn from_xy(step_ns: u64, points: &[Vector4<f64>]) -> Result<Self, TopicError> {
+        let mut t = Self {
+            step_ns,
+            ..Self::default()
+        };
+        let n = points.len().min(MAX_PREDICTION);
+        for (dst, src) in t.points.iter_mut().zip(&points[..n]) {
+            *dst = (*src).into();
+        }
+        t.len = n as u32;
+        t.validate("Trajectory")?;
+        Ok(t)
+    }
+}
+
+/// Our predicted trajectory, for the peers; control task → comm task, 40 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::Prediction.v1")]
+pub struct Prediction {
+    /// Time of the state the prediction starts from, and sequence number.
+    pub stamp: Stamp,
+    /// The prediction.
+    pub trajectory: Trajectory,
+}
+
+impl Topic for Prediction {
+    const SERVICE: &'static str = service::PREDICTION;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        self.trajectory.validate("Prediction")
+    }
+}
+
+/// A peer's packet as the comm task received it; comm task → control task.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::PeerState.v1")]
+pub struct PeerState {
+    /// Time of receipt (our clock) and our sequence number.
+    pub stamp: Stamp,
+    /// The sender's time stamp of `state` \[ns\], in the common (synchronised) clock.
+    pub sender_t_ns: u64,
+    /// The sender's vehicle id.
+    pub sender: u32,
+    /// Zero.
+    pub reserved: [u8; 4],
+    /// The sender's 12-state estimate ([`model::StateIndex`] order).
+    pub state: [f64; STATES],
+    /// The sender's prediction (`len` 0 for the decentralized strategy).
+    pub prediction: Trajectory,
+}
+
+impl Topic for PeerState {
+    const SERVICE: &'static str = service::PEER_STATE;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        finite("PeerState", "state", &self.state)?;
+        self.prediction.validate("PeerState")
+    }
+}
+
+impl PeerState {
+    /// What the planner takes ([`planner::select_prediction`]): id, the sender's stamp in µs,
+    /// its XY state `[x, v_x, y, v_y]` and prediction; validated.
+    pub fn to_peer_info(&self) -> Result<planner::PeerInfo, TopicError> {
+        self.validate()?;
+        use model::StateIndex as S;
+        let s = &self.state;
+        let xy = Vector4::new(
+            s[S::X as usize],
+            s[S::Vx as usize],
+            s[S::Y as usize],
+            s[S::Vy as usize],
+        );
+        let mut info =
+            planner::PeerInfo::without_prediction(self.sender, self.sender_t_ns / 1000, xy);
+        for (dst, src) in info.prediction.iter_mut().zip(self.prediction.valid()) {
+            *dst = Vector4::from(*src);
+        }
+        info.len = self.prediction.valid().len();
+        Ok(info)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Position fixes
+// ---------------------------------------------------------------------------------------------
+
+/// What a [`PositionFix`] carries ([`PositionFix::kind`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FixKind {
+    /// 1: a position with its variance (mocap, ATT_POS_MOCAP / VISION_POSITION_ESTIMATE).
+    Position = 1,
+    /// 2: raw ranges to UWB anchors (the EKF multilaterates).
+    Ranges = 2,
+}
+
+impl TryFrom<u8> for FixKind {
+    type Error = u8;
+    fn try_from(v: u8) -> Result<Self, u8> {
+        match v {
+            1 => Ok(Self::Position),
+            2 => Ok(Self::Ranges),
+            other => Err(other),
+        }
+    }
+}
+
+/// A position fix from the positioning system; comm task → sensor task.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::PositionFix.v1")]
+pub struct PositionFix {
+    /// Time of the measurement and sequence number.
+    pub stamp: Stamp,
+    /// [`FixKind`] code: 1 position, 2 ranges.
+    pub kind: u8,
+    /// Zero.
+    pub reserved: [u8; 3],
+    /// Number of valid anchors (kind 2; ≤ [`MAX_ANCHORS`]).
+    pub anchor_count: u32,
+    /// World position \[m\] (kind 1).
+    pub position: [f64; 3],
+    /// Variance of each axis \[m²\] (kind 1).
+    pub variance: [f64; 3],
+    /// Anchor positions \[m\] (kind 2, first `anchor_count`).
+    pub anchors: [[f64; 3]; MAX_ANCHORS],
+    /// Measured ranges \[m\] (kind 2, first `anchor_count`).
+    pub ranges: [f64; MAX_ANCHORS],
+}
+
+impl Topic for PositionFix {
+    const SERVICE: &'static str = service::POSITION_FIX;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        const T: &str = "PositionFix";
+        match FixKind::try_from(self.kind) {
+            Ok(FixKind::Position) => {
+                finite(T, "position", &self.position)?;
+                if let Some(&v) = self
+                    .variance
+                    .iter()
+                    .find(|v| !(**v >= 0.0 && v.is_finite()))
+                {
+                    return Err(if v.is_finite() {
+                        TopicError::OutOfRange {
+                            topic: T,
+                            field: "variance",
+                            value: v,
+                            min: 0.0,
+                            max: f64::MAX,
+                        }
+                    } else {
+                        TopicError::NonFinite {
+                            topic: T,
+                            field: "variance",
+                        }
+                    });
+                }
+            }
+            Ok(FixKind::Ranges) => {
+                let n = self.anchor_count as usize;
+                if n > MAX_ANCHORS {
+                    return Err(TopicError::TooLong {
+                        topic: T,
+                        field: "anchor_count",
+                        len: n,
+                        max: MAX_ANCHORS,
+                    });
+                }
+                for a in &self.anchors[..n] {
+                    finite(T, "anchors", a)?;
+                }
+                finite(T, "ranges", &self.ranges[..n])?;
+                if let Some(&r) = self.ranges[..n].iter().find(|r| **r < 0.0) {
+                    return Err(TopicError::OutOfRange {
+                        topic: T,
+                        field: "ranges",
+                        value: r,
+                        min: 0.0,
+                        max: f64::MAX,
+                    });
+                }
+            }
+            Err(code) => {
+                return Err(TopicError::InvalidCode {
+                    topic: T,
+                    field: "kind",
+                    value: code,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl PositionFix {
+    /// A position fix with its per-axis variance, validated.
+    pub fn position(
+        stamp: Stamp,
+        position: &Vector3<f64>,
+        variance: &Vector3<f64>,
+    ) -> Result<Self, TopicError> {
+        let m = Self {
+            stamp,
+            kind: FixKind::Position as u8,
+            position: (*position).into(),
+            variance: (*variance).into(),
+            ..Self::default()
+        };
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// From the simulator's UWB ranges (its time `t` \[s\] becomes the stamp), validated.
+    pub fn from_ranges(s: &sim::RangeSample, seq: u64) -> Result<Self, TopicError> {
+        let n = s.count.min(MAX_ANCHORS);
+        if s.count > MAX_ANCHORS {
+            return Err(TopicError::TooLong {
+                topic: "PositionFix",
+                field: "anchor_count",
+                len: s.count,
+                max: MAX_ANCHORS,
+            });
+        }
+        let mut m = Self {
+            stamp: Stamp::new(seconds_to_ns("PositionFix", s.t)?, seq),
+            kind: FixKind::Ranges as u8,
+            anchor_count: n as u32,
+            ..Self::default()
+        };
+        for i in 0..n {
+            m.anchors[i] = s.anchors[i].into();
+            m.ranges[i] = s.ranges[i];
+        }
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// The simulator's range sample (kind 2 only), validated.
+    pub fn to_ranges(&self) -> Result<sim::RangeSample, TopicError> {
+        self.validate()?;
+        if self.kind != FixKind::Ranges as u8 {
+            return Err(TopicError::InvalidCode {
+                topic: "PositionFix",
+                field: "kind",
+                value: self.kind,
+            });
+        }
+        let n = self.anchor_count as usize;
+        let mut s = sim::RangeSample {
+            t: self.stamp.seconds(),
+            count: n,
+            anchors: [Vector3::zeros(); MAX_ANCHORS],
+            ranges: [0.0; MAX_ANCHORS],
+        };
+        for i in 0..n {
+            s.anchors[i] = Vector3::from(self.anchors[i]);
+            s.ranges[i] = self.ranges[i];
+        }
+        Ok(s)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Failsafe
+// ---------------------------------------------------------------------------------------------
+
+/// Flight mode of the failsafe state machine (wire code in parentheses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum Mode {
+    /// 0: motors off, arming refused until the checks pass.
+    #[default]
+    Disarmed = 0,
+    /// 1: motors at idle on the ground.
+    Armed = 1,
+    /// 2: climbing to the take-off altitude.
+    TakeOff = 2,
+    /// 3: flying the mission (formation, targets).
+    Flying = 3,
+    /// 4: descending to land (normal end or a failsafe).
+    Landing = 4,
+    /// 5: on the ground, motors off.
+    Landed = 5,
+}
+
+impl TryFrom<u8> for Mode {
+    type Error = u8;
+    fn try_from(v: u8) -> Result<Self, u8> {
+        Ok(match v {
+            0 => Self::Disarmed,
+            1 => Self::Armed,
+            2 => Self::TakeOff,
+            3 => Self::Flying,
+            4 => Self::Landing,
+            5 => Self::Landed,
+            other => return Err(other),
+        })
+    }
+}
+
+/// What caused a mode change (wire code in parentheses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum Trigger {
+    /// 0: a normal transition (operator command or mission sequence).
+    #[default]
+    Command = 0,
+    /// 1: no position fix for more than 1 s.
+    PositionLost = 1,
+    /// 2: a peer's packets stopped.
+    PeerLost = 2,
+    /// 3: a streak of control deadline misses.
+    DeadlineMisses = 3,
+    /// 4: a task died (iceoryx2 dead-node detection).
+    TaskGone = 4,
+    /// 5: operator kill (ground link or signal).
+    OperatorKill = 5,
+}
+
+impl TryFrom<u8> for Trigger {
+    type Error = u8;
+    fn try_from(v: u8) -> Result<Self, u8> {
+        Ok(match v {
+            0 => Self::Command,
+            1 => Self::PositionLost,
+            2 => Self::PeerLost,
+            3 => Self::DeadlineMisses,
+            4 => Self::TaskGone,
+            5 => Self::OperatorKill,
+            other => return Err(other),
+        })
+    }
+}
+
+/// The reaction the failsafe chose (wire code in parentheses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum Reaction {
+    /// 0: none (a normal transition).
+    #[default]
+    None = 0,
+    /// 1: hold the position.
+    Hold = 1,
+    /// 2: descend slowly at the current position.
+    Descend = 2,
+    /// 3: land.
+    Land = 3,
+    /// 4: motors off at once.
+    MotorsOff = 4,
+}
+
+impl TryFrom<u8> for Reaction {
+    type Error = u8;
+    fn try_from(v: u8) -> Result<Self, u8> {
+        Ok(match v {
+            0 => Self::None,
+            1 => Self::Hold,
+            2 => Self::Descend,
+            3 => Self::Land,
+            4 => Self::MotorsOff,
+            other => return Err(other),
+        })
+    }
+}
+
+/// A mode change of the failsafe state machine; the task that decides → all tasks and the logger.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::FailsafeEvent.v1")]
+pub struct FailsafeEvent {
+    /// Time of the change and sequence number.
+    pub stamp: Stamp,
+    /// A trigger-specific detail, e.g. the lost peer's id or the number of misses.
+    pub detail: u32,
+    /// New [`Mode`] code.
+    pub mode: u8,
+    /// Previous [`Mode`] code.
+    pub previous: u8,
+    /// [`Trigger`] code.
+    pub trigger: u8,
+    /// [`Reaction`] code.
+    pub reaction: u8,
+}
+
+impl Topic for FailsafeEvent {
+    const SERVICE: &'static str = service::FAILSAFE;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        self.decode().map(|_| ())
+    }
+}
+
+impl FailsafeEvent {
+    /// An event.
+    pub fn new(
+        stamp: Stamp,
+        previous: Mode,
+        mode: Mode,
+        trigger: Trigger,
+        reaction: Reaction,
+        detail: u32,
+    ) -> Self {
+        Self {
+            stamp,
+            detail,
+            mode: mode as u8,
+            previous: previous as u8,
+            trigger: trigger as u8,
+            reaction: reaction as u8,
+        }
+    }
+
+    /// The codes decoded: (previous, mode, trigger, reaction).
+    pub fn decode(&self) -> Result<(Mode, Mode, Trigger, Reaction), TopicError> {
+        const T: &str = "FailsafeEvent";
+        let bad = |field, value| TopicError::InvalidCode {
+            topic: T,
+            field,
+            value,
+        };
+        Ok((
+            Mode::try_from(self.previous).map_err(|v| bad("previous", v))?,
+            Mode::try_from(self.mode).map_err(|v| bad("mode", v))?,
+            Trigger::try_from(self.trigger).map_err(|v| bad("trigger", v))?,
+            Reaction::try_from(self.reaction).map_err(|v| bad("reaction", v))?,
+        ))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Loop timing
+// ---------------------------------------------------------------------------------------------
+
+/// Which loop a [`LoopTiming`] describes (wire code in parentheses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum LoopId {
+    /// 0: sensor fusion, 100 Hz.
+    SensorFusion = 0,
+    /// 1: control, 40 Hz.
+    Control = 1,
+    /// 2: the UDP broadcast of the comm task.
+    UdpWrite = 2,
+}
+
+impl TryFrom<u8> for LoopId {
+    type Error = u8;
+    fn try_from(v: u8) -> Result<Self, u8> {
+        Ok(match v {
+            0 => Self::SensorFusion,
+            1 => Self::Control,
+            2 => Self::UdpWrite,
+            other => return Err(other),
+        })
+    }
+}
+
+/// The timing statistics of one periodic loop since its start; each loop → logger, ~1 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::LoopTiming.v1")]
+pub struct LoopTiming {
+    /// Time of the report and sequence number.
+    pub stamp: Stamp,
+    /// Nominal period \[ns\].
+    pub period_ns: u64,
+    /// Last measured period \[ns\].
+    pub last_period_ns: u64,
+    /// Iterations released.
+    pub iterations: u64,
+    /// Iterations that overran their deadline.
+    pub deadline_misses: u64,
+    /// Deadlines skipped after overruns.
+    pub skipped_periods: u64,
+    /// |period − nominal|, median \[ns\].
+    pub jitter_p50_ns: u64,
+    /// |period − nominal|, 99th percentile \[ns\].
+    pub jitter_p99_ns: u64,
+    /// |period − nominal|, maximum \[ns\].
+    pub jitter_max_ns: u64,
+    /// Wake-up latency after the deadline, 99th percentile \[ns\].
+    pub latency_p99_ns: u64,
+    /// Wake-up latency after the deadline, maximum \[ns\].
+    pub latency_max_ns: u64,
+    /// [`LoopId`] code.
+    pub loop_id: u8,
+    /// What the real-time request got ([`crate::rt::rt_flags`] bits).
+    pub rt_flags: u8,
+    /// Zero.
+    pub reserved: [u8; 6],
+}
+
+impl Topic for LoopTiming {
+    const SERVICE: &'static str = service::LOOP_TIMING;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        LoopId::try_from(self.loop_id).map_err(|v| TopicError::InvalidCode {
+            topic: "LoopTiming",
+            field: "loop_id",
+            value: v,
+        })?;
+        Ok(())
+    }
+}
+
+impl LoopTiming {
+    /// A report of `stats` for loop `id`.
+    pub fn from_stats(
+        stamp: Stamp,
+        id: LoopId,
+        stats: &crate::rt::LoopStats,
+        rt_flags: u8,
+    ) -> Self {
+        let j = stats.jitter_percentiles();
+        let l = stats.latency_percentiles();
+        Self {
+            stamp,
+            period_ns: stats.period_ns,
+            last_period_ns: stats.last_period_ns,
+            iterations: stats.iterations,
+            deadline_misses: stats.deadline_misses,
+            skipped_periods: stats.skipped_periods,
+            jitter_p50_ns: j.p50,
+            jitter_p99_ns: j.p99,
+            jitter_max_ns: j.max,
+            latency_p99_ns: l.p99,
+            latency_max_ns: l.max,
+            loop_id: id as u8,
+            rt_flags,
+            reserved: [0; 6],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_have_no_implicit_padding() {
+        use core::mem::size_of;
+        assert_eq!(size_of::<Stamp>(), 16);
+        assert_eq!(size_of::<ImuSample>(), 16 + 48 + 8);
+        assert_eq!(size_of::<StateEstimate>(), 16 + 8 * (12 + 3 + 15) + 8);
+        assert_eq!(size_of::<PwmCommand>(), 16 + 32 + 8);
+        assert_eq!(size_of::<Trajectory>(), 16 + 8 * 4 * MAX_PREDICTION);
+        assert_eq!(size_of::<PositionFix>(), 16 + 8 + 48 + 8 * 4 * MAX_ANCHORS);
+        assert_eq!(size_of::<FailsafeEvent>(), 24);
+        assert_eq!(size_of::<LoopTiming>(), 16 + 8 * 10 + 8);
+    }
+
+    #[test]
+    fn codes_round_trip() {
+        for m in 0..=5u8 {
+            assert_eq!(Mode::try_from(m).map(|v| v as u8), Ok(m));
+        }
+        assert_eq!(Mode::try_from(6), Err(6));
+        for t in 0..=5u8 {
+            assert_eq!(Trigger::try_from(t).map(|v| v as u8), Ok(t));
+        }
+        for r in 0..=4u8 {
+            assert_eq!(Reaction::try_from(r).map(|v| v as u8), Ok(r));
+        }
+        let e = FailsafeEvent {
+            mode: 9,
+            ..FailsafeEvent::default()
+        };
+        assert!(matches!(
+            e.validate(),
+            Err(TopicError::InvalidCode { field: "mode", .. })
+        ));
+    }
+}
