@@ -13,11 +13,13 @@
 
 pub mod agent;
 pub mod config;
+#[cfg(feature = "runtime")]
 pub mod ipc;
 pub mod log;
 pub mod observer;
 pub mod rt;
 pub mod simulate;
+#[cfg(feature = "runtime")]
 pub mod topics;
 
 pub use agent::{Agent, AgentTelemetry};

@@ -527,7 +527,7 @@ impl fmt::Display for Grant {
     }
 }
 
-/// Flag bits of [`RealtimeReport::flags`] (for the log metadata and [`crate::topics::LoopTiming`]).
+/// Flag bits of [`RealtimeReport::flags`] (for the log metadata and the `LoopTiming` topic).
 pub mod rt_flags {
     /// SCHED_FIFO was granted.
     pub const FIFO: u8 = 1 << 0;
