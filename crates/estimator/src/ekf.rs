@@ -588,7 +588,34 @@ fn block_update<const N: usize>(
 /// Sequential scalar updates of states `off..off + 3` with `y` and variances `r` (axes with an
 /// infinite variance skipped), Joseph form `P⁺ = (I − kh) P (I − kh)ᵀ + k r kᵀ` per axis.
 /// `Ok(false)`: `y` not finite, nothing changed.
+/// [`disturbance_fusion`] with the filter's counters, and the state and covariance restored when
+/// it fails: what both filters' `update_disturbance` do.
 fn disturbance_update<const N: usize>(
+    x: &mut SVector<f64, N>,
+    p: &mut SMatrix<f64, N, N>,
+    stats: &mut EkfStats,
+    off: usize,
+    y: &Vector3<f64>,
+    r: &Vector3<f64>,
+) -> Result<bool, EkfError> {
+    let (x0, p0) = (*x, *p);
+    match disturbance_fusion(x, p, off, y, r) {
+        Ok(true) => {
+            stats.disturbance_updates = stats.disturbance_updates.saturating_add(1);
+            Ok(true)
+        }
+        Ok(false) => {
+            stats.non_finite = stats.non_finite.saturating_add(1);
+            Ok(false)
+        }
+        Err(e) => {
+            (*x, *p) = (x0, p0);
+            Err(e)
+        }
+    }
+}
+
+fn disturbance_fusion<const N: usize>(
     x: &mut SVector<f64, N>,
     p: &mut SMatrix<f64, N, N>,
     off: usize,
@@ -761,21 +788,7 @@ impl Ekf15 {
         d: &Vector3<f64>,
         r: &Vector3<f64>,
     ) -> Result<bool, EkfError> {
-        let (x, p) = (self.x, self.p);
-        match disturbance_update(&mut self.x, &mut self.p, 12, d, r) {
-            Ok(true) => {
-                self.stats.disturbance_updates = self.stats.disturbance_updates.saturating_add(1);
-                Ok(true)
-            }
-            Ok(false) => {
-                self.stats.non_finite = self.stats.non_finite.saturating_add(1);
-                Ok(false)
-            }
-            Err(e) => {
-                (self.x, self.p) = (x, p);
-                Err(e)
-            }
-        }
+        disturbance_update(&mut self.x, &mut self.p, &mut self.stats, 12, d, r)
     }
 
     /// Current estimate.
@@ -930,21 +943,7 @@ impl DecoupledEkf {
         d: &Vector3<f64>,
         r: &Vector3<f64>,
     ) -> Result<bool, EkfError> {
-        let (x, p) = (self.x_pos, self.p_pos);
-        match disturbance_update(&mut self.x_pos, &mut self.p_pos, 6, d, r) {
-            Ok(true) => {
-                self.stats.disturbance_updates = self.stats.disturbance_updates.saturating_add(1);
-                Ok(true)
-            }
-            Ok(false) => {
-                self.stats.non_finite = self.stats.non_finite.saturating_add(1);
-                Ok(false)
-            }
-            Err(e) => {
-                (self.x_pos, self.p_pos) = (x, p);
-                Err(e)
-            }
-        }
+        disturbance_update(&mut self.x_pos, &mut self.p_pos, &mut self.stats, 6, d, r)
     }
 
     /// Current estimate.
