@@ -452,12 +452,24 @@ impl PayloadWorld {
 
     /// Force of each tether on its agent, (3.36): `λ_i (p̃_i − x_i)/‖p̃_i − x_i‖` \[N\].
     pub fn forces_on_agents(&self) -> Vec<Vector3<f64>> {
-        self.attachment_points()
-            .iter()
+        let mut forces = vec![Vector3::zeros(); self.agents.len()];
+        self.forces_on_agents_into(&mut forces);
+        forces
+    }
+
+    /// [`PayloadWorld::forces_on_agents`] into `out` (one entry per tether; extra entries are
+    /// left alone), without allocating: the runner calls it every plant step.
+    pub fn forces_on_agents_into(&self, out: &mut [Vector3<f64>]) {
+        let s = self.state();
+        for (((force, p), x), &t) in out
+            .iter_mut()
+            .zip(&self.body.attachments)
             .zip(&self.agents)
             .zip(&self.tensions)
-            .map(|((p, x), &t)| model::payload::tether_force_on_agent(x, p, t))
-            .collect()
+        {
+            let attachment = s.position + s.orientation * p;
+            *force = model::payload::tether_force_on_agent(x, &attachment, t);
+        }
     }
 
     /// Mechanical energy of the payload: ½ m v² + ½ ωᵀ J_w ω + m g z \[J\].

@@ -227,6 +227,8 @@ pub fn run<A: Autopilot>(
         max_tension: 0.0,
     });
     let mut taut = vec![true; n];
+    // Reused every plant step: the tether ends at the vehicles.
+    let mut agent_positions = vec![Vector3::<f64>::zeros(); n];
     let payload_feedforward = scenario.payload.as_ref().is_some_and(|p| p.feedforward);
 
     for k in 0..=steps {
@@ -361,12 +363,11 @@ pub fn run<A: Autopilot>(
                 }
             }
             if let Some(world) = &mut payload_world {
-                let agents: Vec<Vector3<f64>> = plants
-                    .iter()
-                    .map(|p| p.state().fixed_rows::<3>(0).into_owned())
-                    .collect();
-                world.step(&agents);
-                tether_forces = world.forces_on_agents();
+                for (position, plant) in agent_positions.iter_mut().zip(&plants) {
+                    *position = plant.state().fixed_rows::<3>(0).into_owned();
+                }
+                world.step(&agent_positions);
+                world.forces_on_agents_into(&mut tether_forces);
                 if let Some(trace) = &mut payload_trace {
                     for (i, &tension) in world.tensions().iter().enumerate() {
                         trace.min_tension = trace.min_tension.min(tension);
