@@ -5,6 +5,7 @@
 //! Every run is `flight sim <scenario> --json --log <file>` with overrides, one after another
 //! (eight runs, a few seconds).
 
+use crate::thesis::{fmt, num};
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -62,14 +63,6 @@ const RUNS: &[(&str, &str, &[&str], &str)] = &[
         "the flagship: 6 m past an obstacle one agent avoids",
     ),
 ];
-
-fn num(v: &Value) -> Option<f64> {
-    v.as_f64().filter(|x| x.is_finite())
-}
-
-fn fmt(v: Option<f64>, digits: usize) -> String {
-    v.map_or("–".to_string(), |x| format!("{x:.digits$}"))
-}
 
 /// Largest `|z error|` over the vehicles \[m\].
 fn altitude_error(m: &Value) -> Option<f64> {

@@ -118,11 +118,13 @@ fn run_job(flight: &Path, job: &Job) -> Result<Value, String> {
     serde_json::from_slice(&out.stdout).map_err(|e| format!("{}: bad JSON: {e}", job.key))
 }
 
-fn num(v: &Value) -> Option<f64> {
+/// A finite JSON number (the reports print `–` for the rest).
+pub(crate) fn num(v: &Value) -> Option<f64> {
     v.as_f64().filter(|x| x.is_finite())
 }
 
-fn fmt(v: Option<f64>, digits: usize) -> String {
+/// `v` with `digits` decimals, `–` for none.
+pub(crate) fn fmt(v: Option<f64>, digits: usize) -> String {
     v.map_or("–".to_string(), |x| format!("{x:.digits$}"))
 }
 
