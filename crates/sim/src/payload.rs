@@ -154,6 +154,22 @@ impl PayloadBody {
     }
 }
 
+/// Calls the const-generic `$f::<N>(args)` of [`model::payload`]'s statics for the run-time
+/// tether count `n` (3 to 8), or `$other(n)` outside that range.
+macro_rules! with_tether_count {
+    ($n:expr, $f:ident($($arg:expr),*), $other:expr) => {
+        match $n {
+            3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*),
+            5 => $f::<5>($($arg),*),
+            6 => $f::<6>($($arg),*),
+            7 => $f::<7>($($arg),*),
+            8 => $f::<8>($($arg),*),
+            n => ($other)(n),
+        }
+    };
+}
+
 /// Agent positions that hold the payload at `pose`, with their tensions: [`model::payload`]'s
 /// inverse kinematics (3.27)–(3.35) for N = 3 … 8 tethers (tether i to agent i).
 pub fn inverse_kinematics(
@@ -177,17 +193,9 @@ pub fn inverse_kinematics(
             .map_err(|e| e.to_string())?;
         Ok((c.agents.to_vec(), c.tensions.to_vec()))
     }
-    match body.tethers() {
-        3 => solve::<3>(body, pose, gravity),
-        4 => solve::<4>(body, pose, gravity),
-        5 => solve::<5>(body, pose, gravity),
-        6 => solve::<6>(body, pose, gravity),
-        7 => solve::<7>(body, pose, gravity),
-        8 => solve::<8>(body, pose, gravity),
-        n => Err(format!(
-            "inverse kinematics is built for 3 to 8 tethers (has {n})"
-        )),
-    }
+    with_tether_count!(body.tethers(), solve(body, pose, gravity), |n| Err(
+        format!("inverse kinematics is built for 3 to 8 tethers (has {n})")
+    ))
 }
 
 /// Static tether tensions holding the payload at `pose` with the agents at `agents`, by
@@ -216,15 +224,9 @@ pub fn static_tensions(
         )
         .map_or_else(|_| vec![0.0; N], |e| e.tensions.to_vec())
     }
-    match body.tethers() {
-        3 => solve::<3>(body, pose, agents, gravity),
-        4 => solve::<4>(body, pose, agents, gravity),
-        5 => solve::<5>(body, pose, agents, gravity),
-        6 => solve::<6>(body, pose, agents, gravity),
-        7 => solve::<7>(body, pose, agents, gravity),
-        8 => solve::<8>(body, pose, agents, gravity),
-        n => vec![0.0; n],
-    }
+    with_tether_count!(body.tethers(), solve(body, pose, agents, gravity), |n| {
+        vec![0.0; n]
+    })
 }
 
 /// Pose and velocity of the payload at one instant.
