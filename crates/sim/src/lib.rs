@@ -107,6 +107,7 @@ pub mod plant;
 pub mod runner;
 pub mod scenario;
 pub mod sensors;
+pub mod world;
 
 pub use autopilot::{Autopilot, Observation, Reference};
 pub use metrics::{AxisMetrics, Metrics, PayloadMetrics, VehicleMetrics};
@@ -122,6 +123,7 @@ pub use scenario::{
     list_scenarios, scenarios_dir,
 };
 pub use sensors::{ImuSample, Measurement, RangeSample, SensorConfig};
+pub use world::{World, WorldOutput};
 
 /// Everything that can go wrong loading a scenario or running it.
 #[derive(Debug, thiserror::Error)]

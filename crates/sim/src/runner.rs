@@ -4,10 +4,11 @@ use crate::SimError;
 use crate::autopilot::{Autopilot, Observation, Reference};
 use crate::metrics::Metrics;
 use crate::network::{Network, Packet, Strategy};
-use crate::payload::{PayloadBody, PayloadState, PayloadWorld, SLACK_TENSION};
-use crate::plant::{GroundContact, Plant};
+use crate::payload::{PayloadBody, PayloadState, SLACK_TENSION};
+use crate::plant::GroundContact;
 use crate::scenario::Scenario;
-use crate::sensors::{Measurement, Sensors};
+use crate::sensors::Measurement;
+use crate::world::{World, WorldOutput};
 use model::payload::PayloadPose;
 use model::{Params, Pwm, State};
 use nalgebra::Vector3;
@@ -130,22 +131,12 @@ pub fn run<A: Autopilot>(
             autopilots: autopilots.len(),
         });
     }
-    let h = scenario.plant_dt();
     let sub = scenario.plant_steps_per_control();
     let steps = scenario.control_steps();
     let rate = scenario.controller_rate_hz;
-    let mut plants: Vec<Plant> = (0..n)
-        .map(|i| {
-            Plant::new(
-                i,
-                scenario.vehicles[i].params,
-                scenario.initial_state(i),
-                h,
-                scenario.motor_time_constant,
-            )
-        })
-        .collect();
-    let mut traces: Vec<VehicleTrace<A::Telemetry>> = plants
+    let mut world = World::new(scenario)?;
+    let mut traces: Vec<VehicleTrace<A::Telemetry>> = world
+        .plants()
         .iter()
         .map(|p| VehicleTrace {
             params: *p.params(),
@@ -164,14 +155,6 @@ pub fn run<A: Autopilot>(
             range_fixes: 0,
         })
         .collect();
-    let mut sensors: Vec<Sensors> = (0..n)
-        .map(|i| Sensors::new(scenario.sensors.clone(), scenario.seed, i))
-        .collect();
-    // Sensor periods in plant steps (validated to be whole numbers).
-    let every =
-        |rate: Option<f64>| rate.map(|r| (scenario.plant_rate_hz / r).round().max(1.0) as usize);
-    let imu_every = every(scenario.sensors.imu.as_ref().map(|c| c.rate_hz));
-    let uwb_every = every(scenario.sensors.uwb.as_ref().map(|c| c.rate_hz));
     let mut times = Vec::with_capacity(steps + 1);
     let mut events = Vec::new();
     let mut saturated_since: Vec<Option<f64>> = vec![None; n];
@@ -186,37 +169,6 @@ pub fn run<A: Autopilot>(
     let sets = scenario.reference_sets();
     let vicinity = coordination.schedule.vicinity;
     let mut set = 0usize;
-    // The payload hangs from the vehicles' centres; tether forces act on them from the next
-    // plant step on (crate::payload, two-way coupling).
-    let mut payload_world = match &scenario.payload {
-        None => None,
-        Some(p) => {
-            let agents: Vec<Vector3<f64>> = plants
-                .iter()
-                .map(|p| p.state().fixed_rows::<3>(0).into_owned())
-                .collect();
-            Some(
-                PayloadWorld::new(
-                    p.body.clone(),
-                    &p.initial_pose,
-                    &agents,
-                    scenario.vehicles[0].params.gravity,
-                    h,
-                    p.solver_iterations,
-                )
-                .map_err(|message| SimError::Invalid {
-                    origin: format!("`{}`", scenario.name),
-                    field: "payload".to_string(),
-                    message,
-                })?,
-            )
-        }
-    };
-    // The payload starts at rest in its static equilibrium: its tether forces act from t = 0.
-    let mut tether_forces = payload_world.as_ref().map_or_else(
-        || vec![Vector3::<f64>::zeros(); n],
-        |w| w.forces_on_agents(),
-    );
     let mut payload_trace = scenario.payload.as_ref().map(|p| PayloadTrace {
         body: p.body.clone(),
         states: Vec::with_capacity(steps + 1),
@@ -227,8 +179,7 @@ pub fn run<A: Autopilot>(
         max_tension: 0.0,
     });
     let mut taut = vec![true; n];
-    // Reused every plant step: the tether ends at the vehicles.
-    let mut agent_positions = vec![Vector3::<f64>::zeros(); n];
+    let mut tether_forces = vec![Vector3::<f64>::zeros(); n];
     let payload_feedforward = scenario.payload.as_ref().is_some_and(|p| p.feedforward);
 
     for k in 0..=steps {
@@ -240,7 +191,7 @@ pub fn run<A: Autopilot>(
                 .iter()
                 .filter_map(|v| v.references.get(set + 1))
                 .all(|r| r.t <= t + 1e-9);
-            let arrived = plants.iter().enumerate().all(|(i, p)| {
+            let arrived = world.plants().iter().enumerate().all(|(i, p)| {
                 let r = scenario.reference_of_set(i, set).position;
                 let s = p.state();
                 ((s[0] - r[0]).powi(2) + (s[1] - r[1]).powi(2)).sqrt() <= vicinity
@@ -249,8 +200,8 @@ pub fn run<A: Autopilot>(
                 set += 1;
             }
         }
-        if let (Some(world), Some(trace)) = (&payload_world, &mut payload_trace) {
-            trace.states.push(world.state());
+        if let (Some(payload), Some(trace)) = (world.payload(), &mut payload_trace) {
+            trace.states.push(payload.state());
             let reference = if on_arrival {
                 scenario.payload_reference_of_set(set)
             } else {
@@ -258,15 +209,15 @@ pub fn run<A: Autopilot>(
             };
             trace
                 .references
-                .push(reference.unwrap_or_else(|| world.state().pose()));
-            for (series, &tension) in trace.tensions.iter_mut().zip(world.tensions()) {
+                .push(reference.unwrap_or_else(|| payload.state().pose()));
+            for (series, &tension) in trace.tensions.iter_mut().zip(payload.tensions()) {
                 series.push(tension);
             }
         }
         network.deliver(k as u64);
         if strategy == Strategy::Centralized {
             current.clear();
-            for (j, plant) in plants.iter().enumerate() {
+            for (j, plant) in world.plants().iter().enumerate() {
                 let mut packet =
                     last_packets[j].unwrap_or_else(|| Packet::new(j, 0, 0.0, *plant.state()));
                 packet.step = k as u64;
@@ -275,7 +226,14 @@ pub fn run<A: Autopilot>(
                 current.push(packet);
             }
         }
-        for (i, (plant, autopilot)) in plants.iter_mut().zip(autopilots.iter_mut()).enumerate() {
+        // The plants are borrowed mutably below; the tether forces of this step are copied.
+        tether_forces.copy_from_slice(world.tether_forces());
+        for (i, (plant, autopilot)) in world
+            .plants_mut()
+            .iter_mut()
+            .zip(autopilots.iter_mut())
+            .enumerate()
+        {
             let reference = if on_arrival {
                 scenario.reference_of_set(i, set)
             } else {
@@ -353,56 +311,26 @@ pub fn run<A: Autopilot>(
         if k == steps {
             break;
         }
-        for s in 0..sub {
-            let step = k * sub + s;
-            let tp = step as f64 * h;
-            for (i, plant) in plants.iter_mut().enumerate() {
-                let d = scenario.disturbance_at(i, tp) + tether_forces[i];
-                if let Some(contact) = plant.step(&d)? {
-                    events.push(Event::GroundContact(contact));
-                }
-            }
-            if let Some(world) = &mut payload_world {
-                for (position, plant) in agent_positions.iter_mut().zip(&plants) {
-                    *position = plant.state().fixed_rows::<3>(0).into_owned();
-                }
-                world.step(&agent_positions);
-                world.forces_on_agents_into(&mut tether_forces);
-                if let Some(trace) = &mut payload_trace {
-                    for (i, &tension) in world.tensions().iter().enumerate() {
-                        trace.min_tension = trace.min_tension.min(tension);
-                        trace.max_tension = trace.max_tension.max(tension);
-                        let now_taut = tension >= SLACK_TENSION;
-                        if taut[i] && !now_taut {
-                            trace.slack_events += 1;
-                        }
-                        taut[i] = now_taut;
+        for _ in 0..sub {
+            world.step(&mut |out| match out {
+                WorldOutput::Contact(contact) => events.push(Event::GroundContact(contact)),
+                WorldOutput::Measurement(i, measurement) => {
+                    autopilots[i].sense(&measurement);
+                    match measurement {
+                        Measurement::Imu(_) => traces[i].imu_samples += 1,
+                        Measurement::Ranges(_) => traces[i].range_fixes += 1,
                     }
                 }
-            }
-            for (i, plant) in plants.iter_mut().enumerate() {
-                // Sensors sample the state reached at the end of this plant step.
-                let t_end = (step + 1) as f64 * h;
-                if imu_every.is_some_and(|e| (step + 1).is_multiple_of(e)) {
-                    let state = *plant.state();
-                    let params = *plant.params();
-                    let input = model::mixer::thrust_torque(&params, &plant.motor_pwm());
-                    let d = scenario.disturbance_at(i, t_end) + tether_forces[i];
-                    let derivative = model::dynamics::derivative(&params, &state, &input, &d);
-                    let acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
-                    if let Some(sample) =
-                        sensors[i].imu(t_end, &state, &acceleration, params.gravity)
-                    {
-                        autopilots[i].sense(&Measurement::Imu(sample));
-                        traces[i].imu_samples += 1;
+            })?;
+            if let (Some(payload), Some(trace)) = (world.payload(), &mut payload_trace) {
+                for (i, &tension) in payload.tensions().iter().enumerate() {
+                    trace.min_tension = trace.min_tension.min(tension);
+                    trace.max_tension = trace.max_tension.max(tension);
+                    let now_taut = tension >= SLACK_TENSION;
+                    if taut[i] && !now_taut {
+                        trace.slack_events += 1;
                     }
-                }
-                if uwb_every.is_some_and(|e| (step + 1).is_multiple_of(e)) {
-                    let position = plant.state().fixed_rows::<3>(0).into_owned();
-                    if let Some(fix) = sensors[i].ranges(t_end, &position) {
-                        autopilots[i].sense(&Measurement::Ranges(fix));
-                        traces[i].range_fixes += 1;
-                    }
+                    taut[i] = now_taut;
                 }
             }
         }

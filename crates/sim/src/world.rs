@@ -1,0 +1,205 @@
+//! The simulated world without the flight software: the vehicles' plants, their sensors and the
+//! tethered payload, advanced one plant step at a time.
+//!
+//! [`crate::run`] drives it in lockstep with the autopilots (deterministic, faster than real
+//! time); the `flight sil` mode drives it on a real-time clock, with the motor commands coming
+//! from the vehicles' task processes and the measurements going back to them. Both see the
+//! same physics: each [`World::step`]
+//!
+//! 1. integrates every vehicle over h with the scenario's disturbance plus the tether force of
+//!    the previous payload step (3.36, the two-way coupling of [`crate::payload`]);
+//! 2. moves the tether anchors to the vehicles and steps the payload;
+//! 3. samples the sensors at the state reached at the end of the step, at their rates.
+
+use crate::SimError;
+use crate::payload::PayloadWorld;
+use crate::plant::{GroundContact, Plant};
+use crate::scenario::Scenario;
+use crate::sensors::{Measurement, Sensors};
+use nalgebra::Vector3;
+
+/// What a plant step produced, handed to the caller as it happens.
+// Passed by value to a callback, never stored in bulk: boxing the measurement would allocate
+// per sample on the real-time path.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum WorldOutput {
+    /// A vehicle reached the ground from the air.
+    Contact(GroundContact),
+    /// A sensor of vehicle `.0` delivered a measurement.
+    Measurement(usize, Measurement),
+}
+
+/// The plants, sensors and payload of a scenario.
+pub struct World<'a> {
+    scenario: &'a Scenario,
+    plants: Vec<Plant>,
+    sensors: Vec<Sensors>,
+    payload: Option<PayloadWorld>,
+    tether_forces: Vec<Vector3<f64>>,
+    /// Reused every plant step: the tether ends at the vehicles.
+    agent_positions: Vec<Vector3<f64>>,
+    imu_every: Option<usize>,
+    uwb_every: Option<usize>,
+    h: f64,
+    step: usize,
+}
+
+impl<'a> World<'a> {
+    /// The world of `scenario` at t = 0: vehicles at their initial states, the payload (if any)
+    /// at rest in its static equilibrium, its tether forces already acting (S8).
+    pub fn new(scenario: &'a Scenario) -> Result<Self, SimError> {
+        let n = scenario.vehicles.len();
+        let h = scenario.plant_dt();
+        let plants: Vec<Plant> = (0..n)
+            .map(|i| {
+                Plant::new(
+                    i,
+                    scenario.vehicles[i].params,
+                    scenario.initial_state(i),
+                    h,
+                    scenario.motor_time_constant,
+                )
+            })
+            .collect();
+        let sensors = (0..n)
+            .map(|i| Sensors::new(scenario.sensors.clone(), scenario.seed, i))
+            .collect();
+        // Sensor periods in plant steps (validated to be whole numbers).
+        let every = |rate: Option<f64>| {
+            rate.map(|r| (scenario.plant_rate_hz / r).round().max(1.0) as usize)
+        };
+        let payload = match &scenario.payload {
+            None => None,
+            Some(p) => {
+                let agents: Vec<Vector3<f64>> = plants
+                    .iter()
+                    .map(|p| p.state().fixed_rows::<3>(0).into_owned())
+                    .collect();
+                Some(
+                    PayloadWorld::new(
+                        p.body.clone(),
+                        &p.initial_pose,
+                        &agents,
+                        scenario.vehicles[0].params.gravity,
+                        h,
+                        p.solver_iterations,
+                    )
+                    .map_err(|message| SimError::Invalid {
+                        origin: format!("`{}`", scenario.name),
+                        field: "payload".to_string(),
+                        message,
+                    })?,
+                )
+            }
+        };
+        let tether_forces = payload.as_ref().map_or_else(
+            || vec![Vector3::<f64>::zeros(); n],
+            |w| w.forces_on_agents(),
+        );
+        Ok(Self {
+            scenario,
+            plants,
+            sensors,
+            payload,
+            tether_forces,
+            agent_positions: vec![Vector3::zeros(); n],
+            imu_every: every(scenario.sensors.imu.as_ref().map(|c| c.rate_hz)),
+            uwb_every: every(scenario.sensors.uwb.as_ref().map(|c| c.rate_hz)),
+            h,
+            step: 0,
+        })
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &'a Scenario {
+        self.scenario
+    }
+
+    /// The vehicles' plants, in scenario order.
+    pub fn plants(&self) -> &[Plant] {
+        &self.plants
+    }
+
+    /// The plants, to give them commands ([`Plant::command`]).
+    pub fn plants_mut(&mut self) -> &mut [Plant] {
+        &mut self.plants
+    }
+
+    /// The payload, with a scenario payload.
+    pub fn payload(&self) -> Option<&PayloadWorld> {
+        self.payload.as_ref()
+    }
+
+    /// The tether force on each vehicle from the last payload step \[N, world frame\] (zero
+    /// without a payload).
+    pub fn tether_forces(&self) -> &[Vector3<f64>] {
+        &self.tether_forces
+    }
+
+    /// The total external force on vehicle `i` at `t`: the scenario's disturbance and the
+    /// tether \[N, world frame\].
+    pub fn disturbance(&self, i: usize, t: f64) -> Vector3<f64> {
+        self.scenario.disturbance_at(i, t) + self.tether_forces[i]
+    }
+
+    /// Plant steps taken.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// Simulated time \[s\]: steps × h.
+    pub fn time(&self) -> f64 {
+        self.step as f64 * self.h
+    }
+
+    /// The plant step h \[s\].
+    pub fn dt(&self) -> f64 {
+        self.h
+    }
+
+    /// Advances one plant step (module docs); `output` receives the ground contacts and the
+    /// measurements of the step, in vehicle order.
+    pub fn step(&mut self, output: &mut dyn FnMut(WorldOutput)) -> Result<(), SimError> {
+        let step = self.step;
+        let tp = step as f64 * self.h;
+        for (i, plant) in self.plants.iter_mut().enumerate() {
+            let d = self.scenario.disturbance_at(i, tp) + self.tether_forces[i];
+            if let Some(contact) = plant.step(&d)? {
+                output(WorldOutput::Contact(contact));
+            }
+        }
+        if let Some(world) = &mut self.payload {
+            for (position, plant) in self.agent_positions.iter_mut().zip(&self.plants) {
+                *position = plant.state().fixed_rows::<3>(0).into_owned();
+            }
+            world.step(&self.agent_positions);
+            world.forces_on_agents_into(&mut self.tether_forces);
+        }
+        self.step += 1;
+        // Sensors sample the state reached at the end of this plant step.
+        let t_end = self.step as f64 * self.h;
+        for (i, plant) in self.plants.iter().enumerate() {
+            if self.imu_every.is_some_and(|e| self.step.is_multiple_of(e)) {
+                let state = *plant.state();
+                let params = *plant.params();
+                let input = model::mixer::thrust_torque(&params, &plant.motor_pwm());
+                let d = self.scenario.disturbance_at(i, t_end) + self.tether_forces[i];
+                let derivative = model::dynamics::derivative(&params, &state, &input, &d);
+                let acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
+                if let Some(sample) =
+                    self.sensors[i].imu(t_end, &state, &acceleration, params.gravity)
+                {
+                    output(WorldOutput::Measurement(i, Measurement::Imu(sample)));
+                }
+            }
+            if self.uwb_every.is_some_and(|e| self.step.is_multiple_of(e)) {
+                let position = plant.state().fixed_rows::<3>(0).into_owned();
+                if let Some(fix) = self.sensors[i].ranges(t_end, &position) {
+                    output(WorldOutput::Measurement(i, Measurement::Ranges(fix)));
+                }
+            }
+        }
+        Ok(())
+    }
+}
