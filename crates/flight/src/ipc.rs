@@ -137,7 +137,7 @@ impl Qos {
         match topic {
             // 100 Hz into the 100 Hz fusion and the logger: a few samples of slack for a late
             // wake-up; history 1 so a (re)started consumer has the newest sample at once.
-            service::IMU => Self {
+            service::IMU | service::HW_IMU => Self {
                 history: 1,
                 buffer: 4,
                 ..base
@@ -152,7 +152,7 @@ impl Qos {
             },
             // 40 Hz into the 100 Hz PWM thread, newest only. History 0 on purpose: a
             // (re)started sensor task must never apply a command computed before it came up.
-            service::PWM_COMMAND => Self {
+            service::PWM_COMMAND | service::HW_MOTORS => Self {
                 history: 0,
                 buffer: 2,
                 ..base
@@ -266,9 +266,12 @@ impl TaskNode {
         service_name(&self.namespace, self.vehicle, T::SERVICE)
     }
 
-    fn open<T: Topic>(&self) -> Result<(PubSubFactory<T>, EventFactory, Qos), IpcError> {
-        let qos = Qos::of::<T>();
-        let name = self.service_name::<T>();
+    fn open<T: Topic>(
+        &self,
+        topic: &str,
+    ) -> Result<(PubSubFactory<T>, EventFactory, Qos), IpcError> {
+        let qos = Qos::of_service(topic);
+        let name = service_name(&self.namespace, self.vehicle, topic);
         let pubsub = self
             .node
             .service_builder(&service_name_of(&name)?)
@@ -307,8 +310,14 @@ impl TaskNode {
 
     /// A publisher of topic `T` (creating its services if this is the first user).
     pub fn publisher<T: Topic>(&self) -> Result<TopicPublisher<T>, IpcError> {
-        let (pubsub, events, _) = self.open::<T>()?;
-        let name = self.service_name::<T>();
+        self.publisher_on::<T>(T::SERVICE)
+    }
+
+    /// A publisher of `T` on another service than its own (the simulated hardware topics
+    /// [`service::HW_IMU`], [`service::HW_MOTORS`] carry catalogue types).
+    pub fn publisher_on<T: Topic>(&self, topic: &str) -> Result<TopicPublisher<T>, IpcError> {
+        let (pubsub, events, _) = self.open::<T>(topic)?;
+        let name = service_name(&self.namespace, self.vehicle, topic);
         let publisher = pubsub
             .publisher_builder()
             .create()
@@ -335,8 +344,13 @@ impl TaskNode {
 
     /// A subscriber of topic `T` (creating its services if this is the first user).
     pub fn subscriber<T: Topic>(&self) -> Result<TopicSubscriber<T>, IpcError> {
-        let (pubsub, events, qos) = self.open::<T>()?;
-        let name = self.service_name::<T>();
+        self.subscriber_on::<T>(T::SERVICE)
+    }
+
+    /// A subscriber of `T` on another service than its own ([`TaskNode::publisher_on`]).
+    pub fn subscriber_on<T: Topic>(&self, topic: &str) -> Result<TopicSubscriber<T>, IpcError> {
+        let (pubsub, events, qos) = self.open::<T>(topic)?;
+        let name = service_name(&self.namespace, self.vehicle, topic);
         let subscriber = pubsub
             .subscriber_builder()
             .buffer_size(qos.buffer)
@@ -453,6 +467,13 @@ impl Wake {
     }
 }
 
+/// How long before a deadline [`TopicSubscriber::serve_until`] stops waiting on the event
+/// service's coarse timeout: up to two jiffies at HZ = 250, as measured here (wake-ups up to 8 ms late).
+pub const COARSE_TIMEOUT_NS: u64 = 9_000_000;
+/// The polling period of [`TopicSubscriber::serve_until`] in the last
+/// [`COARSE_TIMEOUT_NS`] before a deadline.
+pub const TAIL_POLL_NS: u64 = 200_000;
+
 /// Receives topic `T`; wakes on its event service.
 #[derive(Debug)]
 pub struct TopicSubscriber<T: Topic> {
@@ -544,6 +565,41 @@ impl<T: Topic> TopicSubscriber<T> {
             })?;
             if !wake.timed_out() || remaining == 0 {
                 return Ok(wake);
+            }
+        }
+    }
+
+    /// Serves this topic until the absolute time `deadline_ns`: every message is passed to
+    /// `on_message` as it arrives, with its receipt time \[ns\], and the call returns at the
+    /// deadline (not before, and late only by the scheduler's wake-up latency).
+    ///
+    /// The event wait's timeout is a socket receive timeout, which the kernel counts in jiffies
+    /// (4 ms at HZ = 250): a wait that should end 1 ms from now may end 4 ms from now. So the
+    /// wait on the event service ends [`COARSE_TIMEOUT_NS`] before the deadline, and the rest is
+    /// served by polling every [`TAIL_POLL_NS`] on `clock_nanosleep`'s exact clock.
+    pub fn serve_until(
+        &mut self,
+        deadline_ns: u64,
+        mut on_message: impl FnMut(T, u64),
+    ) -> Result<(), IpcError> {
+        loop {
+            let now = crate::rt::now_ns();
+            if now >= deadline_ns {
+                return Ok(());
+            }
+            if deadline_ns - now > COARSE_TIMEOUT_NS {
+                self.wait_until_ns(deadline_ns - COARSE_TIMEOUT_NS)?;
+            } else {
+                self.wait_until_ns(0)?;
+            }
+            let mut received = false;
+            while let Some(m) = self.receive()? {
+                on_message(m, crate::rt::now_ns());
+                received = true;
+            }
+            let now = crate::rt::now_ns();
+            if !received && deadline_ns.saturating_sub(now) <= COARSE_TIMEOUT_NS {
+                crate::rt::sleep_until_ns(now.saturating_add(TAIL_POLL_NS).min(deadline_ns));
             }
         }
     }

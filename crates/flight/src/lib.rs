@@ -4,21 +4,27 @@
 //!   and planner plug in here), without I/O, so the same code flies in the `flight` binary, in
 //!   the simulator and from Python.
 //! * [`config`]: controller profiles (`config/controller_*.toml`).
+//! * [`failsafe`]: the flight-mode state machine and its reactions to faults.
 //! * [`log`]: MCAP logs for Foxglove.
 //! * [`observer`]: output feedback: gyro-bias calibration, Madgwick, UWB multilateration and the
 //!   decoupled EKF between the sensors and the cascade (issue 5).
-//! * [`simulate`]: software-in-the-loop runs of `scenarios/*.toml`.
+//! * [`simulate`]: simulated runs of `scenarios/*.toml`, autopilots in the simulator's loop.
+//! * [`tasks`]: the sensor, control and comm task processes and `flight sil`, which flies them
+//!   in real time against the simulator.
 //!
 //! The binary `flight` is the command line: `flight sim [scenario]`, `flight scenarios`.
 
 pub mod agent;
 pub mod config;
+pub mod failsafe;
 #[cfg(feature = "runtime")]
 pub mod ipc;
 pub mod log;
 pub mod observer;
 pub mod rt;
 pub mod simulate;
+#[cfg(feature = "runtime")]
+pub mod tasks;
 #[cfg(feature = "runtime")]
 pub mod topics;
 

@@ -45,6 +45,64 @@ enum Command {
     },
     /// List the scenarios.
     Scenarios,
+    /// Software in the loop: fly a scenario in real time with the vehicles' task processes
+    /// (sensor, control, comm per vehicle) over iceoryx2, the simulator standing in for the
+    /// IMU, motors and positioning system.
+    Sil {
+        /// Scenario name in scenarios/ or path to a .toml file (it must simulate the sensors).
+        #[arg(long, default_value = "sil_formation")]
+        scenario: String,
+        /// Override a scenario key, as for `sim`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Controller profile name or path.
+        #[arg(long)]
+        profile: Option<String>,
+        /// Flight length [s] (default: the scenario's duration).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Inject a fault: kill-control:V@T, restart-control:V@T, fix-loss:V@T+D, silence:V@T
+        /// (vehicle index V, flight time T and length D in seconds). Repeatable.
+        #[arg(long = "fault", value_name = "FAULT")]
+        faults: Vec<String>,
+        /// Where the plan, the task reports and outcome.json go (default results/sil/<scenario>).
+        #[arg(long)]
+        report_dir: Option<PathBuf>,
+        /// Seconds between starting the processes and flight time zero.
+        #[arg(long, default_value_t = 1.5)]
+        startup: f64,
+        /// Do not ask for real-time priorities.
+        #[arg(long)]
+        no_realtime: bool,
+        /// Run the tasks as threads of this process (no process faults).
+        #[arg(long)]
+        threads: bool,
+        /// Print the outcome as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one task process of a flight (started by `flight sil`, or on the vehicle).
+    Task {
+        /// sensor, control or comm.
+        kind: String,
+        /// The flight's plan (JSON, written by `flight sil`).
+        #[arg(long)]
+        plan: PathBuf,
+        /// Vehicle index.
+        #[arg(long)]
+        vehicle: usize,
+    },
+}
+
+fn parse_overrides(items: Vec<String>) -> Result<Vec<(String, String)>, String> {
+    items
+        .into_iter()
+        .map(|item| {
+            item.split_once('=')
+                .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+                .ok_or_else(|| format!("--set takes KEY=VALUE, got `{item}`"))
+        })
+        .collect()
 }
 
 fn main() -> ExitCode {
@@ -59,6 +117,105 @@ fn main() -> ExitCode {
         quiet: false,
     });
     match command {
+        Command::Task {
+            kind,
+            plan,
+            vehicle,
+        } => {
+            let kind: flight::tasks::TaskKind = match kind.parse() {
+                Ok(k) => k,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            flight::tasks::install_stop_handler();
+            let result = flight::tasks::Plan::load(&plan)
+                .and_then(|plan| flight::tasks::run_task(kind, &plan, vehicle));
+            match result {
+                Ok(_) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: the {} task of vehicle {vehicle}: {e}", kind.name());
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Sil {
+            scenario,
+            overrides,
+            profile,
+            duration,
+            faults,
+            report_dir,
+            startup,
+            no_realtime,
+            threads,
+            json,
+        } => {
+            let mut options = flight::tasks::sil::SilOptions::new(&scenario);
+            match parse_overrides(overrides) {
+                Ok(o) => options.overrides = o,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            if let Some(d) = duration {
+                options.overrides.push(("duration".into(), d.to_string()));
+            }
+            for f in faults {
+                match f.parse() {
+                    Ok(f) => options.faults.push(f),
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::from(2);
+                    }
+                }
+            }
+            if let Some(dir) = report_dir {
+                options.report_dir = dir;
+            }
+            options.profile = profile;
+            options.startup = startup;
+            options.realtime = !no_realtime;
+            options.threads = threads;
+            flight::tasks::install_stop_handler();
+            match flight::tasks::sil::run(&options) {
+                Ok(outcome) => {
+                    if json {
+                        println!(
+                            "{}",
+                            serde_json::to_string_pretty(&outcome).unwrap_or_default()
+                        );
+                    } else {
+                        println!(
+                            "{}: SIL, {} vehicles",
+                            outcome.scenario,
+                            outcome.positions.len()
+                        );
+                        println!("{}", outcome.metrics.table());
+                        println!("{}", outcome.table());
+                        for tr in &outcome.transitions {
+                            println!(
+                                "failsafe: vehicle {} at {:.2} s: mode {} trigger {} reaction {} (detail {})",
+                                tr.vehicle, tr.t, tr.mode, tr.trigger, tr.reaction, tr.detail
+                            );
+                        }
+                        println!(
+                            "world: {} measurements sent, {} plant steps late; reports in {}",
+                            outcome.measurements_sent,
+                            outcome.world_late_steps,
+                            options.report_dir.display()
+                        );
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Scenarios => {
             for (name, description, _) in sim::list_scenarios() {
                 println!("{name:28} {description}");

@@ -424,6 +424,13 @@ impl PeriodicLoop {
     /// loop skips to the first deadline still in the future, so it never releases a burst of
     /// late iterations.
     pub fn wait(&mut self) -> Tick {
+        self.wait_using(sleep_until_ns)
+    }
+
+    /// [`PeriodicLoop::wait`] with another way of passing the time until the deadline:
+    /// `idle(deadline_ns)` must return at or after it (e.g. serve an event listener meanwhile,
+    /// as the control task does with the state estimates).
+    pub fn wait_using(&mut self, idle: impl FnOnce(u64)) -> Tick {
         let now = now_ns();
         let mut skipped = 0;
         // A deadline passed while the body ran: only the first release (no body yet) is exempt.
@@ -435,6 +442,7 @@ impl PeriodicLoop {
             self.stats.skipped_periods += skipped;
         }
         let deadline_ns = self.next_deadline_ns();
+        idle(deadline_ns);
         sleep_until_ns(deadline_ns);
         let wake_ns = now_ns();
         self.stats

@@ -52,6 +52,14 @@ pub mod service {
     pub const FAILSAFE: &str = "failsafe";
     /// [`super::LoopTiming`]: every periodic loop → logger, about once a second.
     pub const LOOP_TIMING: &str = "loop_timing";
+    /// [`super::OperatorCommand`]: ground link or supervisor → sensor task (the failsafe).
+    pub const OPERATOR_COMMAND: &str = "operator_command";
+    /// [`super::ImuSample`] from the simulated IMU (`flight sil`) → sensor task, in place of the
+    /// MPU9250 driver.
+    pub const HW_IMU: &str = "hw/imu";
+    /// [`super::PwmCommand`] from the sensor task → the simulated motors (`flight sil`), in
+    /// place of the PCA9685 driver.
+    pub const HW_MOTORS: &str = "hw/motors";
     /// Suffix of the event service paired with each publish-subscribe service (wake-ups).
     pub const EVENT_SUFFIX: &str = "/event";
     /// Root of every service of this project.
@@ -407,7 +415,7 @@ impl StateEstimate {
 /// The mixer's command to the four ESCs \[%\]; control task → sensor task (PWM thread), 40 Hz.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quadswarm::PwmCommand.v1")]
+#[type_name("quadswarm::PwmCommand.v2")]
 pub struct PwmCommand {
     /// Time of the state the command was computed from, and sequence number.
     pub stamp: Stamp,
@@ -416,7 +424,12 @@ pub struct PwmCommand {
     /// Motors the mixer clipped: bit i for motor i + 1.
     pub clipped: u8,
     /// Zero.
-    pub reserved: [u8; 7],
+    pub reserved: u8,
+    /// The control loop's current streak of consecutive deadline misses (the failsafe's
+    /// `DeadlineMisses` trigger).
+    pub miss_streak: u16,
+    /// Zero.
+    pub reserved2: [u8; 4],
 }
 
 impl Topic for PwmCommand {
@@ -463,7 +476,9 @@ impl PwmCommand {
             stamp,
             pwm: (*pwm).into(),
             clipped: bits,
-            reserved: [0; 7],
+            reserved: 0,
+            miss_streak: 0,
+            reserved2: [0; 4],
         };
         m.validate()?;
         Ok(m)
@@ -551,10 +566,12 @@ impl Trajectory {
 /// Our predicted trajectory, for the peers; control task → comm task, 40 Hz.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quadswarm::Prediction.v1")]
+#[type_name("quadswarm::Prediction.v2")]
 pub struct Prediction {
     /// Time of the state the prediction starts from, and sequence number.
     pub stamp: Stamp,
+    /// The state the control step flew on (sent to the peers with the prediction).
+    pub state: [f64; STATES],
     /// The prediction.
     pub trajectory: Trajectory,
 }
@@ -565,6 +582,7 @@ impl Topic for Prediction {
         self.stamp
     }
     fn validate(&self) -> Result<(), TopicError> {
+        finite("Prediction", "state", &self.state)?;
         self.trajectory.validate("Prediction")
     }
 }
@@ -809,112 +827,17 @@ impl PositionFix {
 // Failsafe
 // ---------------------------------------------------------------------------------------------
 
-/// Flight mode of the failsafe state machine (wire code in parentheses).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
-pub enum Mode {
-    /// 0: motors off, arming refused until the checks pass.
-    #[default]
-    Disarmed = 0,
-    /// 1: motors at idle on the ground.
-    Armed = 1,
-    /// 2: climbing to the take-off altitude.
-    TakeOff = 2,
-    /// 3: flying the mission (formation, targets).
-    Flying = 3,
-    /// 4: descending to land (normal end or a failsafe).
-    Landing = 4,
-    /// 5: on the ground, motors off.
-    Landed = 5,
-}
-
-impl TryFrom<u8> for Mode {
-    type Error = u8;
-    fn try_from(v: u8) -> Result<Self, u8> {
-        Ok(match v {
-            0 => Self::Disarmed,
-            1 => Self::Armed,
-            2 => Self::TakeOff,
-            3 => Self::Flying,
-            4 => Self::Landing,
-            5 => Self::Landed,
-            other => return Err(other),
-        })
-    }
-}
-
-/// What caused a mode change (wire code in parentheses).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
-pub enum Trigger {
-    /// 0: a normal transition (operator command or mission sequence).
-    #[default]
-    Command = 0,
-    /// 1: no position fix for more than 1 s.
-    PositionLost = 1,
-    /// 2: a peer's packets stopped.
-    PeerLost = 2,
-    /// 3: a streak of control deadline misses.
-    DeadlineMisses = 3,
-    /// 4: a task died (iceoryx2 dead-node detection).
-    TaskGone = 4,
-    /// 5: operator kill (ground link or signal).
-    OperatorKill = 5,
-}
-
-impl TryFrom<u8> for Trigger {
-    type Error = u8;
-    fn try_from(v: u8) -> Result<Self, u8> {
-        Ok(match v {
-            0 => Self::Command,
-            1 => Self::PositionLost,
-            2 => Self::PeerLost,
-            3 => Self::DeadlineMisses,
-            4 => Self::TaskGone,
-            5 => Self::OperatorKill,
-            other => return Err(other),
-        })
-    }
-}
-
-/// The reaction the failsafe chose (wire code in parentheses).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
-pub enum Reaction {
-    /// 0: none (a normal transition).
-    #[default]
-    None = 0,
-    /// 1: hold the position.
-    Hold = 1,
-    /// 2: descend slowly at the current position.
-    Descend = 2,
-    /// 3: land.
-    Land = 3,
-    /// 4: motors off at once.
-    MotorsOff = 4,
-}
-
-impl TryFrom<u8> for Reaction {
-    type Error = u8;
-    fn try_from(v: u8) -> Result<Self, u8> {
-        Ok(match v {
-            0 => Self::None,
-            1 => Self::Hold,
-            2 => Self::Descend,
-            3 => Self::Land,
-            4 => Self::MotorsOff,
-            other => return Err(other),
-        })
-    }
-}
+pub use crate::failsafe::{Mode, Reaction, Trigger};
 
 /// A mode change of the failsafe state machine; the task that decides → all tasks and the logger.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quadswarm::FailsafeEvent.v1")]
+#[type_name("quadswarm::FailsafeEvent.v2")]
 pub struct FailsafeEvent {
     /// Time of the change and sequence number.
     pub stamp: Stamp,
+    /// Where the reaction holds or descends (the estimate when it began) \[m, world\].
+    pub anchor: [f64; 3],
     /// A trigger-specific detail, e.g. the lost peer's id or the number of misses.
     pub detail: u32,
     /// New [`Mode`] code.
@@ -933,6 +856,7 @@ impl Topic for FailsafeEvent {
         self.stamp
     }
     fn validate(&self) -> Result<(), TopicError> {
+        finite("FailsafeEvent", "anchor", &self.anchor)?;
         self.decode().map(|_| ())
     }
 }
@@ -949,6 +873,7 @@ impl FailsafeEvent {
     ) -> Self {
         Self {
             stamp,
+            anchor: [0.0; 3],
             detail,
             mode: mode as u8,
             previous: previous as u8,
@@ -971,6 +896,68 @@ impl FailsafeEvent {
             Trigger::try_from(self.trigger).map_err(|v| bad("trigger", v))?,
             Reaction::try_from(self.reaction).map_err(|v| bad("reaction", v))?,
         ))
+    }
+}
+
+/// An operator's command to the failsafe state machine ([`crate::failsafe::Command`]); the
+/// ground link or the SIL supervisor → sensor task.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::OperatorCommand.v1")]
+pub struct OperatorCommand {
+    /// When it was sent and sequence number.
+    pub stamp: Stamp,
+    /// 1 arm, 2 disarm, 3 take-off, 4 land, 5 kill.
+    pub command: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+impl Topic for OperatorCommand {
+    const SERVICE: &'static str = service::OPERATOR_COMMAND;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        self.decode().map(|_| ())
+    }
+}
+
+impl OperatorCommand {
+    /// The message for `command`.
+    pub fn new(stamp: Stamp, command: crate::failsafe::Command) -> Self {
+        use crate::failsafe::Command as C;
+        let code = match command {
+            C::Arm => 1,
+            C::Disarm => 2,
+            C::TakeOff => 3,
+            C::Land => 4,
+            C::Kill => 5,
+        };
+        Self {
+            stamp,
+            command: code,
+            reserved: [0; 7],
+        }
+    }
+
+    /// The command, if the code names one.
+    pub fn decode(&self) -> Result<crate::failsafe::Command, TopicError> {
+        use crate::failsafe::Command as C;
+        Ok(match self.command {
+            1 => C::Arm,
+            2 => C::Disarm,
+            3 => C::TakeOff,
+            4 => C::Land,
+            5 => C::Kill,
+            value => {
+                return Err(TopicError::InvalidCode {
+                    topic: "OperatorCommand",
+                    field: "command",
+                    value,
+                });
+            }
+        })
     }
 }
 
@@ -1094,7 +1081,7 @@ mod tests {
         assert_eq!(size_of::<PwmCommand>(), 16 + 32 + 8);
         assert_eq!(size_of::<Trajectory>(), 16 + 8 * 4 * MAX_PREDICTION);
         assert_eq!(size_of::<PositionFix>(), 16 + 8 + 48 + 8 * 4 * MAX_ANCHORS);
-        assert_eq!(size_of::<FailsafeEvent>(), 24);
+        assert_eq!(size_of::<FailsafeEvent>(), 48);
         assert_eq!(size_of::<LoopTiming>(), 16 + 8 * 10 + 8);
     }
 

@@ -1,0 +1,214 @@
+//! The comm task (thesis 3.7: the UDP read and write threads, priorities 33 and 32 of Table
+//! 3.14): one signed MAVLink 2 link ([`link::UdpLink`]) to the peers and the positioning system.
+//!
+//! * out: each prediction of the control task, as `QUAD_PEER_STATE` with our state, to every
+//!   peer (at the control rate);
+//! * in: the peers' `QUAD_PEER_STATE` → [`PeerState`]; `QUAD_ANCHOR_RANGES` → a ranges
+//!   [`PositionFix`] (anchor positions from the scenario's UWB layout); `ATT_POS_MOCAP` /
+//!   `VISION_POSITION_ESTIMATE` → a position [`PositionFix`].
+//!
+//! Frames that are unsigned, replayed, too old, truncated or malformed never leave the codec:
+//! they are counted by reason in the report (`link_drop_*`), and nothing else happens.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use link::{Inbound, Link, LinkConfig, UdpLink};
+use nalgebra::{Vector3, Vector4};
+
+use super::{Fault, Plan, TaskError, TaskKind, TaskReport};
+use crate::ipc::TaskNode;
+use crate::rt::{now_ns, priority};
+use crate::topics::{PeerState, PositionFix, Prediction, Stamp, Trajectory};
+
+/// Link id of the vehicle-to-vehicle link in the signatures (docs/link.md).
+pub const PEER_LINK_ID: u8 = 1;
+
+/// Runs the comm task of `vehicle` until the flight ends.
+pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
+    let scenario = plan.scenario()?;
+    let anchors: Vec<[f64; 3]> = scenario
+        .sensors
+        .uwb
+        .as_ref()
+        .map(|u| u.anchors.clone())
+        .unwrap_or_default();
+    let control_dt = scenario.control_dt();
+    let (realtime, realtime_granted) = super::realtime(plan, priority::UDP_READ);
+    let node = TaskNode::new(
+        &TaskKind::Comm.node_name(vehicle),
+        &plan.namespace,
+        vehicle as u8,
+    )?;
+    let mut predictions = node.subscriber::<Prediction>()?;
+    let mut peers_out = node.publisher::<PeerState>()?;
+    let mut fixes_out = node.publisher::<PositionFix>()?;
+    let config = LinkConfig::new(plan.key()?, Plan::system_id(vehicle), 1, PEER_LINK_ID);
+    let address = format!("{}:{}", plan.host, plan.comm_ports[vehicle]);
+    let mut udp = UdpLink::bind(&address, Link::new(config)).map_err(|source| TaskError::Io {
+        what: format!("binding {address}"),
+        source,
+    })?;
+    let destinations: Vec<SocketAddr> = plan
+        .comm_ports
+        .iter()
+        .enumerate()
+        .filter(|(j, _)| *j != vehicle)
+        .filter_map(|(_, port)| format!("{}:{port}", plan.host).parse().ok())
+        .collect();
+    udp.set_destinations(destinations);
+    let silence_at = plan.faults.iter().find_map(|f| match f {
+        Fault::Silence { vehicle: v, t } if *v == vehicle => Some(*t),
+        _ => None,
+    });
+
+    let mut report = TaskReport {
+        task: TaskKind::Comm.name().to_owned(),
+        vehicle,
+        pid: std::process::id(),
+        realtime,
+        realtime_granted,
+        ..TaskReport::default()
+    };
+    let mut seq_peer = 0u64;
+    let mut seq_fix = 0u64;
+    let mut step = 0u32;
+    while !plan.finished() {
+        predictions.wait(Duration::from_millis(2))?;
+        if let Some(p) = predictions.latest()? {
+            let t = plan.flight_time(p.stamp.t_ns);
+            if silence_at.is_some_and(|s| t >= s) {
+                report.count("silenced", 1);
+            } else {
+                let mut out = link::PeerState {
+                    sender: Plan::system_id(vehicle),
+                    t_us: p.stamp.t_ns / 1000,
+                    step,
+                    state: p.state,
+                    prediction: [[0.0; 2]; link::messages::PREDICTION_POINTS],
+                    len: 0,
+                };
+                for (dst, src) in out.prediction.iter_mut().zip(p.trajectory.valid()) {
+                    *dst = [src[0], src[2]];
+                    out.len += 1;
+                }
+                match out.to_message() {
+                    Ok(msg) => {
+                        udp.send(&msg).map_err(|source| TaskError::Io {
+                            what: "sending to the peers".into(),
+                            source,
+                        })?;
+                        report.count("peer_packets_sent", 1);
+                    }
+                    Err(_) => report.count("peer_packets_unsendable", 1),
+                }
+                step = step.wrapping_add(1);
+            }
+        }
+        let mut publish_error = None;
+        udp.poll_all(64, |received, _from| {
+            let received = match received {
+                Ok(r) => r,
+                Err(reason) => {
+                    report.count(&format!("link_drop_{reason:?}").to_lowercase(), 1);
+                    return;
+                }
+            };
+            let result = match received.inbound {
+                Inbound::Peer(p) => {
+                    let sender = usize::from(p.sender).wrapping_sub(1);
+                    if sender == vehicle || sender >= plan.comm_ports.len() {
+                        report.count("peer_packets_foreign", 1);
+                        return;
+                    }
+                    report.count("peer_packets_received", 1);
+                    let m = peer_state(&p, sender, control_dt, seq_peer);
+                    seq_peer += 1;
+                    m.and_then(|m| peers_out.send(&m).map(|_| ()).map_err(TaskError::from))
+                }
+                Inbound::Anchors(a) => {
+                    let mut sample = sim::RangeSample {
+                        t: a.t_us as f64 * 1e-6,
+                        count: 0,
+                        anchors: [Vector3::zeros(); sim::sensors::MAX_ANCHORS],
+                        ranges: [0.0; sim::sensors::MAX_ANCHORS],
+                    };
+                    for k in 0..a.count.min(sim::sensors::MAX_ANCHORS) {
+                        if let Some(anchor) = anchors.get(usize::from(a.anchor_ids[k])) {
+                            sample.anchors[sample.count] = Vector3::from(*anchor);
+                            sample.ranges[sample.count] = a.ranges[k];
+                            sample.count += 1;
+                        }
+                    }
+                    report.count("anchor_ranges_received", 1);
+                    seq_fix += 1;
+                    PositionFix::from_ranges(&sample, seq_fix)
+                        .map_err(TaskError::from)
+                        .and_then(|m| fixes_out.send(&m).map(|_| ()).map_err(TaskError::from))
+                }
+                Inbound::Fix(f) => {
+                    report.count("position_fixes_received", 1);
+                    let variance = f.position_variance.unwrap_or([0.01; 3]);
+                    seq_fix += 1;
+                    PositionFix::position(
+                        Stamp::new(now_ns(), seq_fix),
+                        &Vector3::from(f.position),
+                        &Vector3::from(variance),
+                    )
+                    .map_err(TaskError::from)
+                    .and_then(|m| fixes_out.send(&m).map(|_| ()).map_err(TaskError::from))
+                }
+                Inbound::Other(_) => {
+                    report.count("other_messages", 1);
+                    Ok(())
+                }
+            };
+            if let Err(e) = result {
+                report.count("inbound_invalid", 1);
+                publish_error.get_or_insert(e);
+            }
+        })
+        .map_err(|source| TaskError::Io {
+            what: "reading the link".into(),
+            source,
+        })?;
+        if let Some(TaskError::Ipc(e)) = publish_error {
+            return Err(e.into());
+        }
+    }
+    let counters = udp.link().counters();
+    report.count("link_dropped_total", counters.dropped());
+    Ok(report)
+}
+
+/// A received peer packet as the catalogue's [`PeerState`]: the prediction's velocities are the
+/// points' differences (the wire carries positions only, docs/link.md).
+fn peer_state(
+    p: &link::PeerState,
+    sender: usize,
+    control_dt: f64,
+    seq: u64,
+) -> Result<PeerState, TaskError> {
+    let n = p.len.min(p.prediction.len());
+    let mut points = [Vector4::zeros(); link::messages::PREDICTION_POINTS];
+    for k in 0..n {
+        let [x, y] = p.prediction[k];
+        let (px, py) = if k == 0 {
+            (p.state[0], p.state[1])
+        } else {
+            (p.prediction[k - 1][0], p.prediction[k - 1][1])
+        };
+        points[k] = Vector4::new(x, (x - px) / control_dt, y, (y - py) / control_dt);
+    }
+    let trajectory = Trajectory::from_xy((control_dt * 1e9) as u64, &points[..n])?;
+    let m = PeerState {
+        stamp: Stamp::now(seq),
+        sender_t_ns: p.t_us.saturating_mul(1000),
+        sender: sender as u32,
+        reserved: [0; 4],
+        state: p.state,
+        prediction: trajectory,
+    };
+    crate::topics::Topic::validate(&m)?;
+    Ok(m)
+}

@@ -1,0 +1,283 @@
+//! The control task (thesis 3.7: the control thread, priority 60 of Table 3.14), 40 Hz: the
+//! planner and the fast-MPC cascade ([`crate::Agent`]) on the newest state estimate, the
+//! peers' newest packets and the failsafe's setpoint; publishes the PWM command (with its
+//! deadline-miss streak, which the failsafe watches) and the predicted trajectory for the comm
+//! task.
+//!
+//! Between two deadlines the task sleeps on the estimate's event service, so it takes every
+//! estimate the moment it is published and measures the sensor → control latency (publication
+//! stamp to receipt); the control step itself runs on the deadline grid aligned to the flight's
+//! epoch, so a restarted control task keeps the phase of the others.
+
+use model::Pwm;
+use nalgebra::Vector3;
+use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference};
+
+use super::{Plan, TaskError, TaskKind, TaskReport};
+use crate::Agent;
+use crate::failsafe::{FailsafeSettings, Mode, Reaction, Setpoint, setpoint};
+use crate::ipc::TaskNode;
+use crate::rt::{Histogram, PeriodicLoop, priority};
+use crate::topics::{
+    FailsafeEvent, LoopId, LoopTiming, PeerState, Prediction, PwmCommand, STATES, Stamp,
+    StateEstimate, Trajectory, estimate_flags,
+};
+
+/// Peers the control task keeps (by vehicle index).
+const MAX_PEERS: usize = crate::agent::MAX_PEERS;
+
+/// Runs the control task of `vehicle` until the flight ends.
+pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
+    let scenario = plan.scenario()?;
+    let spec = scenario
+        .vehicles
+        .get(vehicle)
+        .ok_or_else(|| TaskError::Invalid(format!("no vehicle {vehicle} in the scenario")))?;
+    let params = spec.params;
+    let config = plan.cascade_config(&scenario)?;
+    let period_ns = (config.dt() * 1e9).round() as u64;
+    let (realtime, realtime_granted) = super::realtime(plan, priority::CONTROL);
+    let node = TaskNode::new(
+        &TaskKind::Control.node_name(vehicle),
+        &plan.namespace,
+        vehicle as u8,
+    )?;
+    let mut estimates = node.subscriber::<StateEstimate>()?;
+    let mut peers = node.subscriber::<PeerState>()?;
+    let mut failsafe_events = node.subscriber::<FailsafeEvent>()?;
+    let mut commands = node.publisher::<PwmCommand>()?;
+    let mut predictions = node.publisher::<Prediction>()?;
+    let mut timing = node.publisher::<LoopTiming>()?;
+    let mut agent = Agent::new(params, config)?;
+    // While the failsafe holds or descends, the vehicle flies alone to its setpoint.
+    let holding = Coordination {
+        formation: None,
+        ..scenario.coordination.clone()
+    };
+    let settings = FailsafeSettings::default();
+
+    let mut report = TaskReport {
+        task: TaskKind::Control.name().to_owned(),
+        vehicle,
+        pid: std::process::id(),
+        realtime,
+        realtime_granted,
+        ..TaskReport::default()
+    };
+    let mut latency = Histogram::new();
+    let mut latest: Option<StateEstimate> = None;
+    let mut table: [Option<Packet>; MAX_PEERS] = [None; MAX_PEERS];
+    let mut peer_list: Vec<Packet> = Vec::with_capacity(MAX_PEERS);
+    // The failsafe's mode, reaction, anchor and start (flight time); a mission in the air
+    // until the sensor task says otherwise.
+    let mut mode = (Mode::Flying, Reaction::None, Vector3::zeros(), 0.0);
+    let mut seq = 0u64;
+    let mut streak: u16 = 0;
+    let mut set = 0usize;
+    let sets = scenario.reference_sets();
+    let on_arrival = scenario.advances_on_arrival();
+
+    super::wait_for_epoch(plan);
+    let mut lp = PeriodicLoop::starting_at(
+        std::time::Duration::from_nanos(period_ns),
+        super::aligned_start(plan, period_ns),
+    )
+    .map_err(|e| TaskError::Invalid(e.to_string()))?;
+    while !plan.finished() {
+        let mut wait_error = None;
+        let tick = lp.wait_using(|deadline| {
+            let served = estimates.serve_until(deadline, |e, received_ns| {
+                latency.record(received_ns.saturating_sub(e.stamp.t_ns));
+                latest = Some(e);
+            });
+            if let Err(e) = served {
+                wait_error = Some(e);
+            }
+        });
+        if let Some(e) = wait_error {
+            return Err(e.into());
+        }
+        streak = if tick.skipped > 0 {
+            streak.saturating_add(1)
+        } else {
+            0
+        };
+        let t = plan.flight_time(tick.wake_ns);
+        peers.drain(|p| {
+            let i = p.sender as usize;
+            if i < MAX_PEERS && i != vehicle {
+                table[i] = Some(packet(plan, &p));
+            }
+        })?;
+        failsafe_events.drain(|e| {
+            if let Ok((_, m, _, r)) = e.decode() {
+                mode = (
+                    m,
+                    r,
+                    Vector3::from(e.anchor),
+                    plan.flight_time(e.stamp.t_ns),
+                );
+            }
+        })?;
+        let Some(estimate) = latest else {
+            report.count("steps_without_estimate", 1);
+            continue;
+        };
+        let Ok(mut state) = estimate.model_state() else {
+            report.count("invalid_estimates", 1);
+            continue;
+        };
+        // The estimate is up to a fusion period old: carried to this step's instant at constant
+        // velocity and rates (positions by the velocities, angles by the rates), as the
+        // in-process loop's estimate is taken at the step itself.
+        let age = (tick.wake_ns.saturating_sub(estimate.stamp.t_ns) as f64 * 1e-9).min(0.05);
+        for k in 0..3 {
+            state[k] += state[k + 3] * age;
+            state[k + 6] += state[k + 9] * age;
+        }
+        peer_list.clear();
+        peer_list.extend(table.iter().flatten().copied());
+
+        // The reference: the mission's, or the failsafe's setpoint.
+        if on_arrival && set + 1 < sets {
+            let due = scenario
+                .vehicles
+                .iter()
+                .filter_map(|v| v.references.get(set + 1))
+                .all(|r| r.t <= t + 1e-9);
+            let vicinity = scenario.coordination.schedule.vicinity;
+            let near = |j: usize, x: f64, y: f64| {
+                let r = scenario.reference_of_set(j, set).position;
+                (x - r[0]).hypot(y - r[1]) <= vicinity
+            };
+            let arrived = near(vehicle, state[0], state[1])
+                && (0..scenario.vehicles.len())
+                    .filter(|&j| j != vehicle)
+                    .all(|j| {
+                        table
+                            .get(j)
+                            .copied()
+                            .flatten()
+                            .is_some_and(|p| near(j, p.state[0], p.state[1]))
+                    });
+            if due && arrived {
+                set += 1;
+            }
+        }
+        let mission = if on_arrival {
+            scenario.reference_of_set(vehicle, set)
+        } else {
+            scenario.reference_at(vehicle, t)
+        };
+        let (reference, coordination) =
+            match setpoint(mode.0, mode.1, &mode.2, t - mode.3, &settings) {
+                Setpoint::MotorsOff | Setpoint::Idle => {
+                    send(
+                        &mut commands,
+                        &mut seq,
+                        estimate.stamp.t_ns,
+                        &Pwm::zeros(),
+                        streak,
+                    )?;
+                    continue;
+                }
+                Setpoint::Mission => (mission, &scenario.coordination),
+                Setpoint::Position(p) => (
+                    Reference {
+                        position: p,
+                        yaw: mission.yaw,
+                    },
+                    &holding,
+                ),
+            };
+        let disturbance = (estimate.flags & estimate_flags::DISTURBANCE_VALID != 0)
+            .then(|| Vector3::from(estimate.disturbance) * params.mass);
+        let observation = Observation {
+            vehicle,
+            t,
+            state: &state,
+            reference: &reference,
+            known_disturbance: disturbance,
+            peers: &peer_list,
+            coordination,
+        };
+        let (pwm, _) = agent.step(&observation);
+        send(&mut commands, &mut seq, estimate.stamp.t_ns, &pwm, streak)?;
+        if let Some(p) = agent.packet() {
+            let mut points = [Vector3::zeros().push(0.0); PREDICTION_CAPACITY];
+            for (dst, src) in points.iter_mut().zip(p.predicted()) {
+                *dst = nalgebra::Vector4::from(*src);
+            }
+            let trajectory = Trajectory::from_xy(period_ns, &points[..p.len.min(points.len())]);
+            let mut state_array = [0.0; STATES];
+            state_array.copy_from_slice(state.as_slice());
+            if let Ok(trajectory) = trajectory {
+                let m = Prediction {
+                    stamp: Stamp::new(plan.instant(t), seq),
+                    state: state_array,
+                    trajectory,
+                };
+                if predictions.send(&m).is_ok() {
+                    report.count("predictions", 1);
+                }
+            }
+        }
+        if lp.stats().iterations.is_multiple_of(40) {
+            let flags = if report.realtime_granted {
+                crate::rt::rt_flags::FIFO | crate::rt::rt_flags::MLOCK
+            } else {
+                0
+            };
+            timing.send(&LoopTiming::from_stats(
+                Stamp::now(lp.stats().iterations / 40),
+                LoopId::Control,
+                lp.stats(),
+                flags,
+            ))?;
+        }
+    }
+    report.main_loop = lp.stats().into();
+    report.estimate_latency_ns = Some([
+        latency.percentile(50.0),
+        latency.percentile(99.0),
+        latency.max(),
+    ]);
+    report.count("estimates", latency.count());
+    Ok(report)
+}
+
+/// A peer's packet as the autopilot takes it (flight times; prediction `[x, v_x, y, v_y]`).
+fn packet(plan: &Plan, p: &PeerState) -> Packet {
+    let mut packet = Packet::new(
+        p.sender as usize,
+        0,
+        plan.flight_time(p.sender_t_ns),
+        model::State::from(p.state),
+    );
+    for (dst, src) in packet.prediction.iter_mut().zip(p.prediction.valid()) {
+        *dst = *src;
+    }
+    packet.len = p.prediction.valid().len().min(PREDICTION_CAPACITY);
+    packet
+}
+
+fn send(
+    commands: &mut crate::ipc::TopicPublisher<PwmCommand>,
+    seq: &mut u64,
+    t_ns: u64,
+    pwm: &Pwm,
+    streak: u16,
+) -> Result<(), TaskError> {
+    let bounded = pwm.map(|v| {
+        if v.is_finite() {
+            v.clamp(0.0, 100.0)
+        } else {
+            0.0
+        }
+    });
+    let mut m = PwmCommand::from_pwm(Stamp::new(t_ns, *seq), &bounded, [false; 4])?;
+    m.miss_streak = streak;
+    commands.send(&m)?;
+    *seq += 1;
+    Ok(())
+}

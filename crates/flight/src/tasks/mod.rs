@@ -1,0 +1,455 @@
+//! The vehicle's three task processes (thesis 3.7, Table 3.14) and the software-in-the-loop
+//! supervisor that runs them against the simulator.
+//!
+//! * [`sensor`] (100 Hz, owns the motors): IMU → Madgwick → EKF ([`crate::Observer`]), the
+//!   failsafe state machine ([`crate::failsafe`]), the PWM written to the ESCs, and a fallback
+//!   autopilot that lands the vehicle when the control task is gone.
+//! * [`control`] (40 Hz): planner and fast-MPC cascade ([`crate::Agent`]) on the estimate,
+//!   publishing the PWM command and the predicted trajectory.
+//! * [`comm`]: the signed MAVLink 2 links ([`link`]) to the peers and the positioning system
+//!   over UDP: our state and prediction out, the peers' and the position fixes or anchor ranges
+//!   in.
+//!
+//! They talk only through the topics of [`crate::topics`] over iceoryx2 ([`crate::ipc`]); each
+//! is started as its own process by `flight task <kind> --plan <file> --vehicle <i>`, where the
+//! plan ([`Plan`]) says what every task of a flight needs to know (scenario, namespace, common
+//! start time, UDP ports, the swarm key). [`sil`] writes such a plan, starts the world and the
+//! tasks, and collects their [`TaskReport`]s.
+
+pub mod comm;
+pub mod control;
+pub mod sensor;
+pub mod sil;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+
+use serde::{Deserialize, Serialize};
+
+use crate::ipc::IpcError;
+use crate::rt::{LoopStats, Percentiles};
+
+/// Which task a process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskKind {
+    /// [`sensor`].
+    Sensor,
+    /// [`control`].
+    Control,
+    /// [`comm`].
+    Comm,
+}
+
+impl TaskKind {
+    /// Every kind, in start order (the sensor task owns the motors: it comes first).
+    pub const ALL: [TaskKind; 3] = [TaskKind::Sensor, TaskKind::Control, TaskKind::Comm];
+
+    /// The name on the command line and in node names.
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::Sensor => "sensor",
+            TaskKind::Control => "control",
+            TaskKind::Comm => "comm",
+        }
+    }
+
+    /// The iceoryx2 node name of this task of `vehicle`.
+    pub fn node_name(self, vehicle: usize) -> String {
+        format!("v{vehicle}/{}", self.name())
+    }
+}
+
+impl std::str::FromStr for TaskKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("unknown task `{s}` (sensor, control or comm)"))
+    }
+}
+
+/// A fault the SIL supervisor injects at a time of the flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Fault {
+    /// SIGKILL the vehicle's control process at `t` \[s\].
+    KillControl {
+        /// Vehicle index.
+        vehicle: usize,
+        /// Flight time \[s\].
+        t: f64,
+    },
+    /// Start a new control process for the vehicle at `t` (after a [`Fault::KillControl`]).
+    RestartControl {
+        /// Vehicle index.
+        vehicle: usize,
+        /// Flight time \[s\].
+        t: f64,
+    },
+    /// The positioning system sends the vehicle nothing from `t` for `duration` seconds.
+    FixLoss {
+        /// Vehicle index.
+        vehicle: usize,
+        /// Flight time \[s\].
+        t: f64,
+        /// Length \[s\].
+        duration: f64,
+    },
+    /// The vehicle's radio stops transmitting to its peers at `t` (they lose it as a peer).
+    Silence {
+        /// Vehicle index.
+        vehicle: usize,
+        /// Flight time \[s\].
+        t: f64,
+    },
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+    /// `kill-control:V@T`, `restart-control:V@T`, `fix-loss:V@T+D`, `silence:V@T`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "bad fault `{s}`: expected kill-control:V@T, restart-control:V@T, fix-loss:V@T+D or silence:V@T"
+            )
+        };
+        let (kind, rest) = s.split_once(':').ok_or_else(bad)?;
+        let (vehicle, when) = rest.split_once('@').ok_or_else(bad)?;
+        let vehicle: usize = vehicle.trim().parse().map_err(|_| bad())?;
+        let number = |v: &str| -> Result<f64, String> {
+            v.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(bad)
+        };
+        Ok(match kind.trim() {
+            "kill-control" => Fault::KillControl {
+                vehicle,
+                t: number(when)?,
+            },
+            "restart-control" => Fault::RestartControl {
+                vehicle,
+                t: number(when)?,
+            },
+            "silence" => Fault::Silence {
+                vehicle,
+                t: number(when)?,
+            },
+            "fix-loss" => {
+                let (t, d) = when.split_once('+').ok_or_else(bad)?;
+                Fault::FixLoss {
+                    vehicle,
+                    t: number(t)?,
+                    duration: number(d)?,
+                }
+            }
+            _ => return Err(bad()),
+        })
+    }
+}
+
+/// What every task of one flight needs to know; written by the supervisor as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// Root of the iceoryx2 service names of this flight (unique per SIL run).
+    pub namespace: String,
+    /// The scenario file.
+    pub scenario_path: PathBuf,
+    /// Scenario overrides (`key`, `value`), as `flight sim --set`.
+    pub overrides: Vec<(String, String)>,
+    /// Controller profile (None: the scenario's).
+    pub profile: Option<String>,
+    /// Flight time zero \[ns, `CLOCK_MONOTONIC`\]: every loop's deadlines are aligned to it.
+    pub epoch_ns: u64,
+    /// The tasks stop at this time \[ns, `CLOCK_MONOTONIC`\].
+    pub end_ns: u64,
+    /// UDP port of each vehicle's comm task on `host`.
+    pub comm_ports: Vec<u16>,
+    /// Address of the vehicles (loopback in SIL).
+    pub host: String,
+    /// The swarm's MAVLink signing key (hex).
+    pub key_hex: String,
+    /// Where each task writes its [`TaskReport`].
+    pub report_dir: PathBuf,
+    /// Ask for SCHED_FIFO and mlockall.
+    pub realtime: bool,
+    /// The faults of the flight (the comm task acts on [`Fault::Silence`] itself).
+    pub faults: Vec<Fault>,
+}
+
+/// Why a task could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum TaskError {
+    /// The plan file.
+    #[error("plan {path}: {detail}")]
+    Plan {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        detail: String,
+    },
+    /// The scenario.
+    #[error(transparent)]
+    Scenario(#[from] sim::SimError),
+    /// The controller profile.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The autopilot refused the configuration.
+    #[error("the autopilot: {0}")]
+    Agent(#[from] fmpc::cascade::CascadeError),
+    /// The observer refused its settings.
+    #[error("the observer: {0}")]
+    Observer(String),
+    /// iceoryx2.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// A message failed its validation.
+    #[error(transparent)]
+    Topic(#[from] crate::topics::TopicError),
+    /// A socket.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// Anything else that makes the flight impossible.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl Plan {
+    /// Reads a plan file.
+    pub fn load(path: &Path) -> Result<Self, TaskError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TaskError::Plan {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+        serde_json::from_str(&text).map_err(|e| TaskError::Plan {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })
+    }
+
+    /// Writes it.
+    pub fn save(&self, path: &Path) -> Result<(), TaskError> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| TaskError::Plan {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+        std::fs::write(path, text).map_err(|e| TaskError::Plan {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })
+    }
+
+    /// The scenario with its overrides.
+    pub fn scenario(&self) -> Result<sim::Scenario, TaskError> {
+        let overrides: Vec<(&str, &str)> = self
+            .overrides
+            .iter()
+            .map(|(k, v)| (k.as_str(), v.as_str()))
+            .collect();
+        Ok(sim::Scenario::load_with_overrides(
+            &self.scenario_path,
+            &overrides,
+        )?)
+    }
+
+    /// The controller profile at the scenario's control rate.
+    pub fn cascade_config(
+        &self,
+        scenario: &sim::Scenario,
+    ) -> Result<fmpc::cascade::CascadeConfig, TaskError> {
+        let profile = self
+            .profile
+            .clone()
+            .unwrap_or_else(|| scenario.controller_profile.clone());
+        let (mut config, _) = crate::config::load_profile(&profile)?;
+        config.rate_hz = scenario.controller_rate_hz;
+        Ok(config)
+    }
+
+    /// The swarm key.
+    pub fn key(&self) -> Result<link::SigningKey, TaskError> {
+        link::SigningKey::from_hex(&self.key_hex)
+            .map_err(|e| TaskError::Invalid(format!("plan key_hex: {e}")))
+    }
+
+    /// Flight time of the monotonic instant `t_ns` \[s\] (negative before the epoch).
+    pub fn flight_time(&self, t_ns: u64) -> f64 {
+        (t_ns as i128 - self.epoch_ns as i128) as f64 * 1e-9
+    }
+
+    /// The monotonic instant of flight time `t` \[ns\].
+    pub fn instant(&self, t: f64) -> u64 {
+        let ns = self.epoch_ns as f64 + t.max(0.0) * 1e9;
+        if ns.is_finite() { ns as u64 } else { u64::MAX }
+    }
+
+    /// Whether the flight is over (its end passed or a stop was requested).
+    pub fn finished(&self) -> bool {
+        stop_requested() || crate::rt::now_ns() >= self.end_ns
+    }
+
+    /// MAVLink system id of vehicle `i` (1-based; 0 is broadcast).
+    pub fn system_id(vehicle: usize) -> u8 {
+        (vehicle + 1).min(199) as u8
+    }
+}
+
+/// MAVLink system id of the positioning system (the SIL world sends the anchor ranges as it).
+pub const POSITIONING_SYSTEM_ID: u8 = 200;
+
+static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+
+fn stop_flag() -> &'static Arc<AtomicBool> {
+    STOP.get_or_init(|| Arc::new(AtomicBool::new(false)))
+}
+
+/// Whether SIGTERM or SIGINT arrived (or [`request_stop`] was called).
+pub fn stop_requested() -> bool {
+    stop_flag().load(Ordering::Relaxed)
+}
+
+/// Asks every task loop of this process to end.
+pub fn request_stop() {
+    stop_flag().store(true, Ordering::Relaxed);
+}
+
+/// SIGTERM and SIGINT end the task loops cleanly (report written, nodes removed).
+pub fn install_stop_handler() {
+    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        if let Err(e) = signal_hook::flag::register(signal, Arc::clone(stop_flag())) {
+            eprintln!("warning: cannot install the handler of signal {signal}: {e}");
+        }
+    }
+}
+
+/// A loop's timing in a report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopSummary {
+    /// Nominal period \[ns\].
+    pub period_ns: u64,
+    /// Iterations.
+    pub iterations: u64,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// |period − T| \[ns\]: p50, p99, max.
+    pub jitter_ns: [u64; 3],
+    /// Wake-up latency after the deadline \[ns\]: p50, p99, max.
+    pub wake_latency_ns: [u64; 3],
+}
+
+impl From<&LoopStats> for LoopSummary {
+    fn from(s: &LoopStats) -> Self {
+        let three = |p: Percentiles| [p.p50, p.p99, p.max];
+        Self {
+            period_ns: s.period_ns,
+            iterations: s.iterations,
+            deadline_misses: s.deadline_misses,
+            jitter_ns: three(s.jitter_percentiles()),
+            wake_latency_ns: three(s.latency_percentiles()),
+        }
+    }
+}
+
+/// What a task did, written as JSON when it ends.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TaskReport {
+    /// `sensor`, `control` or `comm`.
+    pub task: String,
+    /// Vehicle index.
+    pub vehicle: usize,
+    /// Process id.
+    pub pid: u32,
+    /// The real-time request's outcome ([`crate::rt::RealtimeReport`]).
+    pub realtime: String,
+    /// Whether SCHED_FIFO and mlockall were both granted.
+    pub realtime_granted: bool,
+    /// The periodic loop.
+    pub main_loop: LoopSummary,
+    /// State estimate published → received by the control task \[ns\]: p50, p99, max (control
+    /// task only).
+    pub estimate_latency_ns: Option<[u64; 3]>,
+    /// Named counters (messages, drops by reason, fallbacks …).
+    pub counters: Vec<(String, u64)>,
+}
+
+impl TaskReport {
+    /// Adds to counter `name`.
+    pub fn count(&mut self, name: &str, n: u64) {
+        match self.counters.iter_mut().find(|(k, _)| k == name) {
+            Some((_, v)) => *v += n,
+            None => self.counters.push((name.to_owned(), n)),
+        }
+    }
+
+    /// Counter `name` (0 if absent).
+    pub fn counter(&self, name: &str) -> u64 {
+        self.counters
+            .iter()
+            .find(|(k, _)| k == name)
+            .map_or(0, |(_, v)| *v)
+    }
+
+    /// Writes it to `dir/<task>-v<vehicle>-<pid>.json`.
+    pub fn save(&self, dir: &Path) -> Result<PathBuf, TaskError> {
+        let path = dir.join(format!("{}-v{}-{}.json", self.task, self.vehicle, self.pid));
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| TaskError::Invalid(format!("report: {e}")))?;
+        std::fs::write(&path, text).map_err(|source| TaskError::Io {
+            what: format!("writing {}", path.display()),
+            source,
+        })?;
+        Ok(path)
+    }
+}
+
+/// Runs task `kind` of `vehicle` under `plan` until the flight ends; writes its report.
+pub fn run_task(kind: TaskKind, plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
+    if vehicle >= plan.comm_ports.len() {
+        return Err(TaskError::Invalid(format!(
+            "vehicle {vehicle}: the plan has {} vehicles",
+            plan.comm_ports.len()
+        )));
+    }
+    let report = match kind {
+        TaskKind::Sensor => sensor::run(plan, vehicle)?,
+        TaskKind::Control => control::run(plan, vehicle)?,
+        TaskKind::Comm => comm::run(plan, vehicle)?,
+    };
+    report.save(&plan.report_dir)?;
+    Ok(report)
+}
+
+/// The real-time request of a task (Table 3.14 priority), or none when the plan says so.
+fn realtime(plan: &Plan, priority: u8) -> (String, bool) {
+    if plan.realtime {
+        let r = crate::rt::try_realtime(priority);
+        (r.to_string(), r.fully_granted())
+    } else {
+        ("not requested".to_owned(), false)
+    }
+}
+
+/// Sleeps until `epoch_ns` (tasks start their loops together at flight time zero).
+fn wait_for_epoch(plan: &Plan) {
+    crate::rt::sleep_until_ns(plan.epoch_ns);
+}
+
+/// The first deadline grid point of period `period_ns` at or after now, on the grid that
+/// starts at the epoch (a restarted task keeps the others' phase).
+fn aligned_start(plan: &Plan, period_ns: u64) -> u64 {
+    let now = crate::rt::now_ns();
+    if now <= plan.epoch_ns {
+        return plan.epoch_ns;
+    }
+    let periods = (now - plan.epoch_ns).div_ceil(period_ns);
+    plan.epoch_ns + periods * period_ns
+}

@@ -1,0 +1,627 @@
+//! Software in the loop: the vehicles' task processes, as they run on the vehicles, flown in
+//! real time against the simulator.
+//!
+//! The supervisor ([`run`]) loads the scenario, writes the [`Plan`], starts the simulated
+//! world, then one sensor, control and comm process per vehicle (`flight task …`), and after
+//! the flight collects their reports. The world ([`sim::World`]: plants, payload, sensors)
+//! steps on the plant-rate grid of the real clock and stands in for the hardware:
+//!
+//! * IMU: each sample is published on the vehicle's `hw/imu` topic (the MPU9250 driver's place);
+//! * motors: the newest command on `hw/motors` (the PCA9685's place) drives the plant;
+//! * UWB: each fix's anchor ranges are sent as a signed `QUAD_ANCHOR_RANGES` datagram to the
+//!   vehicle's comm task, as a positioning system would;
+//! * the network between the vehicles is real: the comm tasks' UDP over loopback.
+//!
+//! Faults ([`Fault`]) are injected by the supervisor (killing and restarting a control process,
+//! withholding fixes) or by the comm task (a silent radio). The vehicles' true states are
+//! recorded at the control rate and scored with the same metrics as `flight sim`.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use link::{Link, LinkConfig, UdpLink};
+use serde::{Deserialize, Serialize};
+use sim::{Measurement, Metrics, Scenario, VehicleTrace, World, WorldOutput};
+
+use super::{Fault, POSITIONING_SYSTEM_ID, Plan, TaskError, TaskKind, TaskReport};
+use crate::failsafe::{Mode, Reaction, Trigger};
+use crate::ipc::{TaskNode, TopicPublisher, TopicSubscriber};
+use crate::rt::{now_ns, sleep_until_ns};
+use crate::topics::{FailsafeEvent, ImuSample, PwmCommand, Stamp, service};
+
+/// Environment variable with a command (and arguments) to start the task processes under, e.g.
+/// `qemu-aarch64 -L /usr/aarch64-linux-gnu` for the cross-built binary.
+pub const TASK_WRAPPER_ENV: &str = "FLIGHT_TASK_WRAPPER";
+
+/// How to fly a SIL run.
+#[derive(Debug, Clone)]
+pub struct SilOptions {
+    /// Scenario name in `scenarios/` or a path.
+    pub scenario: String,
+    /// Scenario overrides.
+    pub overrides: Vec<(String, String)>,
+    /// Controller profile (None: the scenario's).
+    pub profile: Option<String>,
+    /// Where the plan and the reports go.
+    pub report_dir: PathBuf,
+    /// Time between starting the processes and flight time zero \[s\].
+    pub startup: f64,
+    /// Ask for real-time priorities.
+    pub realtime: bool,
+    /// Run the tasks as threads of this process instead of processes (tests; no faults that
+    /// kill processes).
+    pub threads: bool,
+    /// Faults to inject.
+    pub faults: Vec<Fault>,
+}
+
+impl SilOptions {
+    /// Defaults for `scenario`: reports in `results/sil/<scenario>/`, 1.5 s start-up, real time
+    /// requested, processes.
+    pub fn new(scenario: &str) -> Self {
+        let stem = Path::new(scenario)
+            .file_stem()
+            .map_or_else(|| scenario.to_owned(), |s| s.to_string_lossy().into_owned());
+        Self {
+            scenario: scenario.to_owned(),
+            overrides: Vec::new(),
+            profile: None,
+            report_dir: PathBuf::from("results/sil").join(stem),
+            startup: 1.5,
+            realtime: true,
+            threads: false,
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// A failsafe transition seen by the supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SeenTransition {
+    /// Vehicle.
+    pub vehicle: usize,
+    /// Flight time of the event \[s\].
+    pub t: f64,
+    /// Mode after.
+    pub mode: u8,
+    /// Trigger code.
+    pub trigger: u8,
+    /// Reaction code.
+    pub reaction: u8,
+    /// Detail.
+    pub detail: u32,
+}
+
+impl SeenTransition {
+    /// Whether it is (mode, trigger, reaction).
+    pub fn is(&self, mode: Mode, trigger: Trigger, reaction: Reaction) -> bool {
+        self.mode == mode as u8 && self.trigger == trigger as u8 && self.reaction == reaction as u8
+    }
+}
+
+/// The outcome of a SIL flight.
+#[derive(Debug, Clone, Serialize)]
+pub struct SilOutcome {
+    /// Scenario name.
+    pub scenario: String,
+    /// The metrics of the vehicles' true trajectories (as `flight sim` computes them).
+    pub metrics: Metrics,
+    /// Every task's report (a killed task has none; a restarted one adds its own).
+    pub reports: Vec<TaskReport>,
+    /// The failsafe transitions, in order.
+    pub transitions: Vec<SeenTransition>,
+    /// Plant steps the world ran late by more than one step (it catches up).
+    pub world_late_steps: u64,
+    /// The world's IMU samples and UWB fixes sent.
+    pub measurements_sent: u64,
+    /// True positions of each vehicle at the control rate (x, y, z), for the tests.
+    pub positions: Vec<Vec<[f64; 3]>>,
+    /// Flight time of each recorded position \[s\].
+    pub t: Vec<f64>,
+}
+
+impl SilOutcome {
+    /// The reports of task `kind` of `vehicle`.
+    pub fn reports_of(&self, kind: TaskKind, vehicle: usize) -> impl Iterator<Item = &TaskReport> {
+        self.reports
+            .iter()
+            .filter(move |r| r.task == kind.name() && r.vehicle == vehicle)
+    }
+
+    /// A summary table of the loops and links.
+    pub fn table(&self) -> String {
+        let mut s = String::from(
+            "| task | vehicle | iterations | deadline misses | jitter p99 [µs] | estimate latency p50 / p99 [µs] | real time |\n|---|---|---|---|---|---|---|\n",
+        );
+        for r in &self.reports {
+            let latency = r.estimate_latency_ns.map_or("–".to_owned(), |l| {
+                format!("{:.1} / {:.1}", l[0] as f64 / 1e3, l[1] as f64 / 1e3)
+            });
+            s += &format!(
+                "| {} | {} | {} | {} | {:.1} | {} | {} |\n",
+                r.task,
+                r.vehicle,
+                r.main_loop.iterations,
+                r.main_loop.deadline_misses,
+                r.main_loop.jitter_ns[1] as f64 / 1e3,
+                latency,
+                if r.realtime_granted {
+                    "granted"
+                } else {
+                    "refused"
+                },
+            );
+        }
+        s
+    }
+}
+
+/// One task as the supervisor started it.
+enum Running {
+    Process(Child),
+    Thread(std::thread::JoinHandle<Result<TaskReport, TaskError>>),
+}
+
+fn start_task(
+    kind: TaskKind,
+    vehicle: usize,
+    plan: &Plan,
+    plan_path: &Path,
+    threads: bool,
+) -> Result<Running, TaskError> {
+    if threads {
+        let plan = plan.clone();
+        return Ok(Running::Thread(std::thread::spawn(move || {
+            super::run_task(kind, &plan, vehicle)
+        })));
+    }
+    let exe = std::env::current_exe().map_err(|source| TaskError::Io {
+        what: "finding the flight binary".into(),
+        source,
+    })?;
+    let wrapper = std::env::var(TASK_WRAPPER_ENV).unwrap_or_default();
+    let mut words = wrapper.split_whitespace();
+    let mut command = match words.next() {
+        Some(program) => {
+            let mut c = Command::new(program);
+            c.args(words).arg(&exe);
+            c
+        }
+        None => Command::new(&exe),
+    };
+    command
+        .args(["task", kind.name(), "--plan"])
+        .arg(plan_path)
+        .args(["--vehicle", &vehicle.to_string()])
+        .stdin(Stdio::null());
+    command
+        .spawn()
+        .map(Running::Process)
+        .map_err(|source| TaskError::Io {
+            what: format!("starting the {} task of vehicle {vehicle}", kind.name()),
+            source,
+        })
+}
+
+/// Free UDP ports on loopback (bound and released; the tasks bind them right after).
+fn free_ports(n: usize) -> Result<Vec<u16>, TaskError> {
+    let sockets = (0..n)
+        .map(|_| UdpSocket::bind("127.0.0.1:0"))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|source| TaskError::Io {
+            what: "finding free UDP ports".into(),
+            source,
+        })?;
+    sockets
+        .iter()
+        .map(|s| s.local_addr().map(|a| a.port()))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|source| TaskError::Io {
+            what: "finding free UDP ports".into(),
+            source,
+        })
+}
+
+/// A fresh key per SIL flight (the swarm key of a real flight comes from its configuration).
+fn flight_key(namespace: &str) -> link::SigningKey {
+    // Not a secret: the processes are local; it only has to differ between runs.
+    let seed = format!("quadswarm sil {namespace} {}", now_ns());
+    link::SigningKey::from_passphrase(&seed)
+        .unwrap_or_else(|_| link::SigningKey::new([7; 32]).expect("a constant key is valid"))
+}
+
+/// The hardware of one vehicle as the world sees it.
+struct Hardware {
+    imu: TopicPublisher<ImuSample>,
+    motors: TopicSubscriber<PwmCommand>,
+    events: TopicSubscriber<FailsafeEvent>,
+    comm: SocketAddr,
+    imu_seq: u64,
+    _node: TaskNode,
+}
+
+/// Flies scenario `options.scenario` in SIL (module docs).
+pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
+    let path = crate::simulate::scenario_path(&options.scenario);
+    let overrides: Vec<(&str, &str)> = options
+        .overrides
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    let scenario = Scenario::load_with_overrides(&path, &overrides)?;
+    if scenario.sensors.imu.is_none() || scenario.sensors.uwb.is_none() {
+        return Err(TaskError::Invalid(format!(
+            "scenario `{}`: SIL flies on the sensors, so it needs [sensors.imu] and [sensors.uwb] \
+             (e.g. --set sensors.imu.rate_hz=100 --set sensors.uwb.rate_hz=10)",
+            scenario.name
+        )));
+    }
+    if options.threads
+        && options
+            .faults
+            .iter()
+            .any(|f| matches!(f, Fault::KillControl { .. } | Fault::RestartControl { .. }))
+    {
+        return Err(TaskError::Invalid(
+            "killing or restarting a task needs processes, not --threads".into(),
+        ));
+    }
+    let n = scenario.vehicles.len();
+    std::fs::create_dir_all(&options.report_dir).map_err(|source| TaskError::Io {
+        what: format!("creating {}", options.report_dir.display()),
+        source,
+    })?;
+    // Reports of an earlier run in the same folder must not be mistaken for this one's.
+    if let Ok(entries) = std::fs::read_dir(&options.report_dir) {
+        for entry in entries.flatten() {
+            if entry.path().extension().is_some_and(|e| e == "json") {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+    let _ = crate::ipc::cleanup_dead_nodes();
+    let namespace = format!("quadswarm-sil-{}", std::process::id());
+    let comm_ports = free_ports(n)?;
+    let startup_ns = (options.startup.max(0.1) * 1e9) as u64;
+    let epoch_ns = now_ns() + startup_ns;
+    let end_ns = epoch_ns + (scenario.duration * 1e9) as u64;
+    let key = flight_key(&namespace);
+    let plan = Plan {
+        namespace: namespace.clone(),
+        scenario_path: path.clone(),
+        overrides: options.overrides.clone(),
+        profile: options.profile.clone(),
+        epoch_ns,
+        end_ns,
+        comm_ports: comm_ports.clone(),
+        host: "127.0.0.1".into(),
+        key_hex: key.to_hex(),
+        report_dir: options.report_dir.clone(),
+        realtime: options.realtime,
+        faults: options.faults.clone(),
+    };
+    let plan_path = options.report_dir.join("plan.json");
+    plan.save(&plan_path)?;
+
+    // The world's side of the hardware, before any task starts (they find the services).
+    let mut hardware = Vec::with_capacity(n);
+    for (i, port) in comm_ports.iter().enumerate() {
+        let node = TaskNode::new(&format!("v{i}/hw"), &namespace, i as u8)?;
+        hardware.push(Hardware {
+            imu: node.publisher_on::<ImuSample>(service::HW_IMU)?,
+            motors: node.subscriber_on::<PwmCommand>(service::HW_MOTORS)?,
+            events: node.subscriber::<FailsafeEvent>()?,
+            comm: SocketAddr::from(([127, 0, 0, 1], *port)),
+            imu_seq: 0,
+            _node: node,
+        });
+    }
+    let mut positioning = UdpLink::bind(
+        "127.0.0.1:0",
+        Link::new(LinkConfig::new(key, POSITIONING_SYSTEM_ID, 1, 0)),
+    )
+    .map_err(|source| TaskError::Io {
+        what: "binding the positioning system's socket".into(),
+        source,
+    })?;
+
+    let mut running: Vec<(TaskKind, usize, Running)> = Vec::new();
+    for i in 0..n {
+        for kind in TaskKind::ALL {
+            running.push((
+                kind,
+                i,
+                start_task(kind, i, &plan, &plan_path, options.threads)?,
+            ));
+        }
+    }
+    let flown = fly_world(
+        &scenario,
+        &plan,
+        &mut hardware,
+        &mut positioning,
+        &mut running,
+        options,
+        &plan_path,
+    );
+    // Whatever happened, the tasks end: at the plan's end they stop by themselves; a failed
+    // world stops them with SIGTERM.
+    if flown.is_err() {
+        for (_, _, r) in &running {
+            if let Running::Process(child) = r {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(child.id() as i32),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
+            }
+        }
+    }
+    let grace = now_ns() + 5_000_000_000;
+    let mut thread_reports = Vec::new();
+    for (kind, vehicle, r) in running {
+        match r {
+            Running::Process(mut child) => loop {
+                match child.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if now_ns() < grace => std::thread::sleep(Duration::from_millis(20)),
+                    _ => {
+                        eprintln!(
+                            "warning: the {} task of vehicle {vehicle} did not stop; killed",
+                            kind.name()
+                        );
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        break;
+                    }
+                }
+            },
+            Running::Thread(handle) => match handle.join() {
+                Ok(Ok(report)) => thread_reports.push(report),
+                Ok(Err(e)) => eprintln!(
+                    "warning: the {} task of vehicle {vehicle}: {e}",
+                    kind.name()
+                ),
+                Err(_) => eprintln!(
+                    "warning: the {} task of vehicle {vehicle} panicked",
+                    kind.name()
+                ),
+            },
+        }
+    }
+    let mut flown = flown?;
+    // The reports: files written by the processes (threads wrote them too).
+    let _ = thread_reports;
+    let mut reports = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(&options.report_dir) {
+        let mut paths: Vec<PathBuf> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension().is_some_and(|e| e == "json")
+                    && p.file_name()
+                        .is_some_and(|f| f != "plan.json" && f != "outcome.json")
+            })
+            .collect();
+        paths.sort();
+        for p in paths {
+            if let Ok(text) = std::fs::read_to_string(&p)
+                && let Ok(r) = serde_json::from_str::<TaskReport>(&text)
+            {
+                reports.push(r);
+            }
+        }
+    }
+    flown.reports = reports;
+    if let Ok(text) = serde_json::to_string_pretty(&flown) {
+        let _ = std::fs::write(options.report_dir.join("outcome.json"), text);
+    }
+    let _ = crate::ipc::cleanup_dead_nodes();
+    Ok(flown)
+}
+
+/// The world's real-time loop (module docs), with the supervisor's faults.
+#[allow(clippy::too_many_arguments)]
+fn fly_world(
+    scenario: &Scenario,
+    plan: &Plan,
+    hardware: &mut [Hardware],
+    positioning: &mut UdpLink,
+    running: &mut Vec<(TaskKind, usize, Running)>,
+    options: &SilOptions,
+    plan_path: &Path,
+) -> Result<SilOutcome, TaskError> {
+    let n = scenario.vehicles.len();
+    let mut world = World::new(scenario)?;
+    let h = world.dt();
+    let h_ns = (h * 1e9).round() as u64;
+    let sub = scenario.plant_steps_per_control();
+    let mut traces: Vec<VehicleTrace<()>> = world
+        .plants()
+        .iter()
+        .map(|p| VehicleTrace {
+            params: *p.params(),
+            states: Vec::new(),
+            pwm: Vec::new(),
+            commanded_pwm: Vec::new(),
+            motor_pwm: Vec::new(),
+            saturated: Vec::new(),
+            references: Vec::new(),
+            disturbances: Vec::new(),
+            telemetry: Vec::new(),
+            formation_references: Vec::new(),
+            packets: Vec::new(),
+            out_of_range_commands: 0,
+            imu_samples: 0,
+            range_fixes: 0,
+        })
+        .collect();
+    let mut times = Vec::new();
+    let mut events = Vec::new();
+    let mut transitions = Vec::new();
+    let mut late = 0u64;
+    let mut sent = 0u64;
+    let mut pending: Vec<Fault> = options.faults.clone();
+    let total_steps = (scenario.duration / h).round() as usize;
+    let mut failure: Option<TaskError> = None;
+
+    sleep_until_ns(plan.epoch_ns);
+    while world.steps() < total_steps && failure.is_none() {
+        let k = world.steps();
+        let deadline = plan.epoch_ns + (k as u64 + 1) * h_ns;
+        let now = now_ns();
+        if now > deadline + h_ns {
+            late += 1;
+        } else {
+            sleep_until_ns(deadline);
+        }
+        let t = world.time();
+        // Faults due now.
+        pending.retain(|f| match *f {
+            Fault::KillControl { vehicle, t: at } if t >= at => {
+                for (kind, v, r) in running.iter() {
+                    if *kind == TaskKind::Control
+                        && *v == vehicle
+                        && let Running::Process(child) = r
+                    {
+                        let _ = nix::sys::signal::kill(
+                            nix::unistd::Pid::from_raw(child.id() as i32),
+                            nix::sys::signal::Signal::SIGKILL,
+                        );
+                    }
+                }
+                false
+            }
+            Fault::RestartControl { vehicle, t: at } if t >= at => {
+                match start_task(TaskKind::Control, vehicle, plan, plan_path, false) {
+                    Ok(r) => running.push((TaskKind::Control, vehicle, r)),
+                    Err(e) => failure = Some(e),
+                }
+                false
+            }
+            _ => true,
+        });
+        // Motors: the newest command of each vehicle's sensor task.
+        for (i, hw) in hardware.iter_mut().enumerate() {
+            if let Some(cmd) = hw.motors.latest()?
+                && let Ok(pwm) = cmd.to_pwm()
+            {
+                world.plants_mut()[i].command(&pwm);
+            }
+            hw.events.drain(|e| {
+                transitions.push(SeenTransition {
+                    vehicle: i,
+                    t: plan.flight_time(e.stamp.t_ns),
+                    mode: e.mode,
+                    trigger: e.trigger,
+                    reaction: e.reaction,
+                    detail: e.detail,
+                });
+            })?;
+        }
+        if k.is_multiple_of(sub) {
+            times.push(t);
+            for (i, trace) in traces.iter_mut().enumerate() {
+                let plant = &world.plants()[i];
+                trace.states.push(*plant.state());
+                trace.pwm.push(plant.command_pwm());
+                trace.commanded_pwm.push(plant.command_pwm());
+                trace.motor_pwm.push(plant.motor_pwm());
+                trace.saturated.push(false);
+                trace.references.push(scenario.reference_at(i, t));
+                trace.disturbances.push(world.disturbance(i, t));
+                trace.telemetry.push(());
+                trace.formation_references.push(None);
+            }
+        }
+        let mut publish_error = None;
+        world.step(&mut |out| match out {
+            WorldOutput::Contact(c) => events.push(sim::Event::GroundContact(c)),
+            WorldOutput::Measurement(i, Measurement::Imu(s)) => {
+                let hw = &mut hardware[i];
+                // Stamped with the sample's instant on the common clock (flight time + epoch).
+                if let Ok(mut m) = ImuSample::from_sim(&s, hw.imu_seq) {
+                    m.stamp = Stamp::new(plan.instant(s.t), hw.imu_seq);
+                    hw.imu_seq += 1;
+                    if let Err(e) = hw.imu.send(&m) {
+                        publish_error.get_or_insert(e);
+                    }
+                    sent += 1;
+                    traces[i].imu_samples += 1;
+                }
+            }
+            WorldOutput::Measurement(i, Measurement::Ranges(r)) => {
+                let withheld = options.faults.iter().any(|f| match *f {
+                    Fault::FixLoss {
+                        vehicle,
+                        t: at,
+                        duration,
+                    } => vehicle == i && r.t >= at && r.t < at + duration,
+                    _ => false,
+                });
+                if withheld {
+                    return;
+                }
+                let mut ranges = link::AnchorRanges {
+                    sender: POSITIONING_SYSTEM_ID,
+                    t_us: plan.instant(r.t) / 1000,
+                    anchor_ids: [0; link::messages::MAX_ANCHORS],
+                    ranges: [0.0; link::messages::MAX_ANCHORS],
+                    count: r.count.min(link::messages::MAX_ANCHORS),
+                };
+                for k in 0..ranges.count {
+                    ranges.anchor_ids[k] = k as u16;
+                    ranges.ranges[k] = r.ranges[k];
+                }
+                if let Ok(msg) = ranges.to_message() {
+                    let _ = positioning.send_to(&msg, hardware[i].comm);
+                    sent += 1;
+                    traces[i].range_fixes += 1;
+                }
+            }
+        })?;
+        if let Some(e) = publish_error {
+            return Err(e.into());
+        }
+    }
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    // Drain the last transitions.
+    for (i, hw) in hardware.iter_mut().enumerate() {
+        hw.events.drain(|e| {
+            transitions.push(SeenTransition {
+                vehicle: i,
+                t: plan.flight_time(e.stamp.t_ns),
+                mode: e.mode,
+                trigger: e.trigger,
+                reaction: e.reaction,
+                detail: e.detail,
+            });
+        })?;
+    }
+    let metrics = Metrics::compute_with(
+        &times,
+        &traces,
+        &events,
+        scenario.control_dt(),
+        scenario.coordination.schedule.vicinity,
+        scenario.coordination.formation.as_deref(),
+    );
+    let positions = traces
+        .iter()
+        .map(|t| t.states.iter().map(|s| [s[0], s[1], s[2]]).collect())
+        .collect();
+    let _ = n;
+    Ok(SilOutcome {
+        scenario: scenario.name.clone(),
+        metrics,
+        reports: Vec::new(),
+        transitions,
+        world_late_steps: late,
+        measurements_sent: sent,
+        positions,
+        t: times,
+    })
+}
