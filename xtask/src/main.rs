@@ -6,6 +6,7 @@
 //! * `thesis`: the simulations of thesis 4.1 and a report beside the thesis' numbers.
 //! * `payload`: the tethered-payload scenarios, `results/payload.md` and their figures.
 
+mod cross;
 mod payload;
 mod thesis;
 
@@ -33,6 +34,9 @@ enum Task {
         /// Skip the Python tests (Rust only).
         #[arg(long)]
         no_python: bool,
+        /// Skip the aarch64 cross build and its qemu smoke run.
+        #[arg(long)]
+        no_cross: bool,
     },
     /// Run the solver benchmarks and print the summary table.
     Bench,
@@ -46,16 +50,30 @@ enum Task {
     },
     /// Run the tethered-payload scenarios and write results/payload.md (+ figures).
     Payload,
+    /// Cross-build the flight binary for the Raspberry Pi (aarch64-unknown-linux-gnu) into
+    /// target/cross.
+    Cross {
+        /// Build the release profile instead of dev.
+        #[arg(long)]
+        release: bool,
+        /// Run smoke commands of the binary under qemu-aarch64.
+        #[arg(long)]
+        qemu: bool,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Task::Test { no_python } => test(no_python),
+        Task::Test {
+            no_python,
+            no_cross,
+        } => test(no_python, no_cross),
         Task::Bench => bench(),
         Task::Python => python_env().map(|_| ()),
         Task::Thesis { jobs } => run_thesis(jobs),
         Task::Payload => run_payload(),
+        Task::Cross { release, qemu } => cross::cross(release, qemu),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -121,7 +139,7 @@ fn ensure_toolchain() -> Result<(), String> {
     Ok(())
 }
 
-fn test(no_python: bool) -> Result<(), String> {
+fn test(no_python: bool, no_cross: bool) -> Result<(), String> {
     ensure_toolchain()?;
     run("format", cargo().args(["fmt", "--all", "--", "--check"]))?;
     run(
@@ -160,6 +178,9 @@ fn test(no_python: bool) -> Result<(), String> {
                 "crates/pyquad/tests",
             ]),
         )?;
+    }
+    if !no_cross {
+        cross::cross(false, true)?;
     }
     eprintln!("\nxtask test: all checks passed");
     Ok(())
