@@ -75,6 +75,28 @@ pub struct VehicleTrace<T> {
     pub range_fixes: usize,
 }
 
+impl<T> VehicleTrace<T> {
+    /// An empty record of a vehicle with `params`, room for `steps` control steps.
+    pub fn with_capacity(params: Params, steps: usize) -> Self {
+        Self {
+            params,
+            states: Vec::with_capacity(steps),
+            pwm: Vec::with_capacity(steps),
+            commanded_pwm: Vec::with_capacity(steps),
+            motor_pwm: Vec::with_capacity(steps),
+            saturated: Vec::with_capacity(steps),
+            references: Vec::with_capacity(steps),
+            disturbances: Vec::with_capacity(steps),
+            telemetry: Vec::with_capacity(steps),
+            formation_references: Vec::with_capacity(steps),
+            packets: Vec::new(),
+            out_of_range_commands: 0,
+            imu_samples: 0,
+            range_fixes: 0,
+        }
+    }
+}
+
 /// The payload's record, one entry per control step (aligned with [`RunResult::t`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PayloadTrace {
@@ -138,22 +160,7 @@ pub fn run<A: Autopilot>(
     let mut traces: Vec<VehicleTrace<A::Telemetry>> = world
         .plants()
         .iter()
-        .map(|p| VehicleTrace {
-            params: *p.params(),
-            states: Vec::with_capacity(steps + 1),
-            pwm: Vec::with_capacity(steps + 1),
-            commanded_pwm: Vec::with_capacity(steps + 1),
-            motor_pwm: Vec::with_capacity(steps + 1),
-            saturated: Vec::with_capacity(steps + 1),
-            references: Vec::with_capacity(steps + 1),
-            disturbances: Vec::with_capacity(steps + 1),
-            telemetry: Vec::with_capacity(steps + 1),
-            formation_references: Vec::with_capacity(steps + 1),
-            packets: Vec::new(),
-            out_of_range_commands: 0,
-            imu_samples: 0,
-            range_fixes: 0,
-        })
+        .map(|p| VehicleTrace::with_capacity(*p.params(), steps + 1))
         .collect();
     let mut times = Vec::with_capacity(steps + 1);
     let mut events = Vec::new();
@@ -166,8 +173,6 @@ pub fn run<A: Autopilot>(
     let mut current: Vec<Packet> = Vec::with_capacity(n);
     let mut peers: Vec<Packet> = Vec::with_capacity(n);
     let on_arrival = scenario.advances_on_arrival();
-    let sets = scenario.reference_sets();
-    let vicinity = coordination.schedule.vicinity;
     let mut set = 0usize;
     let mut payload_trace = scenario.payload.as_ref().map(|p| PayloadTrace {
         body: p.body.clone(),
@@ -185,20 +190,11 @@ pub fn run<A: Autopilot>(
     for k in 0..=steps {
         let t = k as f64 / rate;
         times.push(t);
-        if on_arrival && set + 1 < sets {
-            let due = scenario
-                .vehicles
-                .iter()
-                .filter_map(|v| v.references.get(set + 1))
-                .all(|r| r.t <= t + 1e-9);
-            let arrived = world.plants().iter().enumerate().all(|(i, p)| {
-                let r = scenario.reference_of_set(i, set).position;
-                let s = p.state();
-                ((s[0] - r[0]).powi(2) + (s[1] - r[1]).powi(2)).sqrt() <= vicinity
+        if on_arrival {
+            set = scenario.next_set(set, t, |i| {
+                let s = world.plants()[i].state();
+                Some([s[0], s[1]])
             });
-            if due && arrived {
-                set += 1;
-            }
         }
         if let (Some(payload), Some(trace)) = (world.payload(), &mut payload_trace) {
             trace.states.push(payload.state());

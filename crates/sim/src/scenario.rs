@@ -1261,6 +1261,33 @@ impl Scenario {
         refs[set.min(refs.len() - 1)].reference
     }
 
+    /// The reference set in force after a control step at `t` of an arrival schedule (4.1.2):
+    /// `set + 1` once every vehicle's entry `set + 1` is due and every vehicle is within the
+    /// schedule's vicinity of its set-`set` target in x-y, else `set`. `position(i)` is vehicle
+    /// i's x-y as the caller knows it (None: unknown, so not arrived).
+    pub fn next_set(
+        &self,
+        set: usize,
+        t: f64,
+        position: impl Fn(usize) -> Option<[f64; 2]>,
+    ) -> usize {
+        if set + 1 >= self.reference_sets() {
+            return set;
+        }
+        let due = self
+            .vehicles
+            .iter()
+            .filter_map(|v| v.references.get(set + 1))
+            .all(|r| r.t <= t + 1e-9);
+        let vicinity = self.coordination.schedule.vicinity;
+        let arrived = (0..self.vehicles.len()).all(|i| {
+            let r = self.reference_of_set(i, set).position;
+            position(i)
+                .is_some_and(|[x, y]| ((x - r[0]).powi(2) + (y - r[1]).powi(2)).sqrt() <= vicinity)
+        });
+        if due && arrived { set + 1 } else { set }
+    }
+
     /// Whether the schedule advances on arrival (`[schedule] advance = "on_arrival"`).
     pub fn advances_on_arrival(&self) -> bool {
         self.coordination.schedule.advance == Advance::OnArrival
