@@ -140,16 +140,23 @@ pub struct DropCounters {
 impl DropCounters {
     /// Frames dropped, all reasons together.
     pub fn dropped(&self) -> u64 {
-        self.truncated
-            + self.malformed
-            + self.version1
-            + self.unknown_message
-            + self.bad_crc
-            + self.unsigned
-            + self.bad_signature
-            + self.replayed
-            + self.stale
-            + self.invalid_value
+        self.by_reason().iter().map(|(_, n)| n).sum()
+    }
+
+    /// The drops by reason, named as the fields.
+    pub fn by_reason(&self) -> [(&'static str, u64); 10] {
+        [
+            ("truncated", self.truncated),
+            ("malformed", self.malformed),
+            ("version1", self.version1),
+            ("unknown_message", self.unknown_message),
+            ("bad_crc", self.bad_crc),
+            ("unsigned", self.unsigned),
+            ("bad_signature", self.bad_signature),
+            ("replayed", self.replayed),
+            ("stale", self.stale),
+            ("invalid_value", self.invalid_value),
+        ]
     }
 
     fn count(&mut self, reason: &DropReason) {

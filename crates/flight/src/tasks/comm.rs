@@ -17,7 +17,6 @@ use link::{Inbound, Link, LinkConfig, UdpLink};
 use nalgebra::{Vector3, Vector4};
 
 use super::{Fault, Plan, TaskError, TaskKind, TaskReport};
-use crate::ipc::TaskNode;
 use crate::rt::{now_ns, priority};
 use crate::topics::{PeerState, PositionFix, Prediction, Stamp, Trajectory};
 
@@ -26,7 +25,12 @@ pub const PEER_LINK_ID: u8 = 1;
 
 /// Runs the comm task of `vehicle` until the flight ends.
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
-    let scenario = plan.scenario()?;
+    let super::TaskContext {
+        scenario,
+        node,
+        mut report,
+        ..
+    } = super::TaskContext::new(plan, TaskKind::Comm, vehicle, priority::UDP_READ)?;
     let anchors: Vec<[f64; 3]> = scenario
         .sensors
         .uwb
@@ -34,12 +38,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         .map(|u| u.anchors.clone())
         .unwrap_or_default();
     let control_dt = scenario.control_dt();
-    let (realtime, realtime_granted) = super::realtime(plan, priority::UDP_READ);
-    let node = TaskNode::new(
-        &TaskKind::Comm.node_name(vehicle),
-        &plan.namespace,
-        vehicle as u8,
-    )?;
     let mut predictions = node.subscriber::<Prediction>()?;
     let mut peers_out = node.publisher::<PeerState>()?;
     let mut fixes_out = node.publisher::<PositionFix>()?;
@@ -62,14 +60,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         _ => None,
     });
 
-    let mut report = TaskReport {
-        task: TaskKind::Comm.name().to_owned(),
-        vehicle,
-        pid: std::process::id(),
-        realtime,
-        realtime_granted,
-        ..TaskReport::default()
-    };
     let mut seq_peer = 0u64;
     let mut seq_fix = 0u64;
     let mut step = 0u32;
@@ -106,14 +96,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             }
         }
         let mut publish_error = None;
-        udp.poll_all(64, |received, _from| {
-            let received = match received {
-                Ok(r) => r,
-                Err(reason) => {
-                    report.count(&format!("link_drop_{reason:?}").to_lowercase(), 1);
-                    return;
-                }
-            };
+        udp.poll(64, |received, _from| {
             let result = match received.inbound {
                 Inbound::Peer(p) => {
                     let sender = usize::from(p.sender).wrapping_sub(1);
@@ -178,6 +161,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     }
     let counters = udp.link().counters();
     report.count("link_dropped_total", counters.dropped());
+    for (reason, n) in counters.by_reason() {
+        if n > 0 {
+            report.count(&format!("link_drop_{reason}"), n);
+        }
+    }
     Ok(report)
 }
 
