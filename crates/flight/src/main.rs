@@ -197,8 +197,16 @@ fn main() -> ExitCode {
                         println!("{}", outcome.table());
                         for tr in &outcome.transitions {
                             println!(
-                                "failsafe: vehicle {} at {:.2} s: mode {} trigger {} reaction {} (detail {})",
-                                tr.vehicle, tr.t, tr.mode, tr.trigger, tr.reaction, tr.detail
+                                "failsafe: vehicle {} at {:.2} s: mode {} trigger {} reaction {} (detail {}) at [{:.2}, {:.2}, {:.2}]",
+                                tr.vehicle,
+                                tr.t,
+                                tr.mode,
+                                tr.trigger,
+                                tr.reaction,
+                                tr.detail,
+                                tr.anchor[0],
+                                tr.anchor[1],
+                                tr.anchor[2]
                             );
                         }
                         println!(
@@ -231,14 +239,13 @@ fn main() -> ExitCode {
             no_log,
             quiet,
         } => {
-            let mut parsed = Vec::new();
-            for item in overrides {
-                let Some((key, value)) = item.split_once('=') else {
-                    eprintln!("error: --set takes KEY=VALUE, got `{item}`");
+            let parsed = match parse_overrides(overrides) {
+                Ok(o) => o,
+                Err(e) => {
+                    eprintln!("error: {e}");
                     return ExitCode::from(2);
-                };
-                parsed.push((key.trim().to_string(), value.trim().to_string()));
-            }
+                }
+            };
             let options = SimOptions {
                 overrides: parsed,
                 profile,

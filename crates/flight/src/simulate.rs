@@ -65,19 +65,27 @@ pub fn scenario_path(name_or_path: &str) -> PathBuf {
     }
 }
 
+/// Loads scenario `name_or_path` ([`scenario_path`]) with `--set` style overrides; returns it
+/// and its file.
+pub fn load_scenario(
+    name_or_path: &str,
+    overrides: &[(String, String)],
+) -> Result<(Scenario, PathBuf), SimError> {
+    let path = scenario_path(name_or_path);
+    let pairs: Vec<(&str, &str)> = overrides
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    Ok((Scenario::load_with_overrides(&path, &pairs)?, path))
+}
+
 /// Runs scenario `name_or_path` with `options`; `progress` receives the fraction done.
 pub fn run_scenario(
     name_or_path: &str,
     options: &SimOptions,
     progress: &mut dyn FnMut(f64),
 ) -> Result<SimOutcome, SimulateError> {
-    let path = scenario_path(name_or_path);
-    let overrides: Vec<(&str, &str)> = options
-        .overrides
-        .iter()
-        .map(|(k, v)| (k.as_str(), v.as_str()))
-        .collect();
-    let scenario = Scenario::load_with_overrides(&path, &overrides)?;
+    let (scenario, path) = load_scenario(name_or_path, &options.overrides)?;
     let scenario_text = std::fs::read_to_string(&path).unwrap_or_default();
     let profile = options
         .profile

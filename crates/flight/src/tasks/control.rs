@@ -16,7 +16,6 @@ use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Ref
 use super::{Plan, TaskError, TaskKind, TaskReport};
 use crate::Agent;
 use crate::failsafe::{FailsafeSettings, Mode, Reaction, Setpoint, setpoint};
-use crate::ipc::TaskNode;
 use crate::rt::{Histogram, PeriodicLoop, priority};
 use crate::topics::{
     FailsafeEvent, LoopId, LoopTiming, PeerState, Prediction, PwmCommand, STATES, Stamp,
@@ -28,20 +27,14 @@ const MAX_PEERS: usize = crate::agent::MAX_PEERS;
 
 /// Runs the control task of `vehicle` until the flight ends.
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
-    let scenario = plan.scenario()?;
-    let spec = scenario
-        .vehicles
-        .get(vehicle)
-        .ok_or_else(|| TaskError::Invalid(format!("no vehicle {vehicle} in the scenario")))?;
-    let params = spec.params;
-    let config = plan.cascade_config(&scenario)?;
+    let super::TaskContext {
+        scenario,
+        params,
+        config,
+        node,
+        mut report,
+    } = super::TaskContext::new(plan, TaskKind::Control, vehicle, priority::CONTROL)?;
     let period_ns = (config.dt() * 1e9).round() as u64;
-    let (realtime, realtime_granted) = super::realtime(plan, priority::CONTROL);
-    let node = TaskNode::new(
-        &TaskKind::Control.node_name(vehicle),
-        &plan.namespace,
-        vehicle as u8,
-    )?;
     let mut estimates = node.subscriber::<StateEstimate>()?;
     let mut peers = node.subscriber::<PeerState>()?;
     let mut failsafe_events = node.subscriber::<FailsafeEvent>()?;
@@ -56,14 +49,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     };
     let settings = FailsafeSettings::default();
 
-    let mut report = TaskReport {
-        task: TaskKind::Control.name().to_owned(),
-        vehicle,
-        pid: std::process::id(),
-        realtime,
-        realtime_granted,
-        ..TaskReport::default()
-    };
     let mut latency = Histogram::new();
     let mut latest: Option<StateEstimate> = None;
     let mut table: [Option<Packet>; MAX_PEERS] = [None; MAX_PEERS];
@@ -74,7 +59,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut seq = 0u64;
     let mut streak: u16 = 0;
     let mut set = 0usize;
-    let sets = scenario.reference_sets();
     let on_arrival = scenario.advances_on_arrival();
 
     super::wait_for_epoch(plan);
@@ -139,30 +123,19 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         peer_list.extend(table.iter().flatten().copied());
 
         // The reference: the mission's, or the failsafe's setpoint.
-        if on_arrival && set + 1 < sets {
-            let due = scenario
-                .vehicles
-                .iter()
-                .filter_map(|v| v.references.get(set + 1))
-                .all(|r| r.t <= t + 1e-9);
-            let vicinity = scenario.coordination.schedule.vicinity;
-            let near = |j: usize, x: f64, y: f64| {
-                let r = scenario.reference_of_set(j, set).position;
-                (x - r[0]).hypot(y - r[1]) <= vicinity
-            };
-            let arrived = near(vehicle, state[0], state[1])
-                && (0..scenario.vehicles.len())
-                    .filter(|&j| j != vehicle)
-                    .all(|j| {
-                        table
-                            .get(j)
-                            .copied()
-                            .flatten()
-                            .is_some_and(|p| near(j, p.state[0], p.state[1]))
-                    });
-            if due && arrived {
-                set += 1;
-            }
+        if on_arrival {
+            // Arrival as this vehicle knows it: its own estimate, the peers' newest packets.
+            set = scenario.next_set(set, t, |j| {
+                if j == vehicle {
+                    Some([state[0], state[1]])
+                } else {
+                    table
+                        .get(j)
+                        .copied()
+                        .flatten()
+                        .map(|p| [p.state[0], p.state[1]])
+                }
+            });
         }
         let mission = if on_arrival {
             scenario.reference_of_set(vehicle, set)
@@ -223,16 +196,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             }
         }
         if lp.stats().iterations.is_multiple_of(40) {
-            let flags = if report.realtime_granted {
-                crate::rt::rt_flags::FIFO | crate::rt::rt_flags::MLOCK
-            } else {
-                0
-            };
             timing.send(&LoopTiming::from_stats(
                 Stamp::now(lp.stats().iterations / 40),
                 LoopId::Control,
                 lp.stats(),
-                flags,
+                report.rt_flags(),
             ))?;
         }
     }
@@ -268,14 +236,7 @@ fn send(
     pwm: &Pwm,
     streak: u16,
 ) -> Result<(), TaskError> {
-    let bounded = pwm.map(|v| {
-        if v.is_finite() {
-            v.clamp(0.0, 100.0)
-        } else {
-            0.0
-        }
-    });
-    let mut m = PwmCommand::from_pwm(Stamp::new(t_ns, *seq), &bounded, [false; 4])?;
+    let mut m = PwmCommand::from_pwm(Stamp::new(t_ns, *seq), &super::bounded(pwm), [false; 4])?;
     m.miss_streak = streak;
     commands.send(&m)?;
     *seq += 1;

@@ -250,15 +250,8 @@ impl Plan {
 
     /// The scenario with its overrides.
     pub fn scenario(&self) -> Result<sim::Scenario, TaskError> {
-        let overrides: Vec<(&str, &str)> = self
-            .overrides
-            .iter()
-            .map(|(k, v)| (k.as_str(), v.as_str()))
-            .collect();
-        Ok(sim::Scenario::load_with_overrides(
-            &self.scenario_path,
-            &overrides,
-        )?)
+        let path = self.scenario_path.to_string_lossy();
+        Ok(crate::simulate::load_scenario(&path, &self.overrides)?.0)
     }
 
     /// The controller profile at the scenario's control rate.
@@ -398,6 +391,15 @@ impl TaskReport {
             .map_or(0, |(_, v)| *v)
     }
 
+    /// The [`crate::rt::rt_flags`] of a [`crate::topics::LoopTiming`] for this task.
+    pub fn rt_flags(&self) -> u8 {
+        if self.realtime_granted {
+            crate::rt::rt_flags::FIFO | crate::rt::rt_flags::MLOCK
+        } else {
+            0
+        }
+    }
+
     /// Writes it to `dir/<task>-v<vehicle>-<pid>.json`.
     pub fn save(&self, dir: &Path) -> Result<PathBuf, TaskError> {
         let path = dir.join(format!("{}-v{}-{}.json", self.task, self.vehicle, self.pid));
@@ -409,6 +411,62 @@ impl TaskReport {
         })?;
         Ok(path)
     }
+}
+
+/// What every task loads before its loop: the scenario, the vehicle's parameters and the
+/// controller profile, its iceoryx2 node (after asking for its Table 3.14 priority), and its
+/// report, started.
+struct TaskContext {
+    scenario: sim::Scenario,
+    params: model::Params,
+    config: fmpc::cascade::CascadeConfig,
+    node: crate::ipc::TaskNode,
+    report: TaskReport,
+}
+
+impl TaskContext {
+    fn new(plan: &Plan, kind: TaskKind, vehicle: usize, priority: u8) -> Result<Self, TaskError> {
+        let scenario = plan.scenario()?;
+        let params = scenario
+            .vehicles
+            .get(vehicle)
+            .ok_or_else(|| TaskError::Invalid(format!("no vehicle {vehicle} in the scenario")))?
+            .params;
+        let config = plan.cascade_config(&scenario)?;
+        let (realtime, realtime_granted) = if plan.realtime {
+            let r = crate::rt::try_realtime(priority);
+            (r.to_string(), r.fully_granted())
+        } else {
+            ("not requested".to_owned(), false)
+        };
+        let node =
+            crate::ipc::TaskNode::new(&kind.node_name(vehicle), &plan.namespace, vehicle as u8)?;
+        Ok(Self {
+            scenario,
+            params,
+            config,
+            node,
+            report: TaskReport {
+                task: kind.name().to_owned(),
+                vehicle,
+                pid: std::process::id(),
+                realtime,
+                realtime_granted,
+                ..TaskReport::default()
+            },
+        })
+    }
+}
+
+/// A PWM command made safe for the motors: each entry within [0, 100] %, NaN as 0.
+fn bounded(pwm: &model::Pwm) -> model::Pwm {
+    pwm.map(|v| {
+        if v.is_finite() {
+            v.clamp(0.0, 100.0)
+        } else {
+            0.0
+        }
+    })
 }
 
 /// Runs task `kind` of `vehicle` under `plan` until the flight ends; writes its report.
@@ -426,16 +484,6 @@ pub fn run_task(kind: TaskKind, plan: &Plan, vehicle: usize) -> Result<TaskRepor
     };
     report.save(&plan.report_dir)?;
     Ok(report)
-}
-
-/// The real-time request of a task (Table 3.14 priority), or none when the plan says so.
-fn realtime(plan: &Plan, priority: u8) -> (String, bool) {
-    if plan.realtime {
-        let r = crate::rt::try_realtime(priority);
-        (r.to_string(), r.fully_granted())
-    } else {
-        ("not requested".to_owned(), false)
-    }
 }
 
 /// Sleeps until `epoch_ns` (tasks start their loops together at flight time zero).

@@ -23,7 +23,7 @@ use sim::{Autopilot, Coordination, Measurement, Observation, Reference, Strategy
 use super::{Plan, TaskError, TaskKind, TaskReport};
 use crate::Agent;
 use crate::failsafe::{Failsafe, FailsafeSettings, Setpoint};
-use crate::ipc::TaskNode;
+use crate::ipc::TopicSubscriber;
 use crate::observer::{INIT_TIMEOUT, Observer, ObserverSettings, hover_output};
 use crate::rt::{PeriodicLoop, now_ns, period, priority};
 use crate::topics::ESTIMATED;
@@ -38,19 +38,13 @@ const COVARIANCE_NOT_REPORTED: [f64; ESTIMATED] = [f64::INFINITY; ESTIMATED];
 
 /// Runs the sensor task of `vehicle` until the flight ends.
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
-    let scenario = plan.scenario()?;
-    let spec = scenario
-        .vehicles
-        .get(vehicle)
-        .ok_or_else(|| TaskError::Invalid(format!("no vehicle {vehicle} in the scenario")))?;
-    let params = spec.params;
-    let config = plan.cascade_config(&scenario)?;
-    let (realtime, realtime_granted) = super::realtime(plan, priority::SENSOR_FUSION);
-    let node = TaskNode::new(
-        &TaskKind::Sensor.node_name(vehicle),
-        &plan.namespace,
-        vehicle as u8,
-    )?;
+    let super::TaskContext {
+        scenario,
+        params,
+        config,
+        node,
+        mut report,
+    } = super::TaskContext::new(plan, TaskKind::Sensor, vehicle, priority::SENSOR_FUSION)?;
     let mut imu_in = node.subscriber_on::<ImuSample>(service::HW_IMU)?;
     let mut motors = node.publisher_on::<PwmCommand>(service::HW_MOTORS)?;
     let mut fixes = node.subscriber::<PositionFix>()?;
@@ -85,14 +79,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     // The world holds the first command until the loops start.
     motors.send(&PwmCommand::from_pwm(Stamp::now(0), &applied, [false; 4])?)?;
 
-    let mut report = TaskReport {
-        task: TaskKind::Sensor.name().to_owned(),
-        vehicle,
-        pid: std::process::id(),
-        realtime,
-        realtime_granted,
-        ..TaskReport::default()
-    };
     let mut control_command: Option<PwmCommand> = None;
     let mut fallback_pwm: Option<(f64, Pwm)> = None;
     let mut estimate_seq = 0u64;
@@ -122,14 +108,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 if pass_through && let Ok(pwm) = c.to_pwm() {
                     // The samples taken before this instant were flown on the previous command:
                     // the observer takes them first (its input is causal, `set_input`).
-                    let drained = imu_in.drain(|m| match m.to_sim() {
-                        Ok(mut s) => {
-                            s.t = plan.flight_time(m.stamp.t_ns);
-                            observer.sense(&Measurement::Imu(s));
-                            report.count("imu_samples", 1);
-                        }
-                        Err(_) => report.count("imu_rejected", 1),
-                    });
+                    let drained = feed_imu(&mut imu_in, &mut observer, plan, &mut report);
                     if let Err(e) = drained {
                         ipc_error.get_or_insert(e);
                     }
@@ -156,14 +135,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         let t = plan.flight_time(tick.wake_ns);
 
         // 1. Inputs.
-        imu_in.drain(|m| match m.to_sim() {
-            Ok(mut s) => {
-                s.t = plan.flight_time(m.stamp.t_ns);
-                observer.sense(&Measurement::Imu(s));
-                report.count("imu_samples", 1);
-            }
-            Err(_) => report.count("imu_rejected", 1),
-        })?;
+        feed_imu(&mut imu_in, &mut observer, plan, &mut report)?;
         fixes.drain(|f| {
             let ok = match FixKind::try_from(f.kind) {
                 Ok(FixKind::Ranges) => match f.to_ranges() {
@@ -186,11 +158,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             }
         })?;
         peers.drain(|p| failsafe.peer(t, p.sender))?;
-        if let Some(c) = commands.latest()? {
-            failsafe.control_command(t, u32::from(c.miss_streak));
-            control_command = Some(c);
-            report.count("control_commands", 1);
-        }
         if ticks.is_multiple_of(10)
             && !crate::ipc::is_alive(&crate::ipc::config(), &control_node).unwrap_or(true)
         {
@@ -302,13 +269,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 }
             },
         };
-        let pwm = pwm.map(|v| {
-            if v.is_finite() {
-                v.clamp(0.0, 100.0)
-            } else {
-                0.0
-            }
-        });
+        let pwm = super::bounded(&pwm);
         if pwm != applied {
             applied = pwm;
             observer.set_input(t, &model::mixer::thrust_torque(&params, &applied));
@@ -320,16 +281,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         )?)?;
 
         if ticks.is_multiple_of(100) {
-            let flags = if report.realtime_granted {
-                crate::rt::rt_flags::FIFO | crate::rt::rt_flags::MLOCK
-            } else {
-                0
-            };
             timing.send(&LoopTiming::from_stats(
                 Stamp::now(ticks / 100),
                 LoopId::SensorFusion,
                 lp.stats(),
-                flags,
+                report.rt_flags(),
             ))?;
         }
     }
@@ -342,6 +298,23 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         u64::from(stats.calibration_restarts),
     );
     Ok(report)
+}
+
+/// Feeds the IMU samples waiting on `hw/imu` to the observer, in flight time.
+fn feed_imu(
+    imu_in: &mut TopicSubscriber<ImuSample>,
+    observer: &mut Observer,
+    plan: &Plan,
+    report: &mut TaskReport,
+) -> Result<usize, crate::ipc::IpcError> {
+    imu_in.drain(|m| match m.to_sim() {
+        Ok(mut s) => {
+            s.t = plan.flight_time(m.stamp.t_ns);
+            observer.sense(&Measurement::Imu(s));
+            report.count("imu_samples", 1);
+        }
+        Err(_) => report.count("imu_rejected", 1),
+    })
 }
 
 /// What the fallback autopilot needs for one step.

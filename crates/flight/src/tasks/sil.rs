@@ -92,6 +92,8 @@ pub struct SeenTransition {
     pub reaction: u8,
     /// Detail.
     pub detail: u32,
+    /// Where the reaction holds or descends (the estimate when it began) \[m\].
+    pub anchor: [f64; 3],
 }
 
 impl SeenTransition {
@@ -244,13 +246,7 @@ struct Hardware {
 
 /// Flies scenario `options.scenario` in SIL (module docs).
 pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
-    let path = crate::simulate::scenario_path(&options.scenario);
-    let overrides: Vec<(&str, &str)> = options
-        .overrides
-        .iter()
-        .map(|(k, v)| (k.as_str(), v.as_str()))
-        .collect();
-    let scenario = Scenario::load_with_overrides(&path, &overrides)?;
+    let (scenario, path) = crate::simulate::load_scenario(&options.scenario, &options.overrides)?;
     if scenario.sensors.imu.is_none() || scenario.sensors.uwb.is_none() {
         return Err(TaskError::Invalid(format!(
             "scenario `{}`: SIL flies on the sensors, so it needs [sensors.imu] and [sensors.uwb] \
@@ -268,7 +264,6 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
             "killing or restarting a task needs processes, not --threads".into(),
         ));
     }
-    let n = scenario.vehicles.len();
     std::fs::create_dir_all(&options.report_dir).map_err(|source| TaskError::Io {
         what: format!("creating {}", options.report_dir.display()),
         source,
@@ -283,6 +278,7 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
     }
     let _ = crate::ipc::cleanup_dead_nodes();
     let namespace = format!("quadswarm-sil-{}", std::process::id());
+    let n = scenario.vehicles.len();
     let comm_ports = free_ports(n)?;
     let startup_ns = (options.startup.max(0.1) * 1e9) as u64;
     let epoch_ns = now_ns() + startup_ns;
@@ -359,7 +355,6 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
         }
     }
     let grace = now_ns() + 5_000_000_000;
-    let mut thread_reports = Vec::new();
     for (kind, vehicle, r) in running {
         match r {
             Running::Process(mut child) => loop {
@@ -378,7 +373,8 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
                 }
             },
             Running::Thread(handle) => match handle.join() {
-                Ok(Ok(report)) => thread_reports.push(report),
+                // Threads write their reports like the processes.
+                Ok(Ok(_)) => {}
                 Ok(Err(e)) => eprintln!(
                     "warning: the {} task of vehicle {vehicle}: {e}",
                     kind.name()
@@ -391,8 +387,7 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
         }
     }
     let mut flown = flown?;
-    // The reports: files written by the processes (threads wrote them too).
-    let _ = thread_reports;
+    // The reports: the files the tasks wrote.
     let mut reports = Vec::new();
     if let Ok(entries) = std::fs::read_dir(&options.report_dir) {
         let mut paths: Vec<PathBuf> = entries
@@ -421,6 +416,26 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
     Ok(flown)
 }
 
+/// The failsafe transitions vehicle `i`'s sensor task published since the last call.
+fn drain_transitions(
+    hw: &mut Hardware,
+    i: usize,
+    plan: &Plan,
+    out: &mut Vec<SeenTransition>,
+) -> Result<usize, crate::ipc::IpcError> {
+    hw.events.drain(|e| {
+        out.push(SeenTransition {
+            vehicle: i,
+            t: plan.flight_time(e.stamp.t_ns),
+            mode: e.mode,
+            trigger: e.trigger,
+            reaction: e.reaction,
+            detail: e.detail,
+            anchor: e.anchor,
+        });
+    })
+}
+
 /// The world's real-time loop (module docs), with the supervisor's faults.
 #[allow(clippy::too_many_arguments)]
 fn fly_world(
@@ -432,30 +447,15 @@ fn fly_world(
     options: &SilOptions,
     plan_path: &Path,
 ) -> Result<SilOutcome, TaskError> {
-    let n = scenario.vehicles.len();
     let mut world = World::new(scenario)?;
     let h = world.dt();
     let h_ns = (h * 1e9).round() as u64;
     let sub = scenario.plant_steps_per_control();
+    let total_steps = (scenario.duration / h).round() as usize;
     let mut traces: Vec<VehicleTrace<()>> = world
         .plants()
         .iter()
-        .map(|p| VehicleTrace {
-            params: *p.params(),
-            states: Vec::new(),
-            pwm: Vec::new(),
-            commanded_pwm: Vec::new(),
-            motor_pwm: Vec::new(),
-            saturated: Vec::new(),
-            references: Vec::new(),
-            disturbances: Vec::new(),
-            telemetry: Vec::new(),
-            formation_references: Vec::new(),
-            packets: Vec::new(),
-            out_of_range_commands: 0,
-            imu_samples: 0,
-            range_fixes: 0,
-        })
+        .map(|p| VehicleTrace::with_capacity(*p.params(), total_steps / sub + 1))
         .collect();
     let mut times = Vec::new();
     let mut events = Vec::new();
@@ -463,7 +463,6 @@ fn fly_world(
     let mut late = 0u64;
     let mut sent = 0u64;
     let mut pending: Vec<Fault> = options.faults.clone();
-    let total_steps = (scenario.duration / h).round() as usize;
     let mut failure: Option<TaskError> = None;
 
     sleep_until_ns(plan.epoch_ns);
@@ -480,15 +479,13 @@ fn fly_world(
         // Faults due now.
         pending.retain(|f| match *f {
             Fault::KillControl { vehicle, t: at } if t >= at => {
-                for (kind, v, r) in running.iter() {
+                for (kind, v, r) in running.iter_mut() {
                     if *kind == TaskKind::Control
                         && *v == vehicle
                         && let Running::Process(child) = r
                     {
-                        let _ = nix::sys::signal::kill(
-                            nix::unistd::Pid::from_raw(child.id() as i32),
-                            nix::sys::signal::Signal::SIGKILL,
-                        );
+                        // SIGKILL: no chance to clean up, as in a crash.
+                        let _ = child.kill();
                     }
                 }
                 false
@@ -509,16 +506,7 @@ fn fly_world(
             {
                 world.plants_mut()[i].command(&pwm);
             }
-            hw.events.drain(|e| {
-                transitions.push(SeenTransition {
-                    vehicle: i,
-                    t: plan.flight_time(e.stamp.t_ns),
-                    mode: e.mode,
-                    trigger: e.trigger,
-                    reaction: e.reaction,
-                    detail: e.detail,
-                });
-            })?;
+            drain_transitions(hw, i, plan, &mut transitions)?;
         }
         if k.is_multiple_of(sub) {
             times.push(t);
@@ -590,16 +578,7 @@ fn fly_world(
     }
     // Drain the last transitions.
     for (i, hw) in hardware.iter_mut().enumerate() {
-        hw.events.drain(|e| {
-            transitions.push(SeenTransition {
-                vehicle: i,
-                t: plan.flight_time(e.stamp.t_ns),
-                mode: e.mode,
-                trigger: e.trigger,
-                reaction: e.reaction,
-                detail: e.detail,
-            });
-        })?;
+        drain_transitions(hw, i, plan, &mut transitions)?;
     }
     let metrics = Metrics::compute_with(
         &times,
@@ -613,7 +592,6 @@ fn fly_world(
         .iter()
         .map(|t| t.states.iter().map(|s| [s[0], s[1], s[2]]).collect())
         .collect();
-    let _ = n;
     Ok(SilOutcome {
         scenario: scenario.name.clone(),
         metrics,
