@@ -18,7 +18,8 @@
 //! | `TaskGone` | the control task's commands stop for `command_timeout` (100 ms) or iceoryx2 reports its node dead | `Land`: the sensor task's fallback autopilot lands the vehicle; a control task that comes back while airborne takes over again (mode Flying, reaction `None`) |
 //! | `OperatorKill` | operator kill (ground link or a signal), in any mode | `MotorsOff`: mode Disarmed at once |
 //!
-//! Landing ends in Landed (motors off) when the vehicle is within `landed_altitude` of the ground
+//! Landing ends in Landed (motors off) when the vehicle has stayed for `landed_time` within
+//! `landed_altitude` of the ground
 //! and slower than `landed_speed`. A trigger that asks for less than the reaction in force (a
 //! peer lost while already landing) changes nothing. Every change is returned as a
 //! [`Transition`], which the sensor task publishes as a `FailsafeEvent`.
@@ -182,6 +183,9 @@ pub struct FailsafeSettings {
     pub landed_speed: f64,
     /// Sink rate of the Descend and Land reactions \[m/s\].
     pub descent_rate: f64,
+    /// How long the landed condition must hold before the motors stop \[s\]: one low, slow
+    /// estimate (a glitch of the estimator) must not switch the motors off in the air.
+    pub landed_time: f64,
 }
 
 impl Default for FailsafeSettings {
@@ -195,6 +199,7 @@ impl Default for FailsafeSettings {
             landed_altitude: 0.08,
             landed_speed: 0.15,
             descent_rate: 0.3,
+            landed_time: 0.5,
         }
     }
 }
@@ -246,8 +251,13 @@ pub struct Failsafe {
     last_fix: Option<f64>,
     last_command: Option<f64>,
     control_alive: bool,
-    peers: [(u32, f64, bool); MAX_TRACKED_PEERS],
+    /// (id, last heard \[s\]) of each peer heard so far.
+    peers: [(u32, f64); MAX_TRACKED_PEERS],
     peer_count: usize,
+    /// Time of the last [`Failsafe::tick`] \[s\].
+    last_tick: f64,
+    /// Since when the landed condition holds, while landing.
+    landed_since: Option<f64>,
     misses: u32,
 }
 
@@ -264,8 +274,10 @@ impl Failsafe {
             last_fix: None,
             last_command: None,
             control_alive: false,
-            peers: [(0, 0.0, false); MAX_TRACKED_PEERS],
+            peers: [(0, 0.0); MAX_TRACKED_PEERS],
             peer_count: 0,
+            last_tick: 0.0,
+            landed_since: None,
             misses: 0,
         }
     }
@@ -393,11 +405,11 @@ impl Failsafe {
     pub fn peer(&mut self, t: f64, id: u32) {
         if let Some(entry) = self.peers[..self.peer_count]
             .iter_mut()
-            .find(|(p, _, _)| *p == id)
+            .find(|(p, _)| *p == id)
         {
             entry.1 = t;
         } else if self.peer_count < MAX_TRACKED_PEERS {
-            self.peers[self.peer_count] = (id, t, false);
+            self.peers[self.peer_count] = (id, t);
             self.peer_count += 1;
         }
     }
@@ -482,13 +494,11 @@ impl Failsafe {
                 *position,
             ));
         }
+        self.last_tick = t;
         let lost = self.peers[..self.peer_count]
             .iter()
-            .find(|(_, seen, _)| t - seen > s.peer_timeout)
-            .map(|(id, _, _)| *id);
-        for entry in self.peers[..self.peer_count].iter_mut() {
-            entry.2 = t - entry.1 > s.peer_timeout;
-        }
+            .find(|(_, seen)| t - seen > s.peer_timeout)
+            .map(|(id, _)| *id);
         match (self.mode, self.reaction, lost) {
             (Mode::Flying, Reaction::None, Some(id)) => {
                 out(self.change(
@@ -522,20 +532,25 @@ impl Failsafe {
                 *position,
             ));
         }
-        if self.mode == Mode::Landing
+        let low_and_slow = self.mode == Mode::Landing
             && position.z <= s.landed_altitude
-            && vz.abs() <= s.landed_speed
+            && vz.abs() <= s.landed_speed;
+        self.landed_since = low_and_slow.then(|| self.landed_since.unwrap_or(t));
+        if self
+            .landed_since
+            .is_some_and(|since| t - since >= s.landed_time)
         {
+            self.landed_since = None;
             let trigger = self.trigger;
             out(self.change(t, Mode::Landed, trigger, Reaction::MotorsOff, 0, *position));
         }
     }
 
-    /// Whether peer `id` is counted as lost.
+    /// Whether peer `id` was silent for longer than the timeout at the last tick.
     pub fn peer_lost(&self, id: u32) -> bool {
         self.peers[..self.peer_count]
             .iter()
-            .any(|(p, _, lost)| *p == id && *lost)
+            .any(|(p, seen)| *p == id && self.last_tick - seen > self.settings.peer_timeout)
     }
 
     /// What to fly at `t` (the anchor and sink rate of the reaction in force).
@@ -639,9 +654,12 @@ mod tests {
             tick(&mut f, 8.0, &at(0.3), -0.3).is_empty(),
             "still descending"
         );
-        let done = tick(&mut f, 8.1, &at(0.02), -0.05);
+        // Low and slow for the landed time: then the motors stop.
+        assert!(tick(&mut f, 8.1, &at(0.02), -0.05).is_empty(), "not yet");
+        f.control_command(8.6, 0);
+        let done = tick(&mut f, 8.6, &at(0.02), -0.05);
         assert_eq!(done.last().map(|c| c.mode), Some(Mode::Landed));
-        assert_eq!(f.setpoint(8.2), Setpoint::MotorsOff);
+        assert_eq!(f.setpoint(8.7), Setpoint::MotorsOff);
         // Landed → disarm is allowed, take-off is not.
         assert!(f.command(9.0, Command::TakeOff, &at(0.0), true).is_err());
         f.command(9.0, Command::Disarm, &at(0.0), true).unwrap();
