@@ -59,6 +59,7 @@ fn diagnose() {
         let mut acc = [[0.0f64; 3]; 6]; // per axis: sum e, sum e², for true-ref, est-true, est-ref
         let mut n = 0.0;
         let mut zmax = 0.0f64;
+        let mut tilt_sq = 0.0f64; // true roll² + pitch², the attitude limit cycle's size
         for (((t, x), r), tel) in out
             .run
             .t
@@ -89,6 +90,7 @@ fn diagnose() {
             }
             n += 1.0;
             zmax = zmax.max((x[2] - r.position[2]).abs());
+            tilt_sq += x[6] * x[6] + x[7] * x[7];
             for i in 0..3 {
                 let d = [x[i] - r.position[i], e[i] - x[i], e[i] - r.position[i]];
                 for (j, v) in d.iter().enumerate() {
@@ -111,7 +113,8 @@ fn diagnose() {
             }
         }
         println!(
-            "{line} | |z-ref|max {zmax:.3} | settle {:?} os {:?} dip {:?}",
+            "{line} | |z-ref|max {zmax:.3} tilt rms {:.4} | settle {:?} os {:?} dip {:?}",
+            (tilt_sq / n).sqrt(),
             m.x.settling_time.map(|v| (v * 100.0).round() / 100.0),
             m.x.overshoot.map(|v| (v * 10.0).round() / 10.0),
             m.altitude_dip.map(|v| (v * 1000.0).round() / 1000.0)

@@ -56,6 +56,9 @@ pub const INIT_TIMEOUT: f64 = 2.0;
 /// a few IMU samples, so the hover hold takes up a payload's pull within tens of milliseconds.
 pub const HOLD_DISTURBANCE_TIME_CONSTANT: f64 = 0.03;
 
+/// Default [`ObserverSettings::feedforward_time_constant`] \[s\].
+pub const FEEDFORWARD_TIME_CONSTANT: f64 = 0.5;
+
 /// The command the agent holds while the observer initialises: hover thrust `m g` plus the
 /// vertical pull the accelerometer shows (`external_force_z`, negative when pulled down), zero
 /// torques (the vehicle starts at rest and level), as a cascade output built on `last` with the
@@ -274,6 +277,13 @@ pub struct ObserverSettings {
     /// Time constant of the low-pass on the accelerometer's horizontal disturbance for the tilt
     /// loop \[s\].
     pub tilt_time_constant: f64,
+    /// Time constant of the low-pass between the EKF's disturbance d̃ and the controller's
+    /// feed-forward ([`Observer::disturbance_force`]) \[s\]. The EKF's d̃_z follows the
+    /// accelerometer within a few samples, so that the vertical prediction is the
+    /// accelerometer's and not the thrust model's; fed forward unfiltered, every thrust-model
+    /// error (an unmodelled motor lag) would return as a thrust command at once: a loop that
+    /// diverged with 20 ms of unmodelled lag (measured).
+    pub feedforward_time_constant: f64,
 }
 
 impl Default for ObserverSettings {
@@ -298,7 +308,7 @@ impl Default for ObserverSettings {
             process_noise[12 + i] = 1e-6;
         }
         process_noise[5] = 5e-7;
-        process_noise[14] = 1e-9;
+        process_noise[14] = 1e-4;
         let mut initial_covariance = defaults.initial_covariance;
         // The vehicle holds still until initialisation: zero velocity is known to ~1 cm/s.
         for i in 3..6 {
@@ -348,6 +358,7 @@ impl Default for ObserverSettings {
             tilt_gain: 0.3,
             tilt_bias_gain: 0.01,
             tilt_time_constant: 1.0,
+            feedforward_time_constant: FEEDFORWARD_TIME_CONSTANT,
         }
     }
 }
@@ -398,6 +409,9 @@ pub struct Observer {
     /// The input before the last [`Observer::set_input`] and when that call came.
     previous_input: Input,
     input_t: f64,
+    /// The input the motors deliver at the newest IMU sample: the commands through the motor
+    /// lag `Params::motor_time_constant` (equal to the command without lag).
+    actuator: Input,
     fix_sum: Vector3<f64>,
     accel_sum: Vector3<f64>,
     /// Dead-reckoned velocity and displacement since the start, until initialisation.
@@ -421,6 +435,9 @@ pub struct Observer {
     last_thrust: Option<f64>,
     /// The accelerometer's disturbance, low-passed ([`ObserverSettings::tilt_time_constant`]).
     accel_disturbance_lp: Option<Vector3<f64>>,
+    /// The EKF's d̃, low-passed for the feed-forward
+    /// ([`ObserverSettings::feedforward_time_constant`]).
+    feedforward_disturbance: Option<Vector3<f64>>,
     /// Roll and pitch corrections applied by the tilt loop so far \[rad\].
     tilt_corrected: Vector3<f64>,
     /// Innovation `fix − p̂` and its normalised square of the newest fix tested by the gate.
@@ -457,6 +474,8 @@ impl Observer {
             input: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
             previous_input: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
             input_t: f64::NEG_INFINITY,
+            // The scenario contract: the vehicle starts hovering.
+            actuator: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
             fix_sum: Vector3::zeros(),
             accel_sum: Vector3::zeros(),
             dr_v: Vector3::zeros(),
@@ -473,6 +492,7 @@ impl Observer {
             last_accepted_fix_t: f64::NEG_INFINITY,
             last_thrust: None,
             accel_disturbance_lp: None,
+            feedforward_disturbance: None,
             tilt_corrected: Vector3::zeros(),
             last_innovation: Vector3::zeros(),
             last_nis: 0.0,
@@ -490,6 +510,39 @@ impl Observer {
             self.input_t = t;
         } else {
             self.stats.inputs_rejected = self.stats.inputs_rejected.saturating_add(1);
+        }
+    }
+
+    /// The mean input over `(t0, t1]` and the input acting at `t1`, from the input acting at
+    /// `t0` ([`Observer::actuator`]) and the commands: the first-order motor lag
+    /// `τ_m u̇ = c − u` solved exactly per constant command (mean over a segment of length `h`:
+    /// `c + (u₀ − c) τ_m/h (1 − e^(−h/τ_m))`). Without lag (τ_m = 0) this is the time-weighted
+    /// mean of the two commands and the newest command. The lag acts on `[T, τ]` rather than on
+    /// each motor's PWM (thrust ∝ PWM²): the same to first order about the operating point.
+    fn actuator_over(&self, t0: f64, t1: f64) -> (Input, Input) {
+        let tau = self.params.motor_time_constant;
+        let segment = |u0: Input, c: Input, h: f64| -> (Input, Input) {
+            if tau <= 0.0 || h <= 0.0 {
+                return (c, if tau <= 0.0 { c } else { u0 });
+            }
+            let decay = (-h / tau).exp();
+            let mean = c + (u0 - c) * (tau / h * (1.0 - decay));
+            (mean, c + (u0 - c) * decay)
+        };
+        let h = t1 - t0;
+        if self.input_t > t0 && self.input_t < t1 && h > 0.0 {
+            let h1 = self.input_t - t0;
+            let (mean1, u1) = segment(self.actuator, self.previous_input, h1);
+            let (mean2, u2) = segment(u1, self.input, t1 - self.input_t);
+            let a = (h1 / h).clamp(0.0, 1.0);
+            (mean1 * a + mean2 * (1.0 - a), u2)
+        } else {
+            let c = if self.input_t <= t1 {
+                self.input
+            } else {
+                self.previous_input
+            };
+            segment(self.actuator, c, h)
         }
     }
 
@@ -514,19 +567,12 @@ impl Observer {
         let t_prev = self.first_t.map_or(sample.t - dt, |_| self.last_t);
         self.first_t.get_or_insert(sample.t);
         self.last_t = sample.t;
-        // Input over (t_prev, t]: a change inside the interval is weighted by its share.
-        let u = if self.input_t > t_prev && self.input_t < sample.t {
-            let a = ((self.input_t - t_prev) / (sample.t - t_prev)).clamp(0.0, 1.0);
-            self.previous_input * a + self.input * (1.0 - a)
-        } else {
-            self.input
-        };
+        // The input over (t_prev, t] and at t, through the motor lag; a command change inside
+        // the interval splits it.
+        let (u, acting) = self.actuator_over(t_prev, sample.t);
+        self.actuator = acting;
         // The accelerometer reads the thrust acting at the sample, not the interval's mean.
-        let thrust_now = if self.input_t <= sample.t {
-            self.input[0]
-        } else {
-            self.previous_input[0]
-        };
+        let thrust_now = acting[0];
         if !self.calibrated {
             // The rest detector needs a steady accelerometer: a saturated sample or a change of
             // the commanded thrust (the agent's first full-state step, the hold taking up a
@@ -643,6 +689,14 @@ impl Observer {
                     let (a, b) = (tm * cpit, -tm * cr);
                     ekf.shift_tilt(cr, cpit, cp * a - sp * b, sp * a + cp * b);
                     self.tilt_corrected += Vector3::new(cr, cpit, 0.0);
+                }
+                let d = ekf.output().disturbance;
+                if d.iter().all(|v| v.is_finite()) {
+                    let lp = self.feedforward_disturbance.get_or_insert(d);
+                    if h > 0.0 && h <= 0.1 {
+                        let tau = self.settings.feedforward_time_constant.max(0.0);
+                        *lp += (d - *lp) * (h / (tau + h));
+                    }
                 }
             }
             None => {
@@ -827,7 +881,8 @@ impl Observer {
         if !(dt > 0.0 && dt <= 0.1) {
             return Some(ekf.output().state);
         }
-        let x = ekf.predict(&self.params, &self.input, dt);
+        let (u, _) = self.actuator_over(self.last_t, t);
+        let x = ekf.predict(&self.params, &u, dt);
         x.iter()
             .all(|v| v.is_finite())
             .then_some(x)
@@ -847,7 +902,7 @@ impl Observer {
 
     /// The estimated external force `m d̃` \[N, world frame\], once initialised.
     pub fn disturbance_force(&self) -> Option<Vector3<f64>> {
-        self.ekf.as_ref().map(|e| e.output().disturbance_force)
+        self.feedforward_disturbance.map(|d| d * self.params.mass)
     }
 
     /// Madgwick's attitude `(roll, pitch, yaw)`.

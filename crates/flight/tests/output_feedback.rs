@@ -143,6 +143,77 @@ fn x_step_on_estimates() {
     }
 }
 
+/// `scenario` on `seed` with the plant's motors lagging by `plant_lag` s and the vehicle's
+/// model (`params.motor_time_constant`, what the observer predicts with) saying `model_lag`.
+fn fly_lagged(scenario: &str, seed: u64, plant_lag: f64, model_lag: f64) -> SimOutcome {
+    let options = SimOptions {
+        no_log: true,
+        overrides: vec![
+            ("seed".into(), seed.to_string()),
+            ("plant.motor_time_constant".into(), plant_lag.to_string()),
+            (
+                "vehicles[0].params.motor_time_constant".into(),
+                model_lag.to_string(),
+            ),
+        ],
+        ..SimOptions::default()
+    };
+    run_scenario(scenario, &options, &mut |_| {}).unwrap_or_else(|e| panic!("{scenario}: {e}"))
+}
+
+/// RMS of the true roll and pitch over `t >= from` \[rad\]: the size of an attitude limit cycle.
+fn tilt_rms(out: &SimOutcome, from: f64) -> f64 {
+    let trace = &out.run.vehicles[0];
+    let (mut sum, mut n) = (0.0, 0.0);
+    for (t, x) in out.run.t.iter().zip(&trace.states) {
+        if *t >= from {
+            sum += x[6] * x[6] + x[7] * x[7];
+            n += 1.0;
+        }
+    }
+    (sum / n).sqrt()
+}
+
+#[test]
+fn output_feedback_tolerates_motor_lag() {
+    // Real ESCs and motors answer a PWM step with a lag of tens of ms, which the thesis' model
+    // does not have. Before the observer predicted through the lag and the feed-forward was
+    // low-passed (docs/deviations.md O13, O14), 5 ms of it made the hover lose 1-1.3 m and 20 ms
+    // diverged by metres. Modelled 50 ms, and 30 ms the model does not know of, must both fly.
+    for (plant_lag, model_lag) in [(0.05, 0.05), (0.03, 0.0)] {
+        for seed in [0, 1, 2] {
+            let hover = fly_lagged("hover_sensors", seed, plant_lag, model_lag);
+            let (std, zmax) = hover_stats(&hover, 3.0);
+            let tilt = tilt_rms(&hover, 3.0);
+            let step = fly_lagged("x_step_sensors", seed, plant_lag, model_lag);
+            let m = &step.run.metrics.vehicles[0];
+            let (overshoot, dip) = (
+                m.x.overshoot.expect("a step"),
+                m.altitude_dip.expect("a dip"),
+            );
+            println!(
+                "lag plant {plant_lag} s model {model_lag} s seed {seed}: hover std {std:.3?} m, \
+                 |z err| max {zmax:.3} m, tilt rms {tilt:.4} rad; x step overshoot {overshoot:.1} %, \
+                 dip {dip:.3} m"
+            );
+            assert!(
+                std.iter().all(|s| *s < 0.05),
+                "seed {seed}: hover std {std:?}"
+            );
+            assert!(zmax < 0.2, "seed {seed}: hover |z error| {zmax} m");
+            assert!(tilt < 0.05, "seed {seed}: tilt rms {tilt} rad in hover");
+            assert!(
+                overshoot < 15.0,
+                "seed {seed}: x step overshoot {overshoot} %"
+            );
+            assert!(dip < 0.15, "seed {seed}: x step altitude dip {dip} m");
+            for out in [&hover, &step] {
+                assert_eq!(out.run.vehicles[0].out_of_range_commands, 0);
+            }
+        }
+    }
+}
+
 /// `scenario` over `duration` s on `seed`.
 fn fly_long(scenario: &str, seed: u64, duration: f64) -> SimOutcome {
     let options = SimOptions {
@@ -188,7 +259,7 @@ fn long_hover_on_estimates_does_not_diverge() {
 }
 
 #[test]
-#[ignore = "not met yet: seed 4 ends 0.062 m off (slow estimate bias, docs/deviations.md O12)"]
+#[ignore = "not met yet: seed 0 ends 0.063 m off (slow estimate bias, docs/deviations.md O12)"]
 fn long_x_step_on_estimates_ends_on_target() {
     // Regression: 30 s of the 1 m x step flown on estimates ends within 0.05 m of its target.
     for seed in SEEDS {

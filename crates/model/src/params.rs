@@ -34,6 +34,12 @@ pub struct Params {
     pub pwm_min: f64,
     /// Highest PWM command \[%\].
     pub pwm_max: f64,
+    /// Time constant τ_m of the motors' first-order response to a PWM step \[s\] (ESC, motor
+    /// and propeller), 0 for the thesis' instantaneous actuators. Not in the thesis: the
+    /// observer's prediction runs on the commanded input through this lag, so that the thrust
+    /// it predicts is the one the accelerometer sees (`docs/deviations.md` M-lag). Identify it
+    /// from a thrust step on a test stand.
+    pub motor_time_constant: f64,
 }
 
 impl Default for Params {
@@ -51,6 +57,7 @@ impl Default for Params {
             air_friction: 0.05,
             pwm_min: 0.0,
             pwm_max: 100.0,
+            motor_time_constant: 0.0,
         }
     }
 }
@@ -93,7 +100,7 @@ pub enum ParamError {
 impl Params {
     /// Field names with their accepted ranges. Strictly positive physical constants use the
     /// smallest positive normal number as lower bound.
-    fn ranges(&self) -> [(&'static str, f64, f64, f64); 12] {
+    fn ranges(&self) -> [(&'static str, f64, f64, f64); 13] {
         let pos = f64::MIN_POSITIVE;
         [
             ("mass", self.mass, pos, 100.0),
@@ -108,6 +115,7 @@ impl Params {
             ("air_friction", self.air_friction, 0.0, 100.0),
             ("pwm_min", self.pwm_min, 0.0, 100.0),
             ("pwm_max", self.pwm_max, 0.0, 100.0),
+            ("motor_time_constant", self.motor_time_constant, 0.0, 1.0),
         ]
     }
 
@@ -146,7 +154,7 @@ impl Params {
     }
 
     /// Every field with its name, in file order.
-    pub fn fields(&self) -> [(&'static str, f64); 12] {
+    pub fn fields(&self) -> [(&'static str, f64); 13] {
         self.ranges().map(|(name, value, _, _)| (name, value))
     }
 
@@ -166,6 +174,7 @@ impl Params {
             "air_friction" => &mut self.air_friction,
             "pwm_min" => &mut self.pwm_min,
             "pwm_max" => &mut self.pwm_max,
+            "motor_time_constant" => &mut self.motor_time_constant,
             _ => return None,
         })
     }
