@@ -191,3 +191,156 @@ fn lost_fixes_descend_and_a_lost_peer_holds() {
     // The silent vehicle itself still hears the others and keeps its fixes.
     assert!(!seen.iter().any(|t| t.0 == 2), "{seen:?}");
 }
+
+/// An attacker without the key on the vehicles' network: during a flight, vehicle 0's comm
+/// port receives unsigned `QUAD_PEER_STATE` frames that claim to be vehicle 2 sitting on top of
+/// vehicle 0, and one validly signed frame (an insider's, or one captured on the air) followed
+/// by copies of it. Only the original passes the link; every other frame is dropped and
+/// counted, so none reaches the control task: vehicle 0's comm task hands on exactly what its
+/// peers sent plus that one frame.
+#[test]
+fn unsigned_and_replayed_frames_never_reach_the_control_task() {
+    use std::net::UdpSocket;
+    use std::time::{Duration, Instant};
+
+    const FORGED: u64 = 300;
+    const COPIES: u64 = 300;
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("quadswarm-sil-test-attack-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flight"))
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."))
+        .args(["sil", "--duration", "6", "--json", "--report-dir"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("flight sil starts");
+    // The supervisor writes the plan (ports, key, start time) before it starts the tasks.
+    let started = Instant::now();
+    let plan: Value = loop {
+        if let Ok(text) = std::fs::read_to_string(dir.join("plan.json"))
+            && let Ok(plan) = serde_json::from_str::<Value>(&text)
+        {
+            break plan;
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "no plan.json");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let host = plan["host"].as_str().unwrap().to_string();
+    let port = plan["comm_ports"][0].as_u64().unwrap();
+    let target = format!("{host}:{port}");
+    let key = link::SigningKey::from_hex(plan["key_hex"].as_str().unwrap()).unwrap();
+    let epoch_ns = plan["epoch_ns"].as_u64().unwrap();
+    // Start once the flight runs (1 s in), spread over 3 s so no socket buffer overflows.
+    while flight::rt::now_ns() < epoch_ns + 1_000_000_000 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let socket = UdpSocket::bind(format!("{host}:0")).unwrap();
+    let fake = |t_us| link::PeerState {
+        sender: 3,
+        t_us,
+        step: 0,
+        state: [0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        prediction: [[0.0, 0.0]; link::messages::PREDICTION_POINTS],
+        len: link::messages::PREDICTION_POINTS,
+    };
+    let mut keyless = link::Link::new(link::LinkConfig::new(key.clone(), 3, 1, 1));
+    for _ in 0..FORGED {
+        let msg = fake(flight::rt::now_ns() / 1000).to_message().unwrap();
+        socket
+            .send_to(keyless.encode_unsigned(&msg).as_bytes(), &target)
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // A signed frame on a stream of its own (link id 9), then its copies.
+    let mut insider = link::Link::new(link::LinkConfig::new(key, 3, 1, 9));
+    let msg = fake(flight::rt::now_ns() / 1000).to_message().unwrap();
+    let original = insider.encode(&msg);
+    for _ in 0..=COPIES {
+        socket.send_to(original.as_bytes(), &target).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let status = child.wait().expect("flight sil ends");
+    assert!(status.success(), "flight sil failed");
+    let text = std::fs::read_to_string(dir.join("outcome.json")).expect("outcome.json");
+    let _ = std::fs::remove_dir_all(&dir);
+    let outcome: Value = serde_json::from_str(&text).unwrap();
+    let comm = reports(&outcome, "comm", 0);
+    assert_eq!(comm.len(), 1);
+    let c = comm[0];
+    assert_eq!(counter(c, "link_drop_unsigned"), FORGED, "{c}");
+    assert_eq!(counter(c, "link_drop_replayed"), COPIES, "{c}");
+    assert_eq!(counter(c, "link_dropped_total"), FORGED + COPIES, "{c}");
+    let sent_by_peers: u64 = [1, 2]
+        .iter()
+        .map(|&v| counter(reports(&outcome, "comm", v)[0], "peer_packets_sent"))
+        .sum();
+    assert!(sent_by_peers > 300, "the peers flew: {sent_by_peers}");
+    // Every forged frame and every copy is in the drop counts above; what passed is the
+    // peers' packets and the original (the peers' last few may still be in flight when vehicle
+    // 0's comm task stops).
+    let received = counter(c, "peer_packets_received");
+    assert!(
+        received <= sent_by_peers + 1 && received + 4 >= sent_by_peers + 1,
+        "vehicle 0 hands on the peers' {sent_by_peers} packets and the one original, nothing \
+         forged: {c}"
+    );
+    // The flight itself went on without a failsafe.
+    assert!(
+        transitions(&outcome).is_empty(),
+        "{:?}",
+        transitions(&outcome)
+    );
+}
+
+/// The formation flown by nine task processes in real time matches the same scenario flown in
+/// process (`flight sim sil_formation`) within a stated tolerance: pair distance error within
+/// 50 % + 1 cm of the in-process run, minimum inter-vehicle distance within 0.1 m, maximum
+/// altitude error within 0.3 m of it.
+#[test]
+fn sil_formation_metrics_match_the_in_process_run() {
+    const SECONDS: f64 = 20.0; // the 2 m move out (from 8 s) and the settling after it
+    let outcome = fly("metrics", SECONDS, &[]);
+    let options = flight::SimOptions {
+        no_log: true,
+        overrides: vec![("duration".into(), SECONDS.to_string())],
+        ..flight::SimOptions::default()
+    };
+    let in_process = flight::run_scenario("sil_formation", &options, &mut |_| {})
+        .expect("in process")
+        .run
+        .metrics;
+    let sil = &outcome["metrics"];
+    let pair_sil = sil["formation_distance_error"].as_f64().unwrap();
+    let pair_in = in_process.formation_distance_error.unwrap();
+    let dist_sil = sil["min_inter_vehicle_distance"].as_f64().unwrap();
+    let dist_in = in_process.min_inter_vehicle_distance.unwrap();
+    println!(
+        "pair distance error SIL {pair_sil:.4} / in process {pair_in:.4} m; min distance \
+         {dist_sil:.3} / {dist_in:.3} m"
+    );
+    assert!(
+        pair_sil <= 1.5 * pair_in + 0.01,
+        "pair distance error {pair_sil} vs {pair_in}"
+    );
+    assert!(
+        (dist_sil - dist_in).abs() < 0.1,
+        "min distance {dist_sil} vs {dist_in}"
+    );
+    for (v, m) in in_process.vehicles.iter().enumerate() {
+        let z_sil = sil["vehicles"][v]["z"]["max_abs_error"].as_f64().unwrap();
+        println!(
+            "vehicle {v}: max |z error| SIL {z_sil:.3} / in process {:.3} m",
+            m.z.max_abs_error
+        );
+        // Not yet as close as the formation: in SIL the hover before the move wanders by
+        // 0.1-0.27 m (in process ≤ 0.08 m), cause open (issue 8 note). Bounded here, as the
+        // regression guard for the 3.7-5.2 m of the observer before docs/deviations.md O13/O14.
+        assert!(
+            z_sil < m.z.max_abs_error + 0.3,
+            "vehicle {v}: max |z error| {z_sil} vs {}",
+            m.z.max_abs_error
+        );
+    }
+}

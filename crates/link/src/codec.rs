@@ -333,6 +333,21 @@ impl Link {
         EncodedFrame(raw)
     }
 
+    /// `msg` as an unsigned MAVLink 2 frame with this link's ids: what a bench tool or a sender
+    /// without the key produces. Signed links drop it ([`DropReason::Unsigned`]) unless
+    /// [`LinkConfig::allow_unsigned`]; the sending tests of the receiving side use it.
+    pub fn encode_unsigned(&mut self, msg: &MavMessage) -> EncodedFrame {
+        let header = MavHeader {
+            system_id: u32::from(self.config.system_id),
+            component_id: self.config.component_id,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message(header, msg);
+        EncodedFrame(raw)
+    }
+
     /// Decode exactly one frame (bytes after it are [`DropReason::Malformed`]) against the
     /// system clock.
     pub fn decode(&mut self, bytes: &[u8]) -> Result<Frame, DropReason> {

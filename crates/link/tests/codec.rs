@@ -281,6 +281,14 @@ fn unsigned_is_dropped_unless_allowed() {
     let mut rx = link(1, 0);
     assert_eq!(rx.decode_at(&unsigned, t0()), Err(DropReason::Unsigned));
     assert_eq!(rx.counters().unsigned, 1);
+    // The link's own unsigned encoder gives the same kind of frame.
+    let mut sender = Link::new(LinkConfig::new(other_key(), 7, 1, 0));
+    let encoded = sender.encode_unsigned(&msg);
+    assert_eq!(
+        rx.decode_at(encoded.as_bytes(), t0()),
+        Err(DropReason::Unsigned)
+    );
+    assert_eq!(rx.counters().unsigned, 2);
     let mut bench = Link::new(LinkConfig {
         allow_unsigned: true,
         ..LinkConfig::new(key(), 1, 1, 0)
