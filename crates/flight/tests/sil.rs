@@ -282,7 +282,7 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
     // 0's comm task stops).
     let received = counter(c, "peer_packets_received");
     assert!(
-        received <= sent_by_peers + 1 && received + 4 >= sent_by_peers + 1,
+        received <= sent_by_peers + 1 && received + 3 >= sent_by_peers,
         "vehicle 0 hands on the peers' {sent_by_peers} packets and the one original, nothing \
          forged: {c}"
     );
