@@ -6,6 +6,7 @@
 //! cargo run --release -p flight --example ipc_latency                 # 10 000 messages, 1 kHz
 //! cargo run --release -p flight --example ipc_latency -- 20000 500    # count, period [µs]
 //! cargo run --release -p flight --example ipc_latency -- 10000 1000 mlock   # and mlockall
+//! cargo run --release -p flight --example ipc_latency -- 2000 10000 serve   # the control task's wait
 //! ```
 //!
 //! Both threads ask for SCHED_FIFO at their Table 3.14 priority (sensor fusion 50, control 60);
@@ -26,8 +27,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .transpose()?
         .unwrap_or(10_000);
     let period_us: u64 = args.next().map(|a| a.parse()).transpose()?.unwrap_or(1000);
-    // A third argument `mlock` adds mlockall(MCL_CURRENT | MCL_FUTURE) to the sensor's request.
-    let lock_memory = args.next().as_deref() == Some("mlock");
+    // Flags after them: `mlock` adds mlockall(MCL_CURRENT | MCL_FUTURE) to the sensor's request;
+    // `serve` makes the control thread serve the topic until 25 ms deadlines
+    // (`TopicSubscriber::serve_until`, the control task's wait) instead of waiting per message.
+    let flags: Vec<String> = args.collect();
+    let lock_memory = flags.iter().any(|f| f == "mlock");
+    let serve = flags.iter().any(|f| f == "serve");
     let ns = format!("quadswarm-bench-{}", std::process::id());
     println!(
         "ipc_latency: {count} StateEstimate ({} B) at {period_us} µs, iceoryx2 ipc::Service, event wake-up",
@@ -48,6 +53,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ready_tx.send(()).ok();
         let mut latency = Histogram::new();
         let mut last_seq = None;
+        if serve {
+            let mut deadline = rt::now_ns();
+            let mut idle = 0;
+            while last_seq.is_none_or(|s| s + 1 < count) && idle < 20 {
+                deadline += 25_000_000;
+                let before = sub.stats().received;
+                sub.serve_until(deadline, |m, received_ns| {
+                    latency.record(received_ns.saturating_sub(m.stamp.t_ns));
+                    last_seq = Some(m.stamp.seq);
+                })?;
+                idle = if sub.stats().received == before {
+                    idle + 1
+                } else {
+                    0
+                };
+            }
+            return Ok((report, latency, sub.stats(), last_seq));
+        }
         while last_seq.is_none_or(|s| s + 1 < count) {
             let wake = sub.wait(Duration::from_millis(500))?;
             if wake.timed_out() {

@@ -183,6 +183,10 @@ pub struct FailsafeSettings {
     pub landed_speed: f64,
     /// Sink rate of the Descend and Land reactions \[m/s\].
     pub descent_rate: f64,
+    /// Climb rate of the take-off setpoint \[m/s\]: it rises from where the vehicle stood, so
+    /// the take-off does not ask for full thrust (which would also saturate a ±2 g
+    /// accelerometer, leaving the estimator blind to the thrust it gets).
+    pub climb_rate: f64,
     /// How long the landed condition must hold before the motors stop \[s\]: one low, slow
     /// estimate (a glitch of the estimator) must not switch the motors off in the air.
     pub landed_time: f64,
@@ -199,6 +203,7 @@ impl Default for FailsafeSettings {
             landed_altitude: 0.08,
             landed_speed: 0.15,
             descent_rate: 0.3,
+            climb_rate: 0.5,
             landed_time: 0.5,
         }
     }
@@ -585,7 +590,7 @@ pub fn setpoint(
         (Mode::TakeOff, _) => Setpoint::Position(Vector3::new(
             anchor.x,
             anchor.y,
-            settings.takeoff_altitude + 0.2,
+            (anchor.z + settings.climb_rate * elapsed).min(settings.takeoff_altitude + 0.2),
         )),
         (Mode::Flying, Reaction::None) => Setpoint::Mission,
         (Mode::Flying, _) => Setpoint::Position(*anchor),

@@ -152,9 +152,19 @@ impl Qos {
             },
             // 40 Hz into the 100 Hz PWM thread, newest only. History 0 on purpose: a
             // (re)started sensor task must never apply a command computed before it came up.
-            service::PWM_COMMAND | service::HW_MOTORS => Self {
+            service::PWM_COMMAND => Self {
                 history: 0,
                 buffer: 2,
+                ..base
+            },
+            // The sensor task's PWM to the motors, which take the newest: 100 Hz plus each
+            // control command passed through between two ticks, up to 140 Hz. Buffer 8 for the
+            // logger, which drains every 10 ms at normal priority: 2 samples last 14 ms there,
+            // less than a late wake-up of the logger (they were overwritten, measured in SIL);
+            // 8 last 57 ms. History 0 as above.
+            service::HW_MOTORS => Self {
+                history: 0,
+                buffer: 8,
                 ..base
             },
             // 40 Hz to the comm task, which sends the newest.
@@ -467,12 +477,15 @@ impl Wake {
     }
 }
 
-/// How long before a deadline [`TopicSubscriber::serve_until`] stops waiting on the event
-/// service's coarse timeout: up to two jiffies at HZ = 250, as measured here (wake-ups up to 8 ms late).
-pub const COARSE_TIMEOUT_NS: u64 = 9_000_000;
-/// The polling period of [`TopicSubscriber::serve_until`] in the last
-/// [`COARSE_TIMEOUT_NS`] before a deadline.
-pub const TAIL_POLL_NS: u64 = 200_000;
+/// How long before a deadline [`TopicSubscriber::serve_until`] stops sleeping in `epoll` (an
+/// iceoryx2 `WaitSet` on the listener): epoll counts its timeout in whole milliseconds, so the
+/// sleep is cut to whole milliseconds that end at least this long before the deadline, and the
+/// rest is polled. (The listener's own timed wait is a socket receive timeout, counted in
+/// jiffies: it woke up to 8 ms late here, HZ = 250.)
+pub const COARSE_TIMEOUT_NS: u64 = 1_000_000;
+/// The polling period of [`TopicSubscriber::serve_until`] in the last one or two milliseconds
+/// before a deadline (what the whole-millisecond sleep leaves).
+pub const TAIL_POLL_NS: u64 = 20_000;
 
 /// Receives topic `T`; wakes on its event service.
 #[derive(Debug)]
@@ -573,35 +586,59 @@ impl<T: Topic> TopicSubscriber<T> {
     /// `on_message` as it arrives, with its receipt time \[ns\], and the call returns at the
     /// deadline (not before, and late only by the scheduler's wake-up latency).
     ///
-    /// The event wait's timeout is a socket receive timeout, which the kernel counts in jiffies
-    /// (4 ms at HZ = 250): a wait that should end 1 ms from now may end 4 ms from now. So the
-    /// wait on the event service ends [`COARSE_TIMEOUT_NS`] before the deadline, and the rest is
-    /// served by polling every [`TAIL_POLL_NS`] on `clock_nanosleep`'s exact clock.
+    /// It sleeps in `epoll` on the event service's listener (an iceoryx2 `WaitSet`), whose
+    /// timeout is exact but whole milliseconds: the sleep ends at least [`COARSE_TIMEOUT_NS`]
+    /// before the deadline, and the last one or two milliseconds are served by polling every
+    /// [`TAIL_POLL_NS`] on `clock_nanosleep`'s exact clock. (The listener's own timed wait, a
+    /// socket receive timeout counted in jiffies, woke up to 8 ms late: the tail was 9 ms.)
     pub fn serve_until(
         &mut self,
         deadline_ns: u64,
         mut on_message: impl FnMut(T, u64),
     ) -> Result<(), IpcError> {
+        const MS: u64 = 1_000_000;
         loop {
             let now = crate::rt::now_ns();
             if now >= deadline_ns {
                 return Ok(());
             }
-            if deadline_ns - now > COARSE_TIMEOUT_NS {
-                self.wait_until_ns(deadline_ns - COARSE_TIMEOUT_NS)?;
-            } else {
-                self.wait_until_ns(0)?;
+            let remaining = deadline_ns - now;
+            if remaining >= COARSE_TIMEOUT_NS + MS {
+                self.sleep_in_epoll(Duration::from_millis((remaining - COARSE_TIMEOUT_NS) / MS))?;
             }
+            // Consume the notifications, then the data.
+            self.wait_until_ns(0)?;
             let mut received = false;
             while let Some(m) = self.receive()? {
                 on_message(m, crate::rt::now_ns());
                 received = true;
             }
             let now = crate::rt::now_ns();
-            if !received && deadline_ns.saturating_sub(now) <= COARSE_TIMEOUT_NS {
+            if !received && deadline_ns.saturating_sub(now) < COARSE_TIMEOUT_NS + MS {
                 crate::rt::sleep_until_ns(now.saturating_add(TAIL_POLL_NS).min(deadline_ns));
             }
         }
+    }
+
+    /// Sleeps in `epoll` on this topic's listener until a notification arrives or `timeout`
+    /// (whole milliseconds, exact to the kernel's high-resolution timer) passes. The `WaitSet`
+    /// is made per call: it borrows the listener, and one per wait is four system calls.
+    fn sleep_in_epoll(&self, timeout: Duration) -> Result<(), IpcError> {
+        let failed = |what: &str, detail: String| IpcError::Receive {
+            service: T::SERVICE,
+            detail: format!("{what}: {detail}"),
+        };
+        let waitset = iceoryx2::prelude::WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Service>()
+            .map_err(|e| failed("waitset", format!("{e:?}")))?;
+        let _guard = waitset
+            .attach_notification(&self.listener)
+            .map_err(|e| failed("waitset attach", format!("{e:?}")))?;
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
+            .map_err(|e| failed("waitset wait", format!("{e:?}")))?;
+        Ok(())
     }
 
     /// Received, rejected and missing messages so far.

@@ -80,10 +80,37 @@ enum Command {
         /// Print the outcome as JSON.
         #[arg(long)]
         json: bool,
+        /// Start the vehicles on the ground, disarmed: arm and take off with `flight command`.
+        #[arg(long)]
+        ground_start: bool,
+    },
+    /// Fly this vehicle: the task processes with the MPU9250 and the PCA9685 on the I²C bus,
+    /// signed links to the other vehicles, starting on the ground, disarmed (arm and take off
+    /// with `flight command`). Stops at the configured duration or at Ctrl-C / SIGTERM.
+    Run {
+        /// The vehicle's configuration (see `config/vehicle.example.toml`).
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Send an operator command (arm, disarm, takeoff, land, kill) to a vehicle of a running
+    /// flight and print the failsafe's answer.
+    #[command(name = "command")]
+    Operator {
+        /// arm, disarm, takeoff, land or kill.
+        command: String,
+        /// Vehicle index.
+        #[arg(long, default_value_t = 0)]
+        vehicle: usize,
+        /// The running flight's plan (`<report dir>/plan.json`).
+        #[arg(long, default_value = "results/run/plan.json")]
+        plan: PathBuf,
+        /// How long to wait for the answer [s].
+        #[arg(long, default_value_t = 1.0)]
+        wait: f64,
     },
     /// Run one task process of a flight (started by `flight sil`, or on the vehicle).
     Task {
-        /// sensor, control or comm.
+        /// sensor, control, comm, logger or hardware.
         kind: String,
         /// The flight's plan (JSON, written by `flight sil`).
         #[arg(long)]
@@ -151,8 +178,10 @@ fn main() -> ExitCode {
             no_realtime,
             threads,
             json,
+            ground_start,
         } => {
             let mut options = flight::tasks::sil::SilOptions::new(&scenario);
+            options.ground_start = ground_start;
             match parse_overrides(overrides) {
                 Ok(o) => options.overrides = o,
                 Err(e) => {
@@ -217,6 +246,76 @@ fn main() -> ExitCode {
                         );
                     }
                     ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Run { config } => {
+            flight::tasks::install_stop_handler();
+            match flight::tasks::run::run(&config) {
+                Ok(outcome) => {
+                    for (kind, code) in &outcome.exits {
+                        println!(
+                            "{}: {}",
+                            kind.name(),
+                            code.map_or("killed by a signal".to_owned(), |c| format!("exit {c}"))
+                        );
+                    }
+                    println!("reports in {}", outcome.report_dir.display());
+                    if outcome.success() {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    }
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Operator {
+            command,
+            vehicle,
+            plan,
+            wait,
+        } => {
+            let command = match flight::tasks::operator::parse_command(&command) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let wait = std::time::Duration::from_secs_f64(if wait.is_finite() {
+                wait.clamp(0.0, 60.0)
+            } else {
+                1.0
+            });
+            let answer = flight::tasks::Plan::load(&plan).and_then(|plan| {
+                flight::tasks::operator::send_command(&plan, vehicle, command, wait)
+            });
+            match answer {
+                Ok(flight::tasks::operator::Answer::Transition {
+                    previous,
+                    mode,
+                    trigger,
+                    reaction,
+                    t,
+                }) => {
+                    println!(
+                        "vehicle {vehicle}: {command:?} accepted at {t:.2} s: {previous:?} -> {mode:?} ({trigger:?}, {reaction:?})"
+                    );
+                    ExitCode::SUCCESS
+                }
+                Ok(flight::tasks::operator::Answer::NoTransition) => {
+                    eprintln!(
+                        "vehicle {vehicle}: {command:?} caused no transition (refused in this mode, or no sensor task runs: see its report's operator_refused)"
+                    );
+                    ExitCode::FAILURE
                 }
                 Err(e) => {
                     eprintln!("error: {e}");

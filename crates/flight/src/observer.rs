@@ -438,6 +438,8 @@ pub struct Observer {
     /// The EKF's d̃, low-passed for the feed-forward
     /// ([`ObserverSettings::feedforward_time_constant`]).
     feedforward_disturbance: Option<Vector3<f64>>,
+    /// The vehicle rests on the ground ([`Observer::set_on_ground`]).
+    on_ground: bool,
     /// Roll and pitch corrections applied by the tilt loop so far \[rad\].
     tilt_corrected: Vector3<f64>,
     /// Innovation `fix − p̂` and its normalised square of the newest fix tested by the gate.
@@ -493,6 +495,7 @@ impl Observer {
             last_thrust: None,
             accel_disturbance_lp: None,
             feedforward_disturbance: None,
+            on_ground: false,
             tilt_corrected: Vector3::zeros(),
             last_innovation: Vector3::zeros(),
             last_nis: 0.0,
@@ -544,6 +547,14 @@ impl Observer {
             };
             segment(self.actuator, c, h)
         }
+    }
+
+    /// Whether the vehicle rests on the ground (disarmed, armed at idle, landed: the failsafe
+    /// knows). There the EKF's d̃_z is the ground's push, which the feed-forward must not carry
+    /// into the take-off: [`Observer::disturbance_force`] is then zero, and its low-pass starts
+    /// from zero when the vehicle leaves.
+    pub fn set_on_ground(&mut self, on_ground: bool) {
+        self.on_ground = on_ground;
     }
 
     /// Feeds one sensor measurement.
@@ -690,8 +701,14 @@ impl Observer {
                     ekf.shift_tilt(cr, cpit, cp * a - sp * b, sp * a + cp * b);
                     self.tilt_corrected += Vector3::new(cr, cpit, 0.0);
                 }
-                let d = ekf.output().disturbance;
-                if d.iter().all(|v| v.is_finite()) {
+                let d = if self.on_ground {
+                    Vector3::zeros() // the ground's push is no disturbance to fly against
+                } else {
+                    ekf.output().disturbance
+                };
+                if self.on_ground {
+                    self.feedforward_disturbance = Some(d);
+                } else if d.iter().all(|v| v.is_finite()) {
                     let lp = self.feedforward_disturbance.get_or_insert(d);
                     if h > 0.0 && h <= 0.1 {
                         let tau = self.settings.feedforward_time_constant.max(0.0);
@@ -718,7 +735,15 @@ impl Observer {
                     )
                 };
                 if h > 0.0 && h <= 0.1 {
-                    let blend = h / (HOLD_DISTURBANCE_TIME_CONSTANT + h);
+                    // On the ground the first sample sets it: a vehicle at rest there shows
+                    // the ground's push (g) from the start, and a low-pass from zero would
+                    // dead-reckon a fall out of it. (In the air the first samples may show a
+                    // start-up transient, which the low-pass keeps out.)
+                    let blend = if self.on_ground && self.stats.imu_samples <= 1 {
+                        1.0
+                    } else {
+                        h / (HOLD_DISTURBANCE_TIME_CONSTANT + h)
+                    };
                     self.hold_disturbance += (shown - self.hold_disturbance) * blend;
                     let axis = model::rotation::zyx_thrust_axis(roll, pitch, yaw);
                     let a = axis * (u[0] / self.params.mass)

@@ -7,6 +7,13 @@ use std::process::Command;
 
 use serde_json::Value;
 
+/// SIL flights run one at a time: each is nine real-time processes and a real-time world on
+/// this machine's two cores, and two at once would measure the machine, not the flight stack.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static SIL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SIL.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn fly(name: &str, duration: f64, faults: &[&str]) -> Value {
     let dir: PathBuf =
         std::env::temp_dir().join(format!("quadswarm-sil-test-{name}-{}", std::process::id()));
@@ -82,6 +89,7 @@ const LAND: u64 = 3;
 /// without faults no failsafe triggers.
 #[test]
 fn three_vehicles_fly_on_their_task_processes() {
+    let _flight = one_at_a_time();
     let outcome = fly("nominal", 6.0, &[]);
     assert_eq!(outcome["positions"].as_array().unwrap().len(), 3);
     for v in 0..3 {
@@ -124,6 +132,7 @@ fn three_vehicles_fly_on_their_task_processes() {
 /// rejoins (stale resources cleaned) and the vehicle flies the mission again.
 #[test]
 fn a_killed_control_process_is_noticed_and_a_restarted_one_rejoins() {
+    let _flight = one_at_a_time();
     let outcome = fly("kill", 8.0, &["kill-control:0@3", "restart-control:0@5"]);
     let seen = transitions(&outcome);
     let gone = seen
@@ -169,6 +178,7 @@ fn a_killed_control_process_is_noticed_and_a_restarted_one_rejoins() {
 /// hold their positions.
 #[test]
 fn lost_fixes_descend_and_a_lost_peer_holds() {
+    let _flight = one_at_a_time();
     let outcome = fly("faults", 6.0, &["fix-loss:1@3+3", "silence:2@3"]);
     let seen = transitions(&outcome);
     let lost = seen
@@ -200,6 +210,7 @@ fn lost_fixes_descend_and_a_lost_peer_holds() {
 /// peers sent plus that one frame.
 #[test]
 fn unsigned_and_replayed_frames_never_reach_the_control_task() {
+    let _flight = one_at_a_time();
     use std::net::UdpSocket;
     use std::time::{Duration, Instant};
 
@@ -227,16 +238,14 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
         assert!(started.elapsed() < Duration::from_secs(30), "no plan.json");
         std::thread::sleep(Duration::from_millis(20));
     };
-    let host = plan["host"].as_str().unwrap().to_string();
-    let port = plan["comm_ports"][0].as_u64().unwrap();
-    let target = format!("{host}:{port}");
+    let target = plan["comm_addresses"][0].as_str().unwrap().to_string();
     let key = link::SigningKey::from_hex(plan["key_hex"].as_str().unwrap()).unwrap();
     let epoch_ns = plan["epoch_ns"].as_u64().unwrap();
     // Start once the flight runs (1 s in), spread over 3 s so no socket buffer overflows.
     while flight::rt::now_ns() < epoch_ns + 1_000_000_000 {
         std::thread::sleep(Duration::from_millis(5));
     }
-    let socket = UdpSocket::bind(format!("{host}:0")).unwrap();
+    let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
     let fake = |t_us| link::PeerState {
         sender: 3,
         t_us,
@@ -300,6 +309,7 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
 /// altitude error within 0.3 m of it.
 #[test]
 fn sil_formation_metrics_match_the_in_process_run() {
+    let _flight = one_at_a_time();
     const SECONDS: f64 = 20.0; // the 2 m move out (from 8 s) and the settling after it
     let outcome = fly("metrics", SECONDS, &[]);
     let options = flight::SimOptions {
@@ -341,6 +351,113 @@ fn sil_formation_metrics_match_the_in_process_run() {
             z_sil < m.z.max_abs_error + 0.3,
             "vehicle {v}: max |z error| {z_sil} vs {}",
             m.z.max_abs_error
+        );
+    }
+}
+
+/// `flight command` against a flight started on the ground: a take-off before arming is
+/// refused; arm and take-off are accepted; each vehicle climbs on the take-off ramp, becomes
+/// Flying at 1 m, then flies the mission (which starts at that moment) at 2 m.
+#[test]
+fn ground_start_arms_takes_off_and_flies_the_mission() {
+    let _flight = one_at_a_time();
+    use std::time::{Duration, Instant};
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("quadswarm-sil-test-ground-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_flight"))
+        .current_dir(&root)
+        .args(["sil", "--scenario", "sil_takeoff", "--ground-start"])
+        .args(["--duration", "12", "--json", "--report-dir"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("flight sil starts");
+    let plan_path = dir.join("plan.json");
+    let started = Instant::now();
+    let epoch_ns = loop {
+        if let Ok(text) = std::fs::read_to_string(&plan_path)
+            && let Ok(plan) = serde_json::from_str::<Value>(&text)
+        {
+            break plan["epoch_ns"].as_u64().unwrap();
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "no plan.json");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let command = |what: &str, vehicle: usize| {
+        Command::new(env!("CARGO_BIN_EXE_flight"))
+            .current_dir(&root)
+            .args(["command", what, "--vehicle", &vehicle.to_string(), "--plan"])
+            .arg(&plan_path)
+            .output()
+            .expect("flight command runs")
+    };
+    // The observer calibrates at rest and takes its first fixes within the first second.
+    while flight::rt::now_ns() < epoch_ns + 1_500_000_000 {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let early = command("takeoff", 0);
+    assert!(
+        !early.status.success(),
+        "take-off while disarmed is refused"
+    );
+    for v in 0..3 {
+        for what in ["arm", "takeoff"] {
+            let out = command(what, v);
+            assert!(
+                out.status.success(),
+                "vehicle {v} {what}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+    }
+    assert!(child.wait().expect("flight sil ends").success());
+    let text = std::fs::read_to_string(dir.join("outcome.json")).expect("outcome.json");
+    let _ = std::fs::remove_dir_all(&dir);
+    let outcome: Value = serde_json::from_str(&text).unwrap();
+    const ARMED: u64 = 1;
+    const TAKE_OFF: u64 = 2;
+    let end = outcome["t"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .as_f64()
+        .unwrap();
+    for v in 0..3u64 {
+        // The shutdown at the end (tasks stopping in turn) is not part of the flight.
+        let modes: Vec<(u64, u64)> = transitions(&outcome)
+            .iter()
+            .filter(|t| t.0 == v && t.1 < end - 0.3)
+            .map(|t| (t.2, t.3))
+            .collect();
+        assert_eq!(
+            modes,
+            vec![
+                (ARMED, TRIGGER_COMMAND),
+                (TAKE_OFF, TRIGGER_COMMAND),
+                (FLYING, TRIGGER_COMMAND)
+            ],
+            "vehicle {v}: {:?}",
+            transitions(&outcome)
+        );
+        let z: Vec<f64> = outcome["positions"][v as usize]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p[2].as_f64().unwrap())
+            .collect();
+        let peak = z.iter().cloned().fold(f64::MIN, f64::max);
+        let last = *z.last().unwrap();
+        assert!(z[0] < 0.05, "vehicle {v} starts on the ground: {}", z[0]);
+        assert!((last - 2.0).abs() < 0.25, "vehicle {v} ends at z {last}");
+        assert!(peak < 2.5, "vehicle {v} overshoots to {peak}");
+        let m = &outcome["metrics"]["vehicles"][v as usize];
+        assert!(
+            m["max_impact_speed"].as_f64().unwrap_or(0.0) < 0.5,
+            "vehicle {v}: {m}"
         );
     }
 }

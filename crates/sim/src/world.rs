@@ -186,7 +186,12 @@ impl<'a> World<'a> {
                 let input = model::mixer::thrust_torque(&params, &plant.motor_pwm());
                 let d = self.scenario.disturbance_at(i, t_end) + self.tether_forces[i];
                 let derivative = model::dynamics::derivative(&params, &state, &input, &d);
-                let acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
+                let mut acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
+                // Resting on the ground, the ground pushes back (the plant resets the position
+                // instead of applying that force): the accelerometer reads it.
+                if plant.on_ground() && state[2] <= 0.0 {
+                    acceleration.z = acceleration.z.max(0.0);
+                }
                 if let Some(sample) =
                     self.sensors[i].imu(t_end, &state, &acceleration, params.gravity)
                 {

@@ -42,18 +42,15 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut peers_out = node.publisher::<PeerState>()?;
     let mut fixes_out = node.publisher::<PositionFix>()?;
     let config = LinkConfig::new(plan.key()?, Plan::system_id(vehicle), 1, PEER_LINK_ID);
-    let address = format!("{}:{}", plan.host, plan.comm_ports[vehicle]);
-    let mut udp = UdpLink::bind(&address, Link::new(config)).map_err(|source| TaskError::Io {
+    let address = plan.comm_bind_address(vehicle)?;
+    let mut udp = UdpLink::bind(address, Link::new(config)).map_err(|source| TaskError::Io {
         what: format!("binding {address}"),
         source,
     })?;
-    let destinations: Vec<SocketAddr> = plan
-        .comm_ports
-        .iter()
-        .enumerate()
-        .filter(|(j, _)| *j != vehicle)
-        .filter_map(|(_, port)| format!("{}:{port}", plan.host).parse().ok())
-        .collect();
+    let mut destinations: Vec<SocketAddr> = Vec::with_capacity(plan.comm_addresses.len());
+    for j in (0..plan.comm_addresses.len()).filter(|j| *j != vehicle) {
+        destinations.push(plan.comm_address(j)?);
+    }
     udp.set_destinations(destinations);
     let silence_at = plan.faults.iter().find_map(|f| match f {
         Fault::Silence { vehicle: v, t } if *v == vehicle => Some(*t),
@@ -100,7 +97,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             let result = match received.inbound {
                 Inbound::Peer(p) => {
                     let sender = usize::from(p.sender).wrapping_sub(1);
-                    if sender == vehicle || sender >= plan.comm_ports.len() {
+                    if sender == vehicle || sender >= plan.comm_addresses.len() {
                         report.count("peer_packets_foreign", 1);
                         return;
                     }

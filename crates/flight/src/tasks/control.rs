@@ -53,9 +53,23 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut latest: Option<StateEstimate> = None;
     let mut table: [Option<Packet>; MAX_PEERS] = [None; MAX_PEERS];
     let mut peer_list: Vec<Packet> = Vec::with_capacity(MAX_PEERS);
-    // The failsafe's mode, reaction, anchor and start (flight time); a mission in the air
-    // until the sensor task says otherwise.
-    let mut mode = (Mode::Flying, Reaction::None, Vector3::zeros(), 0.0);
+    // The failsafe's mode, reaction, anchor and start (flight time): in SIL a mission in the
+    // air until the sensor task says otherwise, on the ground disarmed.
+    let mut mode = if plan.ground_start {
+        (Mode::Disarmed, Reaction::None, Vector3::zeros(), 0.0)
+    } else {
+        (Mode::Flying, Reaction::None, Vector3::zeros(), 0.0)
+    };
+    // The mission's clock starts when the vehicle first flies (at the epoch in SIL, after the
+    // take-off on the ground start): its references are times since then.
+    let mut mission_start = (!plan.ground_start).then_some(0.0);
+    // The altitude reference of the mission, rate-limited (`climb_rate`); in SIL's airborne
+    // start it begins on the mission's own.
+    let mut mission_z: Option<f64> = if plan.ground_start {
+        None
+    } else {
+        Some(scenario.reference_at(vehicle, 0.0).position.z)
+    };
     let mut seq = 0u64;
     let mut streak: u16 = 0;
     let mut set = 0usize;
@@ -87,6 +101,8 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             0
         };
         let t = plan.flight_time(tick.wake_ns);
+        // Mission time (0 until the vehicle first flies).
+        let t_mission = mission_start.map_or(0.0, |t0| (t - t0).max(0.0));
         peers.drain(|p| {
             let i = p.sender as usize;
             if i < MAX_PEERS && i != vehicle {
@@ -95,12 +111,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         })?;
         failsafe_events.drain(|e| {
             if let Ok((_, m, _, r)) = e.decode() {
-                mode = (
-                    m,
-                    r,
-                    Vector3::from(e.anchor),
-                    plan.flight_time(e.stamp.t_ns),
-                );
+                let since = plan.flight_time(e.stamp.t_ns);
+                if m == Mode::Flying && mission_start.is_none() {
+                    mission_start = Some(since);
+                }
+                mode = (m, r, Vector3::from(e.anchor), since);
             }
         })?;
         let Some(estimate) = latest else {
@@ -125,7 +140,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         // The reference: the mission's, or the failsafe's setpoint.
         if on_arrival {
             // Arrival as this vehicle knows it: its own estimate, the peers' newest packets.
-            set = scenario.next_set(set, t, |j| {
+            set = scenario.next_set(set, t_mission, |j| {
                 if j == vehicle {
                     Some([state[0], state[1]])
                 } else {
@@ -140,7 +155,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         let mission = if on_arrival {
             scenario.reference_of_set(vehicle, set)
         } else {
-            scenario.reference_at(vehicle, t)
+            scenario.reference_at(vehicle, t_mission)
         };
         let (reference, coordination) =
             match setpoint(mode.0, mode.1, &mode.2, t - mode.3, &settings) {
@@ -154,14 +169,28 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                     )?;
                     continue;
                 }
-                Setpoint::Mission => (mission, &scenario.coordination),
-                Setpoint::Position(p) => (
-                    Reference {
-                        position: p,
-                        yaw: mission.yaw,
-                    },
-                    &holding,
-                ),
+                Setpoint::Mission => {
+                    // The mission's altitude is approached at the climb rate from where the
+                    // vehicle was when it began flying (after a take-off, 1 m): a step up
+                    // would ask for the thrust that saturates the accelerometer.
+                    let dz = settings.climb_rate * config.dt();
+                    let z = mission_z.get_or_insert(state[2]);
+                    *z = mission.position.z.clamp(*z - dz, *z + dz);
+                    let mut r = mission;
+                    r.position.z = *z;
+                    (r, &scenario.coordination)
+                }
+                Setpoint::Position(p) => {
+                    // Back on the mission later, its altitude is approached from there.
+                    mission_z = None;
+                    (
+                        Reference {
+                            position: p,
+                            yaw: mission.yaw,
+                        },
+                        &holding,
+                    )
+                }
             };
         let disturbance = (estimate.flags & estimate_flags::DISTURBANCE_VALID != 0)
             .then(|| Vector3::from(estimate.disturbance) * params.mass);

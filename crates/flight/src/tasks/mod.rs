@@ -9,6 +9,8 @@
 //! * [`comm`]: the signed MAVLink 2 links ([`link`]) to the peers and the positioning system
 //!   over UDP: our state and prediction out, the peers' and the position fixes or anchor ranges
 //!   in.
+//! * [`logger`] (normal scheduling, nice +10): every topic of the vehicle into one MCAP file,
+//!   polled every 10 ms, never in a real-time task's way.
 //!
 //! They talk only through the topics of [`crate::topics`] over iceoryx2 ([`crate::ipc`]); each
 //! is started as its own process by `flight task <kind> --plan <file> --vehicle <i>`, where the
@@ -18,9 +20,14 @@
 
 pub mod comm;
 pub mod control;
+pub mod hardware;
+pub mod logger;
+pub mod operator;
+pub mod run;
 pub mod sensor;
 pub mod sil;
 
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -40,11 +47,22 @@ pub enum TaskKind {
     Control,
     /// [`comm`].
     Comm,
+    /// [`logger`].
+    Logger,
+    /// [`hardware`]: the MPU9250 and the ESCs, on the vehicle (`flight run`; SIL's world
+    /// stands in for it, so it is not in [`TaskKind::ALL`]).
+    Hardware,
 }
 
 impl TaskKind {
-    /// Every kind, in start order (the sensor task owns the motors: it comes first).
-    pub const ALL: [TaskKind; 3] = [TaskKind::Sensor, TaskKind::Control, TaskKind::Comm];
+    /// Every kind, in start order (the sensor task owns the motors: it comes first; the
+    /// logger, which only listens, last).
+    pub const ALL: [TaskKind; 4] = [
+        TaskKind::Sensor,
+        TaskKind::Control,
+        TaskKind::Comm,
+        TaskKind::Logger,
+    ];
 
     /// The name on the command line and in node names.
     pub fn name(self) -> &'static str {
@@ -52,6 +70,8 @@ impl TaskKind {
             TaskKind::Sensor => "sensor",
             TaskKind::Control => "control",
             TaskKind::Comm => "comm",
+            TaskKind::Logger => "logger",
+            TaskKind::Hardware => "hardware",
         }
     }
 
@@ -66,8 +86,11 @@ impl std::str::FromStr for TaskKind {
     fn from_str(s: &str) -> Result<Self, String> {
         Self::ALL
             .into_iter()
+            .chain([TaskKind::Hardware])
             .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown task `{s}` (sensor, control or comm)"))
+            .ok_or_else(|| {
+                format!("unknown task `{s}` (sensor, control, comm, logger or hardware)")
+            })
     }
 }
 
@@ -167,10 +190,21 @@ pub struct Plan {
     pub epoch_ns: u64,
     /// The tasks stop at this time \[ns, `CLOCK_MONOTONIC`\].
     pub end_ns: u64,
-    /// UDP port of each vehicle's comm task on `host`.
-    pub comm_ports: Vec<u16>,
-    /// Address of the vehicles (loopback in SIL).
-    pub host: String,
+    /// Where each vehicle's comm task is reached, `host:port` per vehicle (loopback ports in
+    /// SIL, the vehicles' network addresses in flight).
+    pub comm_addresses: Vec<String>,
+    /// Where this plan's comm task binds when that is not its entry of `comm_addresses` (on a
+    /// vehicle: `0.0.0.0:<port>`). `None` in SIL.
+    #[serde(default)]
+    pub comm_bind: Option<String>,
+    /// The vehicles start on the ground, disarmed, motors off, and fly once the operator arms
+    /// them and commands the take-off (`flight command`). SIL's default (false) starts them
+    /// hovering at their initial positions, armed, in flight.
+    #[serde(default)]
+    pub ground_start: bool,
+    /// The vehicle's I²C devices (`flight run`); `None` in SIL, where the world stands in.
+    #[serde(default)]
+    pub hardware: Option<hardware::HardwareSettings>,
     /// The swarm's MAVLink signing key (hex).
     pub key_hex: String,
     /// Where each task writes its [`TaskReport`].
@@ -207,6 +241,9 @@ pub enum TaskError {
     /// iceoryx2.
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    /// The logger's MCAP file.
+    #[error(transparent)]
+    Log(#[from] crate::log::LogError),
     /// A message failed its validation.
     #[error(transparent)]
     Topic(#[from] crate::topics::TopicError),
@@ -290,6 +327,25 @@ impl Plan {
         stop_requested() || crate::rt::now_ns() >= self.end_ns
     }
 
+    /// The address vehicle `i`'s comm task is reached at.
+    pub fn comm_address(&self, i: usize) -> Result<SocketAddr, TaskError> {
+        let text = self.comm_addresses.get(i).ok_or_else(|| {
+            TaskError::Invalid(format!(
+                "vehicle {i}: the plan has {} comm addresses",
+                self.comm_addresses.len()
+            ))
+        })?;
+        resolve(text).map_err(|e| TaskError::Invalid(format!("comm address of vehicle {i}: {e}")))
+    }
+
+    /// The address vehicle `i`'s comm task binds to.
+    pub fn comm_bind_address(&self, i: usize) -> Result<SocketAddr, TaskError> {
+        match &self.comm_bind {
+            Some(text) => resolve(text).map_err(|e| TaskError::Invalid(format!("comm_bind: {e}"))),
+            None => self.comm_address(i),
+        }
+    }
+
     /// MAVLink system id of vehicle `i` (1-based; 0 is broadcast).
     pub fn system_id(vehicle: usize) -> u8 {
         (vehicle + 1).min(199) as u8
@@ -298,6 +354,15 @@ impl Plan {
 
 /// MAVLink system id of the positioning system (the SIL world sends the anchor ranges as it).
 pub const POSITIONING_SYSTEM_ID: u8 = 200;
+
+/// `host:port` (a name resolved by the system, first address taken) as a socket address.
+fn resolve(text: &str) -> Result<SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    text.to_socket_addrs()
+        .map_err(|e| format!("`{text}`: {e}"))?
+        .next()
+        .ok_or_else(|| format!("`{text}` resolves to no address"))
+}
 
 static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
 
@@ -355,7 +420,7 @@ impl From<&LoopStats> for LoopSummary {
 /// What a task did, written as JSON when it ends.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct TaskReport {
-    /// `sensor`, `control` or `comm`.
+    /// `sensor`, `control`, `comm` or `logger`.
     pub task: String,
     /// Vehicle index.
     pub vehicle: usize,
@@ -471,16 +536,23 @@ fn bounded(pwm: &model::Pwm) -> model::Pwm {
 
 /// Runs task `kind` of `vehicle` under `plan` until the flight ends; writes its report.
 pub fn run_task(kind: TaskKind, plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
-    if vehicle >= plan.comm_ports.len() {
+    if vehicle >= plan.comm_addresses.len() {
         return Err(TaskError::Invalid(format!(
             "vehicle {vehicle}: the plan has {} vehicles",
-            plan.comm_ports.len()
+            plan.comm_addresses.len()
         )));
     }
     let report = match kind {
         TaskKind::Sensor => sensor::run(plan, vehicle)?,
         TaskKind::Control => control::run(plan, vehicle)?,
         TaskKind::Comm => comm::run(plan, vehicle)?,
+        TaskKind::Logger => logger::run(plan, vehicle)?,
+        TaskKind::Hardware => {
+            let settings = plan.hardware.as_ref().ok_or_else(|| {
+                TaskError::Invalid("the plan has no [hardware] (SIL simulates it)".into())
+            })?;
+            hardware::run(plan, vehicle, settings)?
+        }
     };
     report.save(&plan.report_dir)?;
     Ok(report)

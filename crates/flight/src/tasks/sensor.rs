@@ -22,7 +22,7 @@ use sim::{Autopilot, Coordination, Measurement, Observation, Reference, Strategy
 
 use super::{Plan, TaskError, TaskKind, TaskReport};
 use crate::Agent;
-use crate::failsafe::{Failsafe, FailsafeSettings, Setpoint};
+use crate::failsafe::{Failsafe, FailsafeSettings, Mode, Setpoint};
 use crate::ipc::TopicSubscriber;
 use crate::observer::{INIT_TIMEOUT, Observer, ObserverSettings, hover_output};
 use crate::rt::{PeriodicLoop, now_ns, period, priority};
@@ -59,6 +59,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let launch_yaw = initial[8];
     let mut observer = Observer::new(params, ObserverSettings::default(), launch_yaw)
         .map_err(|e| TaskError::Observer(e.to_string()))?;
+    observer.set_on_ground(plan.ground_start);
     let mut fallback = Agent::new(params, config)?;
     // The fallback flies alone: no peers, no formation, the scenario's obstacles kept.
     let solo = Coordination {
@@ -70,11 +71,20 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         ..scenario.coordination.clone()
     };
     let initial_position = Vector3::new(initial[0], initial[1], initial[2]);
-    let mut failsafe = Failsafe::airborne(FailsafeSettings::default(), 0.0, &initial_position);
+    // SIL starts in the air, the vehicle on the ground (disarmed until the operator arms it).
+    let mut failsafe = if plan.ground_start {
+        Failsafe::new(FailsafeSettings::default())
+    } else {
+        Failsafe::airborne(FailsafeSettings::default(), 0.0, &initial_position)
+    };
     let control_node = TaskKind::Control.node_name(vehicle);
 
     let hover = hover_output(&params, fallback.cascade().last_output(), 0.0).pwm;
-    let mut applied: Pwm = hover;
+    let mut applied: Pwm = if plan.ground_start {
+        Pwm::zeros()
+    } else {
+        hover
+    };
     observer.set_input(0.0, &model::mixer::thrust_torque(&params, &applied));
     // The world holds the first command until the loops start.
     motors.send(&PwmCommand::from_pwm(Stamp::now(0), &applied, [false; 4])?)?;
@@ -170,6 +180,10 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         }
 
         // 2. The estimate.
+        observer.set_on_ground(matches!(
+            failsafe.mode(),
+            Mode::Disarmed | Mode::Armed | Mode::Landed
+        ));
         let estimate = observer.state_at(t);
         if let Some(x) = &estimate
             && x.iter().all(|v| v.is_finite())
@@ -182,7 +196,9 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             if observer.last_fix().is_some() {
                 flags |= estimate_flags::POSITION_VALID;
             }
-            if force.is_some() {
+            // The take-off flies without feed-forward: until the vehicle is up, d̃ holds the
+            // ground's push.
+            if force.is_some() && matches!(failsafe.mode(), Mode::Flying | Mode::Landing) {
                 flags |= estimate_flags::DISTURBANCE_VALID;
             }
             if failsafe.reaction() == crate::failsafe::Reaction::Descend {

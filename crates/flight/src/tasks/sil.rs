@@ -55,6 +55,9 @@ pub struct SilOptions {
     pub threads: bool,
     /// Faults to inject.
     pub faults: Vec<Fault>,
+    /// The vehicles start on the ground, disarmed ([`Plan::ground_start`]): arm and take off
+    /// with `flight command`.
+    pub ground_start: bool,
 }
 
 impl SilOptions {
@@ -73,6 +76,7 @@ impl SilOptions {
             realtime: true,
             threads: false,
             faults: Vec::new(),
+            ground_start: false,
         }
     }
 }
@@ -161,12 +165,12 @@ impl SilOutcome {
 }
 
 /// One task as the supervisor started it.
-enum Running {
+pub(super) enum Running {
     Process(Child),
     Thread(std::thread::JoinHandle<Result<TaskReport, TaskError>>),
 }
 
-fn start_task(
+pub(super) fn start_task(
     kind: TaskKind,
     vehicle: usize,
     plan: &Plan,
@@ -291,8 +295,13 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
         profile: options.profile.clone(),
         epoch_ns,
         end_ns,
-        comm_ports: comm_ports.clone(),
-        host: "127.0.0.1".into(),
+        comm_addresses: comm_ports
+            .iter()
+            .map(|p| format!("127.0.0.1:{p}"))
+            .collect(),
+        comm_bind: None,
+        ground_start: options.ground_start,
+        hardware: None,
         key_hex: key.to_hex(),
         report_dir: options.report_dir.clone(),
         realtime: options.realtime,

@@ -1,0 +1,963 @@
+//! The logger task: every topic of its vehicle into one MCAP file, `<report_dir>/v<i>.mcap`
+//! ([`log_path`]), that Foxglove opens — at a low priority, so that it can never hold up a
+//! real-time task.
+//!
+//! * It asks for no real-time priority and no `mlockall`: SCHED_OTHER at nice +10 ([`NICE`]),
+//!   set explicitly so a policy inherited from the parent process does not carry over.
+//! * It polls its subscribers every 10 ms ([`POLL_PERIOD`]) and drains them; it never waits on
+//!   an event service and publishes nothing.
+//! * It cannot make a publisher wait. Every service of [`crate::ipc`] has safe overflow: a full
+//!   subscriber buffer (a slow, stopped or killed logger) loses its oldest sample and the send
+//!   goes on (iceoryx2 0.10 applies a publisher's backpressure strategy only when safe overflow
+//!   is off). The wake-up notifications it never waits for cost a publisher an atomic
+//!   increment in shared memory: a listener has at most one datagram pending (and one that finds
+//!   its socket full is dropped, never retried). With the logger no service reaches its
+//!   subscriber limit ([`crate::ipc::Qos`]; the fullest, the peer states: sensor, control and
+//!   logger, three of four, the fourth for a restarted control task before its dead
+//!   predecessor is cleaned up). `hw/motors` (up to 140 Hz) has a buffer of 8 for the logger.
+//! * What it missed: iceoryx2 does not count what safe overflow discards, so the logger counts
+//!   the gaps in each publisher's sequence numbers ([`Stamp::seq`]); on
+//!   [`LoopTiming`] per loop, since several loops publish it. A gap is a message overwritten
+//!   before the logger drained it, or one its publisher skipped (a control step that sent no
+//!   prediction; `hw/motors` carries the sensor task's tick count, so only lost ticks show).
+//!   The counts go to the task report (`logged_<topic>`, `missing_<topic>`, `missing_total`)
+//!   and to the file's `logger` metadata.
+//!
+//! The file follows [`crate::log`]: JSON messages, a JSON schema per message type (`quad.*`),
+//! metadata records. One channel per topic, named as the catalogue's service
+//! ([`crate::topics::service`]: `state_estimate`, `hw/imu`, …), with the full iceoryx2 service
+//! name in the channel's metadata. `log_time` is the message's stamp and `publish_time` its
+//! receipt, both in ns since the flight epoch ([`Plan::epoch_ns`]; a message stamped before
+//! the epoch is logged at 0, its stamp is in the message); the MCAP sequence number is the
+//! stamp's. Each message also carries `t`, its flight time \[s\]. Non-finite numbers are
+//! `null` (JSON has no ∞: an unobserved variance).
+//!
+//! Metadata `run`: the plan (JSON), scenario, vehicle, software version and this process's
+//! scheduling (`realtime_granted`, `scheduling`); at a clean end, `logger`: the counts.
+//!
+//! Crash safety: chunks of [`CHUNK_SIZE`] and, every [`FLUSH_PERIOD_NS`], a flush that closes the
+//! open chunk and hands it to the kernel; a logger killed with SIGKILL leaves a file whose every
+//! complete chunk reads (`mcap::MessageStream` with `mcap::read::Options::IgnoreEndMagic`): at
+//! most the last half second is lost. At [`Plan::finished`] it drains once more and writes the
+//! summary and footer.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use mcap::records::{MessageHeader, Metadata};
+use serde_json::{Value, json};
+
+use super::{Plan, TaskError, TaskKind, TaskReport};
+use crate::failsafe::Command;
+use crate::ipc::{TaskNode, TopicSubscriber};
+use crate::log::LogError;
+use crate::rt::{PeriodicLoop, now_ns, rt_flags};
+use crate::topics::{
+    FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming, OperatorCommand, PeerState, PositionFix,
+    Prediction, PwmCommand, STATES, Stamp, StateEstimate, Topic, Trajectory, estimate_flags,
+    service, service_name,
+};
+
+/// How often the logger drains its subscribers.
+pub const POLL_PERIOD: Duration = Duration::from_millis(10);
+/// Target size of an MCAP chunk \[bytes\] (a chunk closes when it exceeds it).
+pub const CHUNK_SIZE: u64 = 64 * 1024;
+/// The open chunk is closed and flushed to the file at least this often \[ns\].
+pub const FLUSH_PERIOD_NS: u64 = 500_000_000;
+/// The logger's nice value (SCHED_OTHER).
+pub const NICE: i32 = 10;
+/// The topics the logger records, as its channels are named: every topic of the catalogue.
+pub const TOPICS: [&str; 11] = [
+    service::STATE_ESTIMATE,
+    service::PWM_COMMAND,
+    service::PREDICTION,
+    service::PEER_STATE,
+    service::POSITION_FIX,
+    service::FAILSAFE,
+    service::LOOP_TIMING,
+    service::OPERATOR_COMMAND,
+    service::IMU,
+    service::HW_IMU,
+    service::HW_MOTORS,
+];
+/// Messages taken from one subscriber per poll at most (far above any buffer of
+/// [`crate::ipc::Qos`]: only a publisher outrunning the writer would reach it).
+const MAX_PER_POLL: usize = 256;
+/// Publishers told apart by [`Logged::source`].
+const SOURCES: usize = 4;
+
+/// The MCAP file of vehicle `vehicle`'s logger: `<report_dir>/v<vehicle>.mcap`.
+pub fn log_path(plan: &Plan, vehicle: usize) -> PathBuf {
+    plan.report_dir.join(format!("v{vehicle}.mcap"))
+}
+
+/// Runs the logger of `vehicle` until the flight ends (module docs).
+pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
+    let (scheduling, realtime_granted) = lower_priority();
+    let scenario = plan.scenario()?;
+    let node = TaskNode::new(
+        &TaskKind::Logger.node_name(vehicle),
+        &plan.namespace,
+        vehicle as u8,
+    )?;
+    let mut report = TaskReport {
+        task: TaskKind::Logger.name().to_owned(),
+        vehicle,
+        pid: std::process::id(),
+        realtime: scheduling.clone(),
+        realtime_granted,
+        ..TaskReport::default()
+    };
+    let mut log = FlightLog::create(&log_path(plan, vehicle))?;
+    // The plan without the swarm's signing key: a log is for sharing.
+    let mut plan_json =
+        serde_json::to_value(plan).map_err(|e| TaskError::Invalid(format!("plan: {e}")))?;
+    if let Some(key) = plan_json.get_mut("key_hex") {
+        *key = json!("(not logged)");
+    }
+    log.metadata(
+        "run",
+        &[
+            ("scenario", scenario.name.clone()),
+            ("vehicle", vehicle.to_string()),
+            ("version", env!("CARGO_PKG_VERSION").to_owned()),
+            ("realtime_granted", realtime_granted.to_string()),
+            ("scheduling", scheduling),
+            (
+                "time",
+                "log_time: the message's stamp, publish_time: its receipt, both ns since the \
+                 flight epoch (plan.epoch_ns)"
+                    .to_owned(),
+            ),
+            ("plan", plan_json.to_string()),
+        ],
+    )?;
+    let open = Opener {
+        node: &node,
+        plan,
+        vehicle,
+    };
+    let mut streams = TOPICS
+        .into_iter()
+        .map(|topic| open.stream_of(&mut log, topic))
+        .collect::<Result<Vec<_>, _>>()?;
+
+    // No wait for the epoch: what the tasks publish while they start is logged too.
+    let mut lp = PeriodicLoop::starting_at(POLL_PERIOD, now_ns())
+        .map_err(|e| TaskError::Invalid(e.to_string()))?;
+    let mut next_flush = now_ns().saturating_add(FLUSH_PERIOD_NS);
+    while !plan.finished() {
+        lp.wait();
+        for s in &mut streams {
+            s.poll(&mut log, plan)?;
+        }
+        let now = now_ns();
+        if now >= next_flush {
+            log.flush()?;
+            next_flush = now.saturating_add(FLUSH_PERIOD_NS);
+        }
+    }
+    // What the tasks published in their last period.
+    crate::rt::sleep_until_ns(now_ns().saturating_add(POLL_PERIOD.as_nanos() as u64));
+    for s in &mut streams {
+        s.poll(&mut log, plan)?;
+    }
+
+    report.main_loop = lp.stats().into();
+    let mut counts = Vec::with_capacity(streams.len());
+    let (mut logged, mut missing) = (0, 0);
+    for s in &streams {
+        let c = s.counts();
+        report.count(&format!("logged_{}", s.topic()), c.logged);
+        report.count(&format!("missing_{}", s.topic()), c.missing);
+        if c.rejected > 0 {
+            report.count(&format!("rejected_{}", s.topic()), c.rejected);
+        }
+        if c.restarts > 0 {
+            report.count(&format!("publisher_restarts_{}", s.topic()), c.restarts);
+        }
+        logged += c.logged;
+        missing += c.missing;
+        counts.push((
+            s.topic(),
+            json!({"logged": c.logged, "missing": c.missing, "rejected": c.rejected,
+                "publisher_restarts": c.restarts})
+            .to_string(),
+        ));
+    }
+    report.count("logged_total", logged);
+    report.count("missing_total", missing);
+    log.metadata("logger", &counts)?;
+    log.finish()?;
+    Ok(report)
+}
+
+/// SCHED_OTHER at nice [`NICE`] for the calling thread (the logger's only one). Returns what
+/// it got, for the report and the metadata, and whether the thread runs under a real-time
+/// policy anyway (it never should).
+fn lower_priority() -> (String, bool) {
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id, thread_schedule_policy,
+    };
+    let policy = ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other);
+    // thread-priority maps its portable 0–99 scale onto nice −20…19 for the normal policies:
+    // the value that is nice +10.
+    let value = (0..=99u8)
+        .filter_map(|p| ThreadPriorityValue::try_from(p).ok())
+        .find(|v| ThreadPriority::Crossplatform(*v).to_posix(policy).ok() == Some(NICE));
+    let outcome = match value {
+        Some(v) => set_thread_priority_and_policy(
+            thread_native_id(),
+            ThreadPriority::Crossplatform(v),
+            policy,
+        )
+        .map_err(|e| format!("{e:?}")),
+        None => Err(format!("no thread-priority value maps to nice {NICE}")),
+    };
+    let realtime = matches!(
+        thread_schedule_policy(),
+        Ok(ThreadSchedulePolicy::Realtime(_))
+    );
+    let text = match outcome {
+        Ok(()) => format!("SCHED_OTHER, nice +{NICE} (the logger asks for no real-time priority)"),
+        Err(e) => format!(
+            "SCHED_OTHER at nice +{NICE} refused ({e}); {} (the logger asks for no real-time \
+             priority)",
+            if realtime {
+                "running under an inherited real-time policy"
+            } else {
+                "running at the inherited nice value"
+            }
+        ),
+    };
+    if realtime {
+        eprintln!("warning: the logger runs under a real-time policy: {text}");
+    }
+    (text, realtime)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The file
+// ---------------------------------------------------------------------------------------------
+
+/// The MCAP file being written (the conventions of [`crate::log::McapLog`], with chunks closed
+/// on a timer, a `publish_time` of its own and one schema per message type).
+struct FlightLog {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    schemas: BTreeMap<&'static str, u16>,
+}
+
+impl FlightLog {
+    fn create(path: &Path) -> Result<Self, LogError> {
+        let io = |source| LogError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let file = File::create(path).map_err(io)?;
+        let writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(concat!("quadswarm flight ", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(CHUNK_SIZE))
+            .create(BufWriter::with_capacity(CHUNK_SIZE as usize, file))
+            .map_err(|e| LogError::Mcap {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            schemas: BTreeMap::new(),
+        })
+    }
+
+    fn error(&self, e: impl std::fmt::Display) -> LogError {
+        LogError::Mcap {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    /// The channel of `topic`, with the schema of `T`.
+    fn channel<T: Logged>(&mut self, topic: &str, service: String) -> Result<u16, LogError> {
+        let schema_id = match self.schemas.get(T::SCHEMA) {
+            Some(&id) => id,
+            None => {
+                let text = T::schema().to_string();
+                let id = self
+                    .writer
+                    .add_schema(T::SCHEMA, "jsonschema", text.as_bytes())
+                    .map_err(|e| self.error(e))?;
+                self.schemas.insert(T::SCHEMA, id);
+                id
+            }
+        };
+        let metadata = BTreeMap::from([("service".to_owned(), service)]);
+        self.writer
+            .add_channel(schema_id, topic, "json", &metadata)
+            .map_err(|e| self.error(e))
+    }
+
+    fn write(
+        &mut self,
+        channel_id: u16,
+        plan: &Plan,
+        stamp: Stamp,
+        received_ns: u64,
+        message: &Value,
+    ) -> Result<(), LogError> {
+        let data = serde_json::to_vec(message).map_err(|e| self.error(e))?;
+        let header = MessageHeader {
+            channel_id,
+            // MCAP's sequence is the publisher's counter (for gap detection): the stamp's.
+            sequence: stamp.seq as u32,
+            log_time: stamp.t_ns.saturating_sub(plan.epoch_ns),
+            publish_time: received_ns.saturating_sub(plan.epoch_ns),
+        };
+        self.writer
+            .write_to_known_channel(&header, &data)
+            .map_err(|e| self.error(e))
+    }
+
+    fn metadata(&mut self, name: &str, entries: &[(&str, String)]) -> Result<(), LogError> {
+        let metadata = Metadata {
+            name: name.to_owned(),
+            metadata: entries
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), v.clone()))
+                .collect(),
+        };
+        self.writer
+            .write_metadata(&metadata)
+            .map_err(|e| self.error(e))
+    }
+
+    /// Closes the open chunk and hands everything written to the kernel.
+    fn flush(&mut self) -> Result<(), LogError> {
+        self.writer.flush().map_err(|e| self.error(e))
+    }
+
+    /// Writes the summary and the footer.
+    fn finish(mut self) -> Result<PathBuf, LogError> {
+        self.writer.finish().map_err(|e| self.error(e))?;
+        Ok(self.path)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Topics
+// ---------------------------------------------------------------------------------------------
+
+/// A topic as the logger writes it.
+trait Logged: Topic {
+    /// The schema's name.
+    const SCHEMA: &'static str;
+    /// The JSON schema of [`Logged::to_json`]'s messages.
+    fn schema() -> Value;
+    /// The message as JSON, its times in flight time since `epoch_ns`.
+    fn to_json(&self, epoch_ns: u64) -> Value;
+    /// Which publisher's sequence the message's `seq` counts (below [`SOURCES`]).
+    fn source(&self) -> usize {
+        0
+    }
+}
+
+/// What a stream saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Counts {
+    logged: u64,
+    missing: u64,
+    rejected: u64,
+    restarts: u64,
+}
+
+/// One subscribed topic and its channel.
+trait Poll {
+    /// Writes every waiting message; returns how many.
+    fn poll(&mut self, log: &mut FlightLog, plan: &Plan) -> Result<usize, TaskError>;
+    /// The topic (channel name).
+    fn topic(&self) -> &'static str;
+    /// What it saw.
+    fn counts(&self) -> Counts;
+}
+
+/// The gaps in the sequence numbers of a topic's publishers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Gaps {
+    last: [Option<u64>; SOURCES],
+    /// Sequence numbers skipped.
+    missing: u64,
+    /// Sequence numbers that went back: a restarted publisher (a new baseline).
+    restarts: u64,
+}
+
+impl Gaps {
+    /// Takes `seq` of publisher `source`; an equal one is a repeat (`hw/motors`), not a gap.
+    fn track(&mut self, source: usize, seq: u64) {
+        let last = &mut self.last[source.min(SOURCES - 1)];
+        if let Some(l) = *last {
+            if seq > l.saturating_add(1) {
+                self.missing += seq - l - 1;
+            } else if seq < l {
+                self.restarts += 1;
+            }
+        }
+        *last = Some(seq);
+    }
+}
+
+struct Stream<T: Logged> {
+    topic: &'static str,
+    subscriber: TopicSubscriber<T>,
+    channel: u16,
+    gaps: Gaps,
+    logged: u64,
+}
+
+impl<T: Logged> Poll for Stream<T> {
+    fn poll(&mut self, log: &mut FlightLog, plan: &Plan) -> Result<usize, TaskError> {
+        let mut n = 0;
+        while n < MAX_PER_POLL {
+            let Some(m) = self.subscriber.receive()? else {
+                break;
+            };
+            let received = now_ns();
+            let stamp = m.stamp();
+            self.gaps.track(m.source(), stamp.seq);
+            log.write(
+                self.channel,
+                plan,
+                stamp,
+                received,
+                &m.to_json(plan.epoch_ns),
+            )?;
+            self.logged += 1;
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    fn topic(&self) -> &'static str {
+        self.topic
+    }
+
+    fn counts(&self) -> Counts {
+        Counts {
+            logged: self.logged,
+            missing: self.gaps.missing,
+            rejected: self.subscriber.stats().rejected,
+            restarts: self.gaps.restarts,
+        }
+    }
+}
+
+/// Opens the streams of one vehicle.
+struct Opener<'a> {
+    node: &'a TaskNode,
+    plan: &'a Plan,
+    vehicle: usize,
+}
+
+impl Opener<'_> {
+    /// The stream of `topic`, with the topic's message type.
+    fn stream_of(
+        &self,
+        log: &mut FlightLog,
+        topic: &'static str,
+    ) -> Result<Box<dyn Poll>, TaskError> {
+        match topic {
+            service::STATE_ESTIMATE => self.stream::<StateEstimate>(log, topic),
+            service::PWM_COMMAND | service::HW_MOTORS => self.stream::<PwmCommand>(log, topic),
+            service::PREDICTION => self.stream::<Prediction>(log, topic),
+            service::PEER_STATE => self.stream::<PeerState>(log, topic),
+            service::POSITION_FIX => self.stream::<PositionFix>(log, topic),
+            service::FAILSAFE => self.stream::<FailsafeEvent>(log, topic),
+            service::LOOP_TIMING => self.stream::<LoopTiming>(log, topic),
+            service::OPERATOR_COMMAND => self.stream::<OperatorCommand>(log, topic),
+            service::IMU | service::HW_IMU => self.stream::<ImuSample>(log, topic),
+            other => Err(TaskError::Invalid(format!(
+                "the logger knows no message type of topic `{other}`"
+            ))),
+        }
+    }
+
+    fn stream<T: Logged>(
+        &self,
+        log: &mut FlightLog,
+        topic: &'static str,
+    ) -> Result<Box<dyn Poll>, TaskError> {
+        let subscriber = self.node.subscriber_on::<T>(topic)?;
+        let full_name = service_name(&self.plan.namespace, self.vehicle as u8, topic);
+        let channel = log.channel::<T>(topic, full_name)?;
+        Ok(Box::new(Stream {
+            topic,
+            subscriber,
+            channel,
+            gaps: Gaps::default(),
+            logged: 0,
+        }))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// JSON and schemas
+// ---------------------------------------------------------------------------------------------
+
+fn number(description: &str) -> Value {
+    json!({"type": "number", "description": description})
+}
+
+fn integer(description: &str) -> Value {
+    json!({"type": "integer", "description": description})
+}
+
+fn string(description: &str) -> Value {
+    json!({"type": "string", "description": description})
+}
+
+fn boolean(description: &str) -> Value {
+    json!({"type": "boolean", "description": description})
+}
+
+fn array(items: Value, description: &str) -> Value {
+    json!({"type": "array", "items": items, "description": description})
+}
+
+fn object_of(fields: &[&str], description: &str) -> Value {
+    let properties: serde_json::Map<String, Value> = fields
+        .iter()
+        .map(|f| ((*f).to_owned(), json!({"type": "number"})))
+        .collect();
+    json!({"type": "object", "properties": properties, "description": description})
+}
+
+/// `{x, y, z}`.
+fn vector3_schema(description: &str) -> Value {
+    object_of(&["x", "y", "z"], description)
+}
+
+fn xyz(v: &[f64; 3]) -> Value {
+    json!({"x": v[0], "y": v[1], "z": v[2]})
+}
+
+fn angles(roll: f64, pitch: f64, yaw: f64) -> Value {
+    json!({"roll": roll, "pitch": pitch, "yaw": yaw})
+}
+
+/// A message schema: `t`, `stamp` and `properties`.
+fn message_schema(name: &str, description: &str, properties: Value) -> Value {
+    let mut properties = properties;
+    properties["t"] = number("flight time of the stamp [s] (negative before the epoch)");
+    properties["stamp"] = json!({"type": "object", "properties": {
+        "t_ns": integer("CLOCK_MONOTONIC time of the data [ns]"),
+        "seq": integer("the publisher's sequence number (a gap is a missing message)")}});
+    json!({"title": name, "description": description, "type": "object", "properties": properties})
+}
+
+/// Flight time of the monotonic instant `t_ns` \[s\] ([`Plan::flight_time`]).
+fn flight_time(epoch_ns: u64, t_ns: u64) -> f64 {
+    (i128::from(t_ns) - i128::from(epoch_ns)) as f64 * 1e-9
+}
+
+fn stamp(s: Stamp) -> Value {
+    json!({"t_ns": s.t_ns, "seq": s.seq})
+}
+
+/// The 12 states ([`model::StateIndex`] order) by name.
+fn state(s: &[f64; STATES]) -> Value {
+    json!({
+        "position": xyz(&[s[0], s[1], s[2]]),
+        "velocity": xyz(&[s[3], s[4], s[5]]),
+        "attitude": angles(s[6], s[7], s[8]),
+        "angular_rate": angles(s[9], s[10], s[11]),
+    })
+}
+
+fn state_schema() -> Value {
+    json!({
+        "position": vector3_schema("world position [m]"),
+        "velocity": vector3_schema("world velocity [m/s]"),
+        "attitude": object_of(&["roll", "pitch", "yaw"], "φ, θ, ψ [rad]"),
+        "angular_rate": object_of(&["roll", "pitch", "yaw"], "ω_φ, ω_θ, ω_ψ [rad/s]"),
+    })
+}
+
+fn trajectory(t: &Trajectory) -> Value {
+    // Arrays, as crate::log writes predictions: a third smaller than objects.
+    json!({"step_ns": t.step_ns, "points": t.valid()})
+}
+
+fn trajectory_schema(description: &str) -> Value {
+    json!({"type": "object", "description": description, "properties": {
+        "step_ns": integer("time between points [ns]"),
+        "points": array(array(json!({"type": "number"}), "[x, v_x, y, v_y] [m, m/s]"),
+            "point k: the XY state predicted k + 1 steps after the stamp")}})
+}
+
+impl Logged for ImuSample {
+    const SCHEMA: &'static str = "quad.ImuSample";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "an IMU sample (gyroscope, accelerometer)",
+            json!({
+                "gyro": vector3_schema("body angular rates [rad/s]"),
+                "accel": vector3_schema("specific force, body frame [m/s²]"),
+                "saturation": integer("axes at their range limit (topics::imu_saturation bits)"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "gyro": xyz(&self.gyro), "accel": xyz(&self.accel), "saturation": self.saturation,
+        })
+    }
+}
+
+impl Logged for StateEstimate {
+    const SCHEMA: &'static str = "quad.StateEstimate";
+    fn schema() -> Value {
+        let mut p = state_schema();
+        p["disturbance"] = vector3_schema("disturbance d̃, world frame [m/s²]");
+        p["covariance"] = array(
+            json!({"type": ["number", "null"]}),
+            "covariance diagonal: 12 states, 3 disturbances; null: +∞ (not observed)",
+        );
+        p["flags"] = integer("topics::estimate_flags bits");
+        p["calibrated"] = boolean("gyro-bias calibration done");
+        p["attitude_valid"] = boolean("attitude valid");
+        p["position_valid"] = boolean("corrected by a fix at least once");
+        p["position_stale"] = boolean("no fix for longer than the failsafe's limit");
+        p["disturbance_valid"] = boolean("disturbance estimate active");
+        message_schema(Self::SCHEMA, "the EKF's estimate (thesis 3.4)", p)
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let mut v = state(&self.state);
+        let flag = |bit: u32| self.flags & bit != 0;
+        v["t"] = json!(flight_time(epoch_ns, self.stamp.t_ns));
+        v["stamp"] = stamp(self.stamp);
+        v["disturbance"] = xyz(&self.disturbance);
+        v["covariance"] = json!(self.covariance);
+        v["flags"] = json!(self.flags);
+        v["calibrated"] = json!(flag(estimate_flags::CALIBRATED));
+        v["attitude_valid"] = json!(flag(estimate_flags::ATTITUDE_VALID));
+        v["position_valid"] = json!(flag(estimate_flags::POSITION_VALID));
+        v["position_stale"] = json!(flag(estimate_flags::POSITION_STALE));
+        v["disturbance_valid"] = json!(flag(estimate_flags::DISTURBANCE_VALID));
+        v
+    }
+}
+
+impl Logged for PwmCommand {
+    const SCHEMA: &'static str = "quad.PwmCommand";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "PWM of the four ESCs [%]",
+            json!({
+                "pwm": object_of(&["m1", "m2", "m3", "m4"], "motors 1–4 [%], in [0, 100]"),
+                "clipped": integer("motors the mixer clipped: bit i for motor i + 1"),
+                "miss_streak": integer("the control loop's streak of deadline misses"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let [m1, m2, m3, m4] = self.pwm;
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "pwm": {"m1": m1, "m2": m2, "m3": m3, "m4": m4},
+            "clipped": self.clipped, "miss_streak": self.miss_streak,
+        })
+    }
+}
+
+impl Logged for Prediction {
+    const SCHEMA: &'static str = "quad.Prediction";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "the position MPC's predicted XY trajectory, for the peers (3.2.6)",
+            json!({
+                "state": {"type": "object", "properties": state_schema(),
+                    "description": "the state the control step flew on"},
+                "trajectory": trajectory_schema("the prediction"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "state": state(&self.state), "trajectory": trajectory(&self.trajectory),
+        })
+    }
+}
+
+impl Logged for PeerState {
+    const SCHEMA: &'static str = "quad.PeerState";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "a peer's packet as received (stamp: receipt)",
+            json!({
+                "sender": integer("the sender's vehicle index"),
+                "sender_t": number("flight time of the sender's stamp [s]"),
+                "state": {"type": "object", "properties": state_schema(),
+                    "description": "the sender's estimate"},
+                "prediction": trajectory_schema("the sender's prediction"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "sender": self.sender, "sender_t": flight_time(epoch_ns, self.sender_t_ns),
+            "state": state(&self.state), "prediction": trajectory(&self.prediction),
+        })
+    }
+}
+
+impl Logged for PositionFix {
+    const SCHEMA: &'static str = "quad.PositionFix";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "a position fix: a position (mocap) or UWB anchor ranges",
+            json!({
+                "kind": string("position or ranges"),
+                "position": vector3_schema("world position [m] (kind position)"),
+                "variance": vector3_schema("variance per axis [m²] (kind position)"),
+                "anchors": array(vector3_schema("[m]"), "anchor positions (kind ranges)"),
+                "ranges": array(json!({"type": "number"}), "measured ranges [m] (kind ranges)"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let mut v =
+            json!({"t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp)});
+        match FixKind::try_from(self.kind) {
+            Ok(FixKind::Position) => {
+                v["kind"] = json!("position");
+                v["position"] = xyz(&self.position);
+                v["variance"] = xyz(&self.variance);
+            }
+            Ok(FixKind::Ranges) => {
+                let n = (self.anchor_count as usize).min(self.ranges.len());
+                v["kind"] = json!("ranges");
+                v["anchors"] = self.anchors[..n].iter().map(xyz).collect();
+                v["ranges"] = json!(self.ranges[..n]);
+            }
+            // Refused by validation before it gets here; kept as its code.
+            Err(code) => v["kind"] = json!(code.to_string()),
+        }
+        v
+    }
+}
+
+impl Logged for FailsafeEvent {
+    const SCHEMA: &'static str = "quad.FailsafeEvent";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "a mode change of the failsafe state machine",
+            json!({
+                "mode": string("new mode"), "previous": string("previous mode"),
+                "trigger": string("what caused it"), "reaction": string("what the vehicle does"),
+                "codes": object_of(&["mode", "previous", "trigger", "reaction"], "the wire codes"),
+                "detail": integer("trigger-specific, e.g. the lost peer"),
+                "anchor": vector3_schema("where the reaction holds or descends [m]"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let names = self.decode().map(|(previous, mode, trigger, reaction)| {
+            [
+                format!("{mode:?}"),
+                format!("{previous:?}"),
+                format!("{trigger:?}"),
+                format!("{reaction:?}"),
+            ]
+        });
+        let [mode, previous, trigger, reaction] = names.unwrap_or_else(|_| {
+            [self.mode, self.previous, self.trigger, self.reaction].map(|c| c.to_string())
+        });
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "mode": mode, "previous": previous, "trigger": trigger, "reaction": reaction,
+            "codes": {"mode": self.mode, "previous": self.previous, "trigger": self.trigger,
+                "reaction": self.reaction},
+            "detail": self.detail, "anchor": xyz(&self.anchor),
+        })
+    }
+}
+
+impl Logged for OperatorCommand {
+    const SCHEMA: &'static str = "quad.OperatorCommand";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "an operator's command to the failsafe",
+            json!({"command": string("Arm, Disarm, TakeOff, Land or Kill"),
+                "code": integer("the wire code")}),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let command = self
+            .decode()
+            .map_or_else(|_| self.command.to_string(), |c: Command| format!("{c:?}"));
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "command": command, "code": self.command,
+        })
+    }
+}
+
+impl Logged for LoopTiming {
+    const SCHEMA: &'static str = "quad.LoopTiming";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "a periodic loop's timing since its start",
+            json!({
+                "loop": string("SensorFusion, Control or UdpWrite"),
+                "loop_id": integer("the wire code"),
+                "period_ns": integer("nominal period [ns]"),
+                "last_period_ns": integer("last measured period [ns]"),
+                "iterations": integer("iterations released"),
+                "deadline_misses": integer("iterations that overran their deadline"),
+                "skipped_periods": integer("deadlines skipped after overruns"),
+                "jitter_p50_ns": integer("|period − nominal|, median [ns]"),
+                "jitter_p99_ns": integer("|period − nominal|, 99th percentile [ns]"),
+                "jitter_max_ns": integer("|period − nominal|, maximum [ns]"),
+                "latency_p99_ns": integer("wake-up latency, 99th percentile [ns]"),
+                "latency_max_ns": integer("wake-up latency, maximum [ns]"),
+                "rt_flags": integer("rt::rt_flags bits"),
+                "fifo": boolean("SCHED_FIFO granted"),
+                "mlock": boolean("mlockall granted"),
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let name =
+            LoopId::try_from(self.loop_id).map_or_else(|c| c.to_string(), |l| format!("{l:?}"));
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "loop": name, "loop_id": self.loop_id,
+            "period_ns": self.period_ns, "last_period_ns": self.last_period_ns,
+            "iterations": self.iterations, "deadline_misses": self.deadline_misses,
+            "skipped_periods": self.skipped_periods,
+            "jitter_p50_ns": self.jitter_p50_ns, "jitter_p99_ns": self.jitter_p99_ns,
+            "jitter_max_ns": self.jitter_max_ns,
+            "latency_p99_ns": self.latency_p99_ns, "latency_max_ns": self.latency_max_ns,
+            "rt_flags": self.rt_flags,
+            "fifo": self.rt_flags & rt_flags::FIFO != 0,
+            "mlock": self.rt_flags & rt_flags::MLOCK != 0,
+        })
+    }
+    fn source(&self) -> usize {
+        usize::from(self.loop_id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EPOCH_NS: u64 = 1_000_000_000;
+
+    /// Every field a message has is declared by its schema, with the schema's name as title.
+    fn fields_are_in_the_schema<T: Logged>(m: &T) {
+        let schema = T::schema();
+        assert_eq!(schema["title"], T::SCHEMA);
+        let json = m.to_json(EPOCH_NS);
+        let fields = json.as_object().expect("an object");
+        for key in fields.keys() {
+            assert!(
+                schema["properties"].get(key).is_some(),
+                "{}: `{key}` is not in the schema",
+                T::SCHEMA
+            );
+        }
+        assert_eq!(json["t"], json!(flight_time(EPOCH_NS, m.stamp().t_ns)));
+    }
+
+    #[test]
+    fn every_message_matches_its_schema() {
+        let s = Stamp::new(1_500_000_000, 7);
+        fields_are_in_the_schema(&ImuSample {
+            stamp: s,
+            ..ImuSample::default()
+        });
+        let mut e = StateEstimate {
+            stamp: s,
+            ..StateEstimate::default()
+        };
+        e.covariance[0] = f64::INFINITY;
+        fields_are_in_the_schema(&e);
+        // ∞ is not JSON: null.
+        assert_eq!(e.to_json(EPOCH_NS)["covariance"][0], Value::Null);
+        assert_eq!(e.to_json(EPOCH_NS)["t"], 0.5);
+        fields_are_in_the_schema(&PwmCommand::default());
+        fields_are_in_the_schema(&Prediction::default());
+        fields_are_in_the_schema(&PeerState::default());
+        fields_are_in_the_schema(&PositionFix {
+            kind: FixKind::Ranges as u8,
+            anchor_count: 2,
+            ..PositionFix::default()
+        });
+        fields_are_in_the_schema(&PositionFix {
+            kind: FixKind::Position as u8,
+            ..PositionFix::default()
+        });
+        fields_are_in_the_schema(&FailsafeEvent::default());
+        fields_are_in_the_schema(&OperatorCommand::new(s, Command::Land));
+        fields_are_in_the_schema(&LoopTiming::default());
+        assert_eq!(
+            OperatorCommand::new(s, Command::Land).to_json(EPOCH_NS)["command"],
+            "Land"
+        );
+    }
+
+    #[test]
+    fn gaps_are_counted_per_publisher() {
+        let mut g = Gaps::default();
+        // Loop 0: 1, 2, 5 (3 and 4 missing); loop 1 interleaved: 1, 2, 3.
+        for (source, seq) in [(0, 1), (1, 1), (0, 2), (1, 2), (0, 5), (1, 3)] {
+            g.track(source, seq);
+        }
+        assert_eq!((g.missing, g.restarts), (2, 0));
+        // A repeat is no gap; a restart is a new baseline.
+        g.track(0, 5);
+        g.track(0, 0);
+        g.track(0, 1);
+        assert_eq!((g.missing, g.restarts), (2, 1));
+    }
+
+    #[test]
+    fn the_estimate_names_its_states() {
+        let mut e = StateEstimate::default();
+        e.state[2] = 1.5;
+        e.state[8] = 0.25;
+        let v = e.to_json(EPOCH_NS);
+        assert_eq!(v["position"]["z"], 1.5);
+        assert_eq!(v["attitude"]["yaw"], 0.25);
+    }
+
+    #[test]
+    fn a_prediction_has_its_valid_points_only() {
+        let mut p = Prediction::default();
+        p.trajectory.len = 2;
+        p.trajectory.points[1] = [1.0, 0.5, -1.0, 0.0];
+        let v = p.to_json(EPOCH_NS);
+        assert_eq!(v["trajectory"]["points"].as_array().map(Vec::len), Some(2));
+        assert_eq!(v["trajectory"]["points"][1], json!([1.0, 0.5, -1.0, 0.0]));
+    }
+}
