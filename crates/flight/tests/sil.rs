@@ -306,7 +306,7 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
 /// The formation flown by nine task processes in real time matches the same scenario flown in
 /// process (`flight sim sil_formation`) within a stated tolerance: pair distance error within
 /// 50 % + 1 cm of the in-process run, minimum inter-vehicle distance within 0.1 m, maximum
-/// altitude error within 0.3 m of it.
+/// altitude error within 0.1 m of it.
 #[test]
 fn sil_formation_metrics_match_the_in_process_run() {
     let _flight = one_at_a_time();
@@ -344,11 +344,10 @@ fn sil_formation_metrics_match_the_in_process_run() {
             "vehicle {v}: max |z error| SIL {z_sil:.3} / in process {:.3} m",
             m.z.max_abs_error
         );
-        // Not yet as close as the formation: in SIL the hover before the move wanders by
-        // 0.1-0.27 m (in process ≤ 0.08 m), cause open (issue 8 note). Bounded here, as the
-        // regression guard for the 3.7-5.2 m of the observer before docs/deviations.md O13/O14.
+        // (Before the world applied each command only from its stamp on, a late world flew
+        // commands before they were written: 0.1-1.3 m here.)
         assert!(
-            z_sil < m.z.max_abs_error + 0.3,
+            z_sil < m.z.max_abs_error + 0.1,
             "vehicle {v}: max |z error| {z_sil} vs {}",
             m.z.max_abs_error
         );

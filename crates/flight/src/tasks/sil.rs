@@ -245,6 +245,9 @@ struct Hardware {
     events: TopicSubscriber<FailsafeEvent>,
     comm: SocketAddr,
     imu_seq: u64,
+    /// Commands received but stamped after the plant step being simulated (the world runs
+    /// late): (stamp \[ns\], PWM), oldest first.
+    pending_motors: std::collections::VecDeque<(u64, model::Pwm)>,
     _node: TaskNode,
 }
 
@@ -320,6 +323,7 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
             events: node.subscriber::<FailsafeEvent>()?,
             comm: SocketAddr::from(([127, 0, 0, 1], *port)),
             imu_seq: 0,
+            pending_motors: std::collections::VecDeque::with_capacity(16),
             _node: node,
         });
     }
@@ -508,11 +512,25 @@ fn fly_world(
             }
             _ => true,
         });
-        // Motors: the newest command of each vehicle's sensor task.
+        // Motors: each vehicle's newest command written by the start of this plant step. A
+        // world running late (catching up) must not apply a command to sim time before the
+        // sensor task wrote it: the plant would see it earlier than the vehicle's observer.
+        let step_start_ns = plan.epoch_ns + k as u64 * h_ns;
         for (i, hw) in hardware.iter_mut().enumerate() {
-            if let Some(cmd) = hw.motors.latest()?
-                && let Ok(pwm) = cmd.to_pwm()
-            {
+            let pending = &mut hw.pending_motors;
+            hw.motors.drain(|cmd| {
+                if let Ok(pwm) = cmd.to_pwm() {
+                    if pending.len() == pending.capacity() {
+                        pending.pop_front();
+                    }
+                    pending.push_back((cmd.stamp.t_ns, pwm));
+                }
+            })?;
+            let mut newest = None;
+            while pending.front().is_some_and(|(t, _)| *t <= step_start_ns) {
+                newest = pending.pop_front().map(|(_, pwm)| pwm);
+            }
+            if let Some(pwm) = newest {
                 world.plants_mut()[i].command(&pwm);
             }
             drain_transitions(hw, i, plan, &mut transitions)?;
