@@ -210,17 +210,22 @@ fn num(v: f64) -> Value {
     if v.is_finite() { json!(v) } else { Value::Null }
 }
 
+/// Creates a log file and its folder.
+pub(crate) fn create_file(path: &Path) -> Result<File, LogError> {
+    let io = |source| LogError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    File::create(path).map_err(io)
+}
+
 impl McapLog {
     /// Creates the file (and its folder).
     pub fn create(path: &Path) -> Result<Self, LogError> {
-        let io = |source| LogError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(io)?;
-        }
-        let file = File::create(path).map_err(io)?;
+        let file = create_file(path)?;
         let options = mcap::WriteOptions::new()
             .compression(None)
             .profile("")

@@ -316,12 +316,7 @@ impl Link {
             None => now.0.min(MAX_TIMESTAMP),
         };
         self.last_tx = Some(ts);
-        let header = MavHeader {
-            system_id: u32::from(self.config.system_id),
-            component_id: self.config.component_id,
-            sequence: self.sequence,
-        };
-        self.sequence = self.sequence.wrapping_add(1);
+        let header = self.next_header();
         let mut raw = MAVLinkV2MessageRaw::new();
         raw.serialize_message_for_signing(header, msg);
         *raw.signature_link_id_mut() = self.config.link_id;
@@ -333,16 +328,22 @@ impl Link {
         EncodedFrame(raw)
     }
 
-    /// `msg` as an unsigned MAVLink 2 frame with this link's ids: what a bench tool or a sender
-    /// without the key produces. Signed links drop it ([`DropReason::Unsigned`]) unless
-    /// [`LinkConfig::allow_unsigned`]; the sending tests of the receiving side use it.
-    pub fn encode_unsigned(&mut self, msg: &MavMessage) -> EncodedFrame {
+    /// The header of the next outgoing frame (its sequence number taken).
+    fn next_header(&mut self) -> MavHeader {
         let header = MavHeader {
             system_id: u32::from(self.config.system_id),
             component_id: self.config.component_id,
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
+        header
+    }
+
+    /// `msg` as an unsigned MAVLink 2 frame with this link's ids: what a bench tool or a sender
+    /// without the key produces. Signed links drop it ([`DropReason::Unsigned`]) unless
+    /// [`LinkConfig::allow_unsigned`]; the sending tests of the receiving side use it.
+    pub fn encode_unsigned(&mut self, msg: &MavMessage) -> EncodedFrame {
+        let header = self.next_header();
         let mut raw = MAVLinkV2MessageRaw::new();
         raw.serialize_message(header, msg);
         EncodedFrame(raw)

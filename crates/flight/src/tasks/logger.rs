@@ -254,14 +254,7 @@ struct FlightLog {
 
 impl FlightLog {
     fn create(path: &Path) -> Result<Self, LogError> {
-        let io = |source| LogError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(io)?;
-        }
-        let file = File::create(path).map_err(io)?;
+        let file = crate::log::create_file(path)?;
         let writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
