@@ -18,7 +18,13 @@ use std::process::{Command, ExitCode};
 const NO_STD_CRATES: &[&str] = &["model", "fmpc", "estimator", "planner", "drivers"];
 const EMBEDDED_TARGET: &str = "thumbv7em-none-eabihf";
 /// Python packages the pyquad tests need in the virtualenv.
-const PYTHON_PACKAGES: &[&str] = &["maturin>=1.9.4,<2", "numpy", "pytest", "mcap"];
+const PYTHON_PACKAGES: &[&str] = &[
+    "maturin>=1.9.4,<2",
+    "numpy",
+    "pytest",
+    "mcap",
+    "pymavlink>=2.4",
+];
 
 #[derive(Parser)]
 #[command(about = "Project automation for the flight stack")]
@@ -169,14 +175,14 @@ fn test(no_python: bool, no_cross: bool) -> Result<(), String> {
     }
     if !no_python {
         let python = python_env()?;
+        // The ground-link tests fly `flight sil` (the dev build the Rust tests use).
+        run("build flight", cargo().args(["build", "-p", "flight"]))?;
         run(
             "python tests",
-            Command::new(&python).current_dir(root()).args([
-                "-m",
-                "pytest",
-                "-q",
-                "crates/pyquad/tests",
-            ]),
+            Command::new(&python)
+                .current_dir(root())
+                .env("FLIGHT_BIN", root().join("target/debug/flight"))
+                .args(["-m", "pytest", "-q", "crates/pyquad/tests"]),
         )?;
     }
     if !no_cross {

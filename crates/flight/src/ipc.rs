@@ -194,6 +194,20 @@ impl Qos {
                 max_publishers: 4,
                 max_subscribers: 6,
             },
+            // Operator commands come from the ground link and from `flight command`, each
+            // answered; rare, never to be lost.
+            service::OPERATOR_COMMAND | service::COMMAND_ANSWER => Self {
+                history: 0,
+                buffer: 8,
+                max_publishers: 4,
+                max_subscribers: 6,
+            },
+            // The operator's newest target; history 1 so a restarted control task flies it.
+            service::TARGET_REFERENCE => Self {
+                history: 1,
+                buffer: 2,
+                ..base
+            },
             // ~1 Hz from each of the three periodic loops to the logger.
             service::LOOP_TIMING => Self {
                 history: 0,

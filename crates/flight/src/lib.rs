@@ -5,7 +5,9 @@
 //!   the simulator and from Python.
 //! * [`config`]: controller profiles (`config/controller_*.toml`).
 //! * [`failsafe`]: the flight-mode state machine and its reactions to faults.
+//! * `keyboard`: `flight ground`, the operator keyboard as a MAVLink ground station.
 //! * [`log`]: MCAP logs for Foxglove.
+//! * [`parameters`]: the parameters of the MAVLink PARAM protocol over the TOML files.
 //! * [`observer`]: output feedback: gyro-bias calibration, Madgwick, UWB multilateration and the
 //!   decoupled EKF between the sensors and the cascade (issue 5).
 //! * [`simulate`]: simulated runs of `scenarios/*.toml`, autopilots in the simulator's loop.
@@ -19,8 +21,11 @@ pub mod config;
 pub mod failsafe;
 #[cfg(feature = "runtime")]
 pub mod ipc;
+#[cfg(feature = "runtime")]
+pub mod keyboard;
 pub mod log;
 pub mod observer;
+pub mod parameters;
 pub mod rt;
 pub mod simulate;
 #[cfg(feature = "runtime")]

@@ -83,6 +83,21 @@ enum Command {
         /// Start the vehicles on the ground, disarmed: arm and take off with `flight command`.
         #[arg(long)]
         ground_start: bool,
+        /// A ground station to stream MAVLink telemetry to, host:port (QGroundControl:
+        /// 127.0.0.1:14550). Repeatable. Each vehicle's ground port is printed at start and
+        /// written to the plan.
+        #[arg(long = "ground", value_name = "HOST:PORT")]
+        ground_stations: Vec<String>,
+        /// The ground link's signing key, 64 hex digits.
+        #[arg(long, conflicts_with = "ground_passphrase")]
+        ground_key: Option<String>,
+        /// The ground link's signing key as SHA-256 of a passphrase (MAVProxy's and
+        /// QGroundControl's convention).
+        #[arg(long)]
+        ground_passphrase: Option<String>,
+        /// Accept unsigned frames on the ground link (a lab bench only).
+        #[arg(long)]
+        ground_unsigned: bool,
     },
     /// Fly this vehicle: the task processes with the MPU9250 and the PCA9685 on the I²C bus,
     /// signed links to the other vehicles, starting on the ground, disarmed (arm and take off
@@ -107,6 +122,26 @@ enum Command {
         /// How long to wait for the answer [s].
         #[arg(long, default_value_t = 1.0)]
         wait: f64,
+    },
+    /// The operator keyboard as a ground station of the signed MAVLink link: a arm, d disarm,
+    /// t take off, l land, k kill, arrows and +/- step the target, 1-9 pick a vehicle, 0 all,
+    /// q quit. Listens where the vehicles send telemetry (`flight sil --ground`).
+    Ground {
+        /// Where to listen (the vehicles' `--ground` address).
+        #[arg(long, default_value = "127.0.0.1:14550")]
+        listen: String,
+        /// The ground key, 64 hex digits.
+        #[arg(long, conflicts_with = "passphrase")]
+        key: Option<String>,
+        /// The ground key as SHA-256 of a passphrase.
+        #[arg(long)]
+        passphrase: Option<String>,
+        /// A vehicle's ground port to send to before hearing it (repeatable).
+        #[arg(long = "vehicle", value_name = "HOST:PORT")]
+        vehicles: Vec<String>,
+        /// One target step [m].
+        #[arg(long, default_value_t = 0.5)]
+        step: f64,
     },
     /// Run one task process of a flight (started by `flight sil`, or on the vehicle).
     Task {
@@ -179,9 +214,38 @@ fn main() -> ExitCode {
             threads,
             json,
             ground_start,
+            ground_stations,
+            ground_key,
+            ground_passphrase,
+            ground_unsigned,
         } => {
             let mut options = flight::tasks::sil::SilOptions::new(&scenario);
             options.ground_start = ground_start;
+            let key = match (ground_key, ground_passphrase) {
+                (Some(hex), _) => Some(link::SigningKey::from_hex(&hex)),
+                (None, Some(text)) => Some(link::SigningKey::from_passphrase(&text)),
+                (None, None) => None,
+            };
+            let key = match key.transpose() {
+                Ok(k) => k,
+                Err(e) => {
+                    eprintln!("error: the ground key: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            if key.is_some() || ground_unsigned || !ground_stations.is_empty() {
+                if key.is_none() && !ground_unsigned {
+                    eprintln!(
+                        "error: the ground link needs --ground-key or --ground-passphrase (or --ground-unsigned on a lab bench)"
+                    );
+                    return ExitCode::from(2);
+                }
+                options.ground = Some(flight::tasks::sil::GroundOptions {
+                    stations: ground_stations,
+                    key,
+                    allow_unsigned: ground_unsigned,
+                });
+            }
             match parse_overrides(overrides) {
                 Ok(o) => options.overrides = o,
                 Err(e) => {
@@ -311,14 +375,74 @@ fn main() -> ExitCode {
                     );
                     ExitCode::SUCCESS
                 }
-                Ok(flight::tasks::operator::Answer::NoTransition) => {
+                Ok(flight::tasks::operator::Answer::Refused { mode, reason }) => {
+                    eprintln!("vehicle {vehicle}: {command:?} refused in mode {mode:?}: {reason}");
+                    ExitCode::FAILURE
+                }
+                Ok(flight::tasks::operator::Answer::NoAnswer) => {
                     eprintln!(
-                        "vehicle {vehicle}: {command:?} caused no transition (refused in this mode, or no sensor task runs: see its report's operator_refused)"
+                        "vehicle {vehicle}: {command:?} got no answer (no sensor task runs in this flight?)"
                     );
                     ExitCode::FAILURE
                 }
                 Err(e) => {
                     eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Ground {
+            listen,
+            key,
+            passphrase,
+            vehicles,
+            step,
+        } => {
+            let key = match (key, passphrase) {
+                (Some(hex), _) => link::SigningKey::from_hex(&hex),
+                (None, Some(text)) => link::SigningKey::from_passphrase(&text),
+                (None, None) => {
+                    eprintln!("error: the ground link needs --key or --passphrase");
+                    return ExitCode::from(2);
+                }
+            };
+            let key = match key {
+                Ok(k) => k,
+                Err(e) => {
+                    eprintln!("error: the ground key: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let parse = |text: &str| {
+                use std::net::ToSocketAddrs;
+                text.to_socket_addrs()
+                    .ok()
+                    .and_then(|mut a| a.next())
+                    .ok_or_else(|| format!("`{text}` is not a host:port"))
+            };
+            let addresses: Result<Vec<_>, _> = vehicles.iter().map(|v| parse(v)).collect();
+            let (listen, vehicles) = match (parse(&listen), addresses) {
+                (Ok(l), Ok(v)) => (l, v),
+                (Err(e), _) | (_, Err(e)) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            if !(step.is_finite() && step > 0.0 && step <= 10.0) {
+                eprintln!("error: --step must be in (0, 10] m");
+                return ExitCode::from(2);
+            }
+            let options = flight::keyboard::StationOptions {
+                listen,
+                vehicles,
+                key,
+                step,
+                system_id: 255,
+            };
+            match flight::keyboard::run(&options) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: the ground station: {e}");
                     ExitCode::FAILURE
                 }
             }

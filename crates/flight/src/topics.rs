@@ -54,6 +54,12 @@ pub mod service {
     pub const LOOP_TIMING: &str = "loop_timing";
     /// [`super::OperatorCommand`]: ground link or supervisor → sensor task (the failsafe).
     pub const OPERATOR_COMMAND: &str = "operator_command";
+    /// [`super::CommandAnswer`]: sensor task → the command's sender.
+    pub const COMMAND_ANSWER: &str = "command_answer";
+    /// [`super::TargetReference`]: ground link (comm task) → control task.
+    pub const TARGET_REFERENCE: &str = "target_reference";
+    /// [`super::ControlTarget`]: control task → ground link (comm task), logger, 40 Hz.
+    pub const CONTROL_TARGET: &str = "control_target";
     /// [`super::ImuSample`] from the simulated IMU (`flight sil`) → sensor task, in place of the
     /// MPU9250 driver.
     pub const HW_IMU: &str = "hw/imu";
@@ -903,10 +909,13 @@ impl FailsafeEvent {
 /// ground link or the SIL supervisor → sensor task.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quadswarm::OperatorCommand.v1")]
+#[type_name("quadswarm::OperatorCommand.v2")]
 pub struct OperatorCommand {
     /// When it was sent and sequence number.
     pub stamp: Stamp,
+    /// Chosen by the sender, echoed in the [`CommandAnswer`] (several senders share the topic:
+    /// the ground link, `flight command`).
+    pub request_id: u64,
     /// 1 arm, 2 disarm, 3 take-off, 4 land, 5 kill.
     pub command: u8,
     /// Zero.
@@ -936,8 +945,17 @@ impl OperatorCommand {
         };
         Self {
             stamp,
+            request_id: 0,
             command: code,
             reserved: [0; 7],
+        }
+    }
+
+    /// The message for `command` with the sender's `request_id`.
+    pub fn request(stamp: Stamp, command: crate::failsafe::Command, request_id: u64) -> Self {
+        Self {
+            request_id,
+            ..Self::new(stamp, command)
         }
     }
 
@@ -958,6 +976,176 @@ impl OperatorCommand {
                 });
             }
         })
+    }
+}
+
+/// What the failsafe answered to an [`OperatorCommand`]; sensor task → the command's sender
+/// (the ground link acknowledges with it, `flight command` prints it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::CommandAnswer.v1")]
+pub struct CommandAnswer {
+    /// When the failsafe decided, and sequence number.
+    pub stamp: Stamp,
+    /// The command's [`OperatorCommand::request_id`].
+    pub request_id: u64,
+    /// The command's code ([`OperatorCommand::command`]).
+    pub command: u8,
+    /// [`answer_codes`]: accepted, refused in this mode, not ready.
+    pub outcome: u8,
+    /// The [`Mode`] code after the decision.
+    pub mode: u8,
+    /// Zero.
+    pub reserved: [u8; 5],
+}
+
+/// Codes of [`CommandAnswer::outcome`].
+pub mod answer_codes {
+    /// The failsafe made the transition.
+    pub const ACCEPTED: u8 = 0;
+    /// The command does not apply in the current mode.
+    pub const NOT_IN_MODE: u8 = 1;
+    /// Arming needs a calibrated estimator and a recent position fix.
+    pub const NOT_READY: u8 = 2;
+}
+
+impl Topic for CommandAnswer {
+    const SERVICE: &'static str = service::COMMAND_ANSWER;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        let bad = |field, value| TopicError::InvalidCode {
+            topic: "CommandAnswer",
+            field,
+            value,
+        };
+        if self.outcome > answer_codes::NOT_READY {
+            return Err(bad("outcome", self.outcome));
+        }
+        Mode::try_from(self.mode).map_err(|v| bad("mode", v))?;
+        Ok(())
+    }
+}
+
+impl CommandAnswer {
+    /// The answer to `command` (the failsafe's result, the mode after it).
+    pub fn new(
+        stamp: Stamp,
+        command: &OperatorCommand,
+        result: Result<(), crate::failsafe::Refusal>,
+        mode: Mode,
+    ) -> Self {
+        use crate::failsafe::Refusal;
+        Self {
+            stamp,
+            request_id: command.request_id,
+            command: command.command,
+            outcome: match result {
+                Ok(()) => answer_codes::ACCEPTED,
+                Err(Refusal::NotInMode { .. }) => answer_codes::NOT_IN_MODE,
+                Err(Refusal::NotReady(_)) => answer_codes::NOT_READY,
+            },
+            mode: mode as u8,
+            reserved: [0; 5],
+        }
+    }
+}
+
+/// An operator's position target (ground link `SET_POSITION_TARGET_LOCAL_NED`); comm task →
+/// control task, which flies it in place of the mission's reference until the next target.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::TargetReference.v1")]
+pub struct TargetReference {
+    /// When it was received, and sequence number.
+    pub stamp: Stamp,
+    /// Position \[m, world\].
+    pub position: [f64; 3],
+    /// Heading \[rad, world\], used when [`TargetReference::has_yaw`] is 1.
+    pub yaw: f64,
+    /// 1 when the target sets the heading, 0 to keep the mission's.
+    pub has_yaw: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+/// How far from the origin an operator target may be \[m\].
+pub const MAX_TARGET_DISTANCE: f64 = 100.0;
+
+impl Topic for TargetReference {
+    const SERVICE: &'static str = service::TARGET_REFERENCE;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        const T: &str = "TargetReference";
+        finite(T, "position", &self.position)?;
+        finite(T, "yaw", &[self.yaw])?;
+        let distance = self.position.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if distance > MAX_TARGET_DISTANCE {
+            return Err(TopicError::OutOfRange {
+                topic: T,
+                field: "position",
+                value: distance,
+                min: 0.0,
+                max: MAX_TARGET_DISTANCE,
+            });
+        }
+        if self.position[2] < 0.0 {
+            return Err(TopicError::OutOfRange {
+                topic: T,
+                field: "position z",
+                value: self.position[2],
+                min: 0.0,
+                max: MAX_TARGET_DISTANCE,
+            });
+        }
+        if self.has_yaw > 1 {
+            return Err(TopicError::InvalidCode {
+                topic: T,
+                field: "has_yaw",
+                value: self.has_yaw,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What the controller flies at a control step: its position reference and the attitude and
+/// thrust the position and altitude MPCs ask for; control task → ground link, logger, 40 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::ControlTarget.v1")]
+pub struct ControlTarget {
+    /// Time of the state the step flew on, and sequence number.
+    pub stamp: Stamp,
+    /// Position reference \[m, world\] (after the ramp and the failsafe's setpoint).
+    pub position: [f64; 3],
+    /// Heading reference \[rad\].
+    pub yaw: f64,
+    /// Attitude reference `[φ̄, θ̄, ψ̄]` \[rad\] (after feed-forward).
+    pub attitude: [f64; 3],
+    /// Collective thrust \[N\].
+    pub thrust: f64,
+    /// Collective thrust as a fraction of all four motors at full PWM.
+    pub thrust_fraction: f64,
+}
+
+impl Topic for ControlTarget {
+    const SERVICE: &'static str = service::CONTROL_TARGET;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        const T: &str = "ControlTarget";
+        finite(T, "position", &self.position)?;
+        finite(T, "attitude", &self.attitude)?;
+        finite(
+            T,
+            "yaw, thrust",
+            &[self.yaw, self.thrust, self.thrust_fraction],
+        )
     }
 }
 

@@ -7,6 +7,8 @@
 //!   every drop by reason ([`DropCounters`]). No input makes it panic.
 //! - [`messages`]: plain project structs ([`PeerState`], [`AnchorRanges`], [`PositionFix`]) and
 //!   their validated conversions; the NED of the standard messages becomes the z-up world here.
+//! - [`ground`]: the standard messages of the ground-station link (telemetry, commands,
+//!   parameters), built from and parsed into world-frame values.
 //! - [`UdpLink`]: a non-blocking UDP socket through the codec.
 
 #[cfg(not(feature = "dialect-quadswarm"))]
@@ -14,6 +16,7 @@ compile_error!("the `dialect-quadswarm` feature (on by default) gates the genera
 
 pub mod codec;
 pub mod dialect;
+pub mod ground;
 pub mod messages;
 pub mod signing;
 pub mod udp;

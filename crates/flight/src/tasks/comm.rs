@@ -9,6 +9,9 @@
 //!
 //! Frames that are unsigned, replayed, too old, truncated or malformed never leave the codec:
 //! they are counted by reason in the report (`link_drop_*`), and nothing else happens.
+//!
+//! With a ground link in the plan, the same loop also serves it ([`super::ground`]): telemetry
+//! to the stations, their commands, targets and parameters in.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -27,10 +30,12 @@ pub const PEER_LINK_ID: u8 = 1;
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let super::TaskContext {
         scenario,
+        params,
+        config,
         node,
         mut report,
-        ..
     } = super::TaskContext::new(plan, TaskKind::Comm, vehicle, priority::UDP_READ)?;
+    let mut ground = super::ground::GroundLink::open(plan, vehicle, &node, params, config)?;
     let anchors: Vec<[f64; 3]> = scenario
         .sensors
         .uwb
@@ -155,6 +160,12 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         if let Some(TaskError::Ipc(e)) = publish_error {
             return Err(e.into());
         }
+        if let Some(g) = ground.as_mut() {
+            g.service(&mut report)?;
+        }
+    }
+    if let Some(g) = &ground {
+        g.finish(&mut report);
     }
     let counters = udp.link().counters();
     report.count("link_dropped_total", counters.dropped());

@@ -18,8 +18,8 @@ use crate::Agent;
 use crate::failsafe::{FailsafeSettings, Mode, Reaction, Setpoint, setpoint};
 use crate::rt::{Histogram, PeriodicLoop, priority};
 use crate::topics::{
-    FailsafeEvent, LoopId, LoopTiming, PeerState, Prediction, PwmCommand, STATES, Stamp,
-    StateEstimate, Trajectory, estimate_flags,
+    ControlTarget, FailsafeEvent, LoopId, LoopTiming, PeerState, Prediction, PwmCommand, STATES,
+    Stamp, StateEstimate, TargetReference, Trajectory, estimate_flags,
 };
 
 /// Peers the control task keeps (by vehicle index).
@@ -41,7 +41,14 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut commands = node.publisher::<PwmCommand>()?;
     let mut predictions = node.publisher::<Prediction>()?;
     let mut timing = node.publisher::<LoopTiming>()?;
+    let mut targets = node.subscriber::<TargetReference>()?;
+    let mut control_targets = node.publisher::<ControlTarget>()?;
     let mut agent = Agent::new(params, config)?;
+    // The operator's newest target (ground link), flown in place of the mission's reference.
+    let mut operator_target: Option<(Vector3<f64>, Option<f64>)> = None;
+    // All four motors at full PWM: the scale of ATTITUDE_TARGET's thrust.
+    let full_thrust =
+        model::mixer::thrust_torque(&params, &Pwm::repeat(params.pwm_max))[0].max(f64::EPSILON);
     // While the failsafe holds or descends, the vehicle flies alone to its setpoint.
     let holding = Coordination {
         formation: None,
@@ -118,6 +125,13 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 mode = (m, r, Vector3::from(e.anchor), since);
             }
         })?;
+        targets.drain(|target| {
+            if crate::topics::Topic::validate(&target).is_ok() {
+                let yaw = (target.has_yaw == 1).then_some(target.yaw);
+                operator_target = Some((Vector3::from(target.position), yaw));
+                report.count("operator_targets", 1);
+            }
+        })?;
         let Some(estimate) = latest else {
             report.count("steps_without_estimate", 1);
             continue;
@@ -152,11 +166,17 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 }
             });
         }
-        let mission = if on_arrival {
+        let mut mission = if on_arrival {
             scenario.reference_of_set(vehicle, set)
         } else {
             scenario.reference_at(vehicle, t_mission)
         };
+        if let Some((position, yaw)) = operator_target {
+            mission.position = position;
+            if let Some(yaw) = yaw {
+                mission.yaw = yaw;
+            }
+        }
         let (reference, coordination) =
             match setpoint(mode.0, mode.1, &mode.2, t - mode.3, &settings) {
                 Setpoint::MotorsOff | Setpoint::Idle => {
@@ -167,6 +187,18 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                         &Pwm::zeros(),
                         streak,
                     )?;
+                    // On the ground the controller asks for nothing: stay here, level, no thrust.
+                    let resting = ControlTarget {
+                        stamp: Stamp::new(estimate.stamp.t_ns, seq),
+                        position: [state[0], state[1], state[2]],
+                        yaw: state[8],
+                        attitude: [0.0, 0.0, state[8]],
+                        thrust: 0.0,
+                        thrust_fraction: 0.0,
+                    };
+                    if control_targets.send(&resting).is_err() {
+                        report.count("control_targets_invalid", 1);
+                    }
                     continue;
                 }
                 Setpoint::Mission => {
@@ -203,8 +235,19 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             peers: &peer_list,
             coordination,
         };
-        let (pwm, _) = agent.step(&observation);
+        let (pwm, flown) = agent.step(&observation);
         send(&mut commands, &mut seq, estimate.stamp.t_ns, &pwm, streak)?;
+        let target = ControlTarget {
+            stamp: Stamp::new(estimate.stamp.t_ns, seq),
+            position: flown.target.position.into(),
+            yaw: flown.target.yaw,
+            attitude: flown.output.attitude_reference.into(),
+            thrust: flown.output.input[0],
+            thrust_fraction: flown.output.input[0] / full_thrust,
+        };
+        if control_targets.send(&target).is_err() {
+            report.count("control_targets_invalid", 1);
+        }
         if let Some(p) = agent.packet() {
             let mut points = [Vector3::zeros().push(0.0); PREDICTION_CAPACITY];
             for (dst, src) in points.iter_mut().zip(p.predicted()) {

@@ -20,6 +20,7 @@
 
 pub mod comm;
 pub mod control;
+pub mod ground;
 pub mod hardware;
 pub mod logger;
 pub mod operator;
@@ -205,6 +206,9 @@ pub struct Plan {
     /// The vehicle's I²C devices (`flight run`); `None` in SIL, where the world stands in.
     #[serde(default)]
     pub hardware: Option<hardware::HardwareSettings>,
+    /// The ground-station link ([`ground`]); `None`: no ground link.
+    #[serde(default)]
+    pub ground: Option<ground::GroundSettings>,
     /// The swarm's MAVLink signing key (hex).
     pub key_hex: String,
     /// Where each task writes its [`TaskReport`].

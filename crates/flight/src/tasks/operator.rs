@@ -1,14 +1,14 @@
 //! Operator commands from the vehicle's own computer: `flight command arm|disarm|takeoff|land|kill
 //! --vehicle i` publishes an [`OperatorCommand`] on the flight's topic and waits for the sensor
-//! task's failsafe to answer with a transition. The ground-station link (MAVLink COMMAND_LONG)
-//! publishes the same message; a bench operator over `ssh` uses this.
+//! task's [`CommandAnswer`] (and, when accepted, the transition). The ground-station link
+//! (MAVLink COMMAND_LONG) publishes the same message; a bench operator over `ssh` uses this.
 
 use std::time::{Duration, Instant};
 
 use super::{Plan, TaskError};
 use crate::failsafe::{Command, Mode, Reaction, Trigger};
 use crate::ipc::TaskNode;
-use crate::topics::{FailsafeEvent, OperatorCommand, Stamp};
+use crate::topics::{CommandAnswer, FailsafeEvent, OperatorCommand, Stamp, answer_codes};
 
 /// What became of a command.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,9 +26,26 @@ pub enum Answer {
         /// Flight time of the transition \[s\].
         t: f64,
     },
-    /// No transition within the wait: the state machine refused the command (its reason is
-    /// counted in the sensor task's report as `operator_refused`) or no sensor task runs.
-    NoTransition,
+    /// The state machine refused the command in `mode`, for `reason`.
+    Refused {
+        /// The mode it stays in.
+        mode: Mode,
+        /// Why.
+        reason: &'static str,
+    },
+    /// No answer within the wait: no sensor task runs.
+    NoAnswer,
+}
+
+/// The reason of a refused [`CommandAnswer`] in words.
+pub fn refusal_reason(outcome: u8) -> &'static str {
+    match outcome {
+        answer_codes::NOT_IN_MODE => "not allowed in this mode",
+        answer_codes::NOT_READY => {
+            "not ready: the estimator is not calibrated or no recent position fix"
+        }
+        _ => "refused",
+    }
 }
 
 /// Parses `arm`, `disarm`, `takeoff`, `land`, `kill`.
@@ -65,19 +82,31 @@ pub fn send_command(
     let node = TaskNode::new(&name, &plan.namespace, vehicle as u8)?;
     let mut events = node.subscriber::<FailsafeEvent>()?;
     let mut commands = node.publisher::<OperatorCommand>()?;
+    let mut answers = node.subscriber::<CommandAnswer>()?;
     let sent_ns = crate::rt::now_ns();
-    commands.send(&OperatorCommand::new(Stamp::new(sent_ns, 0), command))?;
+    let request_id = u64::from(std::process::id()) << 32;
+    commands.send(&OperatorCommand::request(
+        Stamp::new(sent_ns, 0),
+        command,
+        request_id,
+    ))?;
     let started = Instant::now();
     // The sample lives in this process's shared memory: stay until the sensor task (100 Hz)
     // has taken it and answered.
+    let mut answer: Option<CommandAnswer> = None;
+    let mut transition = None;
     while started.elapsed() < wait {
-        let mut answer = None;
+        answers.drain(|a| {
+            if a.request_id == request_id {
+                answer.get_or_insert(a);
+            }
+        })?;
         events.drain(|e| {
             if e.stamp.t_ns >= sent_ns
                 && let Ok((previous, mode, trigger, reaction)) = e.decode()
                 && matches!(trigger, Trigger::Command | Trigger::OperatorKill)
             {
-                answer.get_or_insert(Answer::Transition {
+                transition.get_or_insert(Answer::Transition {
                     previous,
                     mode,
                     trigger,
@@ -86,10 +115,18 @@ pub fn send_command(
                 });
             }
         })?;
-        if let Some(a) = answer {
-            return Ok(a);
+        match answer {
+            Some(a) if a.outcome != answer_codes::ACCEPTED => {
+                return Ok(Answer::Refused {
+                    mode: Mode::try_from(a.mode).unwrap_or_default(),
+                    reason: refusal_reason(a.outcome),
+                });
+            }
+            // The event is published before the answer.
+            Some(_) if transition.is_some() => return Ok(transition.unwrap_or(Answer::NoAnswer)),
+            _ => {}
         }
-        events.wait(Duration::from_millis(5))?;
+        answers.wait(Duration::from_millis(5))?;
     }
-    Ok(Answer::NoTransition)
+    Ok(transition.unwrap_or(Answer::NoAnswer))
 }

@@ -193,6 +193,7 @@ impl VehicleConfig {
             comm_addresses: self.network.vehicles.clone(),
             comm_bind: Some(self.network.listen.clone()),
             ground_start: true,
+            ground: None,
             hardware: Some(self.hardware.clone()),
             key_hex: key.to_hex(),
             report_dir: self.report_dir.clone(),

@@ -28,8 +28,8 @@ use crate::observer::{INIT_TIMEOUT, Observer, ObserverSettings, hover_output};
 use crate::rt::{PeriodicLoop, now_ns, period, priority};
 use crate::topics::ESTIMATED;
 use crate::topics::{
-    FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming, OperatorCommand, PeerState, PositionFix,
-    PwmCommand, Stamp, StateEstimate, estimate_flags, service,
+    CommandAnswer, FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming, OperatorCommand,
+    PeerState, PositionFix, PwmCommand, Stamp, StateEstimate, estimate_flags, service,
 };
 
 /// The estimate's covariance is not reported yet: +∞ ("unobserved") rather than a made-up
@@ -53,6 +53,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut operator = node.subscriber::<OperatorCommand>()?;
     let mut estimates = node.publisher::<StateEstimate>()?;
     let mut events = node.publisher::<FailsafeEvent>()?;
+    let mut answers = node.publisher::<CommandAnswer>()?;
     let mut timing = node.publisher::<LoopTiming>()?;
 
     let initial = scenario.initial_state(vehicle);
@@ -93,6 +94,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut fallback_pwm: Option<(f64, Pwm)> = None;
     let mut estimate_seq = 0u64;
     let mut event_seq = 0u64;
+    let mut answer_seq = 0u64;
     let mut last_position = initial_position;
     let mut last_vz = 0.0;
 
@@ -219,18 +221,33 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         }
 
         // 3. The failsafe.
+        let mut answer_error = None;
         operator.drain(|c| match c.decode() {
             Ok(command) => {
-                match failsafe.command(t, command, &last_position, observer.is_initialised()) {
-                    Ok(tr) => {
-                        let _ = publish(&mut events, &mut event_seq, &tr);
-                        report.count("operator_commands", 1);
-                    }
-                    Err(_) => report.count("operator_refused", 1),
+                let result =
+                    match failsafe.command(t, command, &last_position, observer.is_initialised()) {
+                        Ok(tr) => {
+                            let _ = publish(&mut events, &mut event_seq, &tr);
+                            report.count("operator_commands", 1);
+                            Ok(())
+                        }
+                        Err(refusal) => {
+                            report.count("operator_refused", 1);
+                            Err(refusal)
+                        }
+                    };
+                let answer =
+                    CommandAnswer::new(Stamp::now(answer_seq), &c, result, failsafe.mode());
+                answer_seq += 1;
+                if let Err(e) = answers.send(&answer) {
+                    answer_error.get_or_insert(e);
                 }
             }
             Err(_) => report.count("operator_rejected", 1),
         })?;
+        if let Some(e) = answer_error {
+            return Err(e.into());
+        }
         let mut changes = [None; 4];
         let mut n = 0;
         failsafe.tick(t, &last_position, last_vz, &mut |tr| {

@@ -58,6 +58,20 @@ pub struct SilOptions {
     /// The vehicles start on the ground, disarmed ([`Plan::ground_start`]): arm and take off
     /// with `flight command`.
     pub ground_start: bool,
+    /// A ground-station link for every vehicle ([`super::ground`]).
+    pub ground: Option<GroundOptions>,
+}
+
+/// The ground link of a SIL flight: each vehicle binds a free loopback port.
+#[derive(Debug, Clone)]
+pub struct GroundOptions {
+    /// Stations the telemetry goes to (QGroundControl: `127.0.0.1:14550`).
+    pub stations: Vec<String>,
+    /// The ground key; `None` with `allow_unsigned`: the vehicles sign with the flight's key,
+    /// which no station knows (they accept unsigned frames only).
+    pub key: Option<link::SigningKey>,
+    /// Accept unsigned frames (a lab bench).
+    pub allow_unsigned: bool,
 }
 
 impl SilOptions {
@@ -77,6 +91,7 @@ impl SilOptions {
             threads: false,
             faults: Vec::new(),
             ground_start: false,
+            ground: None,
         }
     }
 }
@@ -291,6 +306,25 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
     let epoch_ns = now_ns() + startup_ns;
     let end_ns = epoch_ns + (scenario.duration * 1e9) as u64;
     let key = flight_key(&namespace);
+    let ground = match &options.ground {
+        Some(g) => {
+            let ports = free_ports(n)?;
+            for (i, p) in ports.iter().enumerate() {
+                eprintln!(
+                    "ground link: vehicle {i} (system {}) at 127.0.0.1:{p}",
+                    Plan::system_id(i)
+                );
+            }
+            Some(super::ground::GroundSettings {
+                bind: ports.iter().map(|p| format!("127.0.0.1:{p}")).collect(),
+                stations: g.stations.clone(),
+                key_hex: g.key.as_ref().unwrap_or(&key).to_hex(),
+                allow_unsigned: g.allow_unsigned,
+                param_dir: None,
+            })
+        }
+        None => None,
+    };
     let plan = Plan {
         namespace: namespace.clone(),
         scenario_path: path.clone(),
@@ -304,6 +338,7 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
             .collect(),
         comm_bind: None,
         ground_start: options.ground_start,
+        ground,
         hardware: None,
         key_hex: key.to_hex(),
         report_dir: options.report_dir.clone(),
