@@ -202,8 +202,9 @@ impl Qos {
                 max_publishers: 4,
                 max_subscribers: 6,
             },
-            // The operator's newest target; history 1 so a restarted control task flies it.
-            service::TARGET_REFERENCE => Self {
+            // The operator's newest target and parameters; history 1 so a restarted control
+            // task flies them.
+            service::TARGET_REFERENCE | service::PARAMETER_VALUES => Self {
                 history: 1,
                 buffer: 2,
                 ..base

@@ -60,6 +60,8 @@ pub mod service {
     pub const TARGET_REFERENCE: &str = "target_reference";
     /// [`super::ControlTarget`]: control task → ground link (comm task), logger, 40 Hz.
     pub const CONTROL_TARGET: &str = "control_target";
+    /// [`super::ParameterValues`]: ground link (comm task) → control and sensor tasks.
+    pub const PARAMETER_VALUES: &str = "parameter_values";
     /// [`super::ImuSample`] from the simulated IMU (`flight sil`) → sensor task, in place of the
     /// MPU9250 driver.
     pub const HW_IMU: &str = "hw/imu";
@@ -1149,6 +1151,98 @@ impl Topic for ControlTarget {
     }
 }
 
+/// Most parameters a [`ParameterValues`] carries (the table has about 50).
+pub const MAX_PARAMETERS: usize = 64;
+
+/// Every value of the vehicle's [`crate::parameters::ParameterTable`], in its order, after a
+/// parameter was set over the ground link; comm task → control and sensor tasks, which apply
+/// them on the ground.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::ParameterValues.v1")]
+pub struct ParameterValues {
+    /// When the set was accepted, and sequence number.
+    pub stamp: Stamp,
+    /// Entries of `values` in use (the table's length).
+    pub count: u32,
+    /// Zero.
+    pub reserved: [u8; 4],
+    /// The values, by parameter index.
+    pub values: [f64; MAX_PARAMETERS],
+}
+
+impl Default for ParameterValues {
+    fn default() -> Self {
+        Self {
+            stamp: Stamp::default(),
+            count: 0,
+            reserved: [0; 4],
+            values: [0.0; MAX_PARAMETERS],
+        }
+    }
+}
+
+impl Topic for ParameterValues {
+    const SERVICE: &'static str = service::PARAMETER_VALUES;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        let n = self.count as usize;
+        if n > MAX_PARAMETERS {
+            return Err(TopicError::OutOfRange {
+                topic: "ParameterValues",
+                field: "count",
+                value: n as f64,
+                min: 0.0,
+                max: MAX_PARAMETERS as f64,
+            });
+        }
+        finite("ParameterValues", "values", &self.values[..n])
+    }
+}
+
+impl ParameterValues {
+    /// The values of `table` (at most [`MAX_PARAMETERS`]).
+    pub fn of(stamp: Stamp, table: &crate::parameters::ParameterTable) -> Self {
+        let mut m = Self {
+            stamp,
+            ..Self::default()
+        };
+        let n = table.len().min(MAX_PARAMETERS);
+        for i in 0..n {
+            m.values[i] = table.value(i).unwrap_or(f64::NAN);
+        }
+        m.count = n as u32;
+        m
+    }
+
+    /// Applies the values that differ to `table` (each validated as at load time). Returns
+    /// whether anything changed; a message for another table (its count differs) or a refused
+    /// value is an error naming it, and the table keeps what it had before that value.
+    pub fn apply_to(
+        &self,
+        table: &mut crate::parameters::ParameterTable,
+    ) -> Result<bool, crate::parameters::ParameterError> {
+        if self.count as usize != table.len() {
+            return Err(crate::parameters::ParameterError::Unknown(format!(
+                "a table of {} parameters (this one has {})",
+                self.count,
+                table.len()
+            )));
+        }
+        let mut changed = false;
+        for i in 0..table.len() {
+            if table.value(i) != Some(self.values[i]) {
+                let name = table.name(i).unwrap_or_default().to_owned();
+                table.set(&name, self.values[i])?;
+                changed = true;
+            }
+        }
+        Ok(changed)
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Loop timing
 // ---------------------------------------------------------------------------------------------
@@ -1271,6 +1365,51 @@ mod tests {
         assert_eq!(size_of::<PositionFix>(), 16 + 8 + 48 + 8 * 4 * MAX_ANCHORS);
         assert_eq!(size_of::<FailsafeEvent>(), 48);
         assert_eq!(size_of::<LoopTiming>(), 16 + 8 * 10 + 8);
+        assert_eq!(size_of::<OperatorCommand>(), 16 + 8 + 8);
+        assert_eq!(size_of::<CommandAnswer>(), 16 + 8 + 8);
+        assert_eq!(size_of::<TargetReference>(), 16 + 8 * 4 + 8);
+        assert_eq!(size_of::<ControlTarget>(), 16 + 8 * 9);
+        assert_eq!(size_of::<ParameterValues>(), 16 + 8 + 8 * MAX_PARAMETERS);
+    }
+
+    #[test]
+    fn operator_targets_are_validated() {
+        let mut t = TargetReference {
+            position: [1.0, -2.0, 1.5],
+            ..TargetReference::default()
+        };
+        assert!(t.validate().is_ok());
+        t.position[2] = -0.1; // below the ground
+        assert!(t.validate().is_err());
+        t.position = [150.0, 0.0, 1.0];
+        assert!(t.validate().is_err());
+        t.position = [0.0, f64::NAN, 1.0];
+        assert!(t.validate().is_err());
+        t.position = [0.0, 0.0, 1.0];
+        t.has_yaw = 2;
+        assert!(t.validate().is_err());
+    }
+
+    #[test]
+    fn parameter_values_carry_a_set_to_another_table() {
+        let params = model::Params::default();
+        let config = fmpc::cascade::CascadeConfig::thesis_simulation();
+        let mut ground = crate::parameters::ParameterTable::new(params, config);
+        let mut control = ground.clone();
+        ground.set("MPC_MAX_TILT", 12.0).unwrap();
+        ground.set("MASS", 0.5).unwrap();
+        let values = ParameterValues::of(Stamp::new(1, 0), &ground);
+        assert!(values.validate().is_ok());
+        assert_eq!(values.apply_to(&mut control), Ok(true));
+        assert_eq!(control.config().max_tilt_deg, 12.0);
+        assert_eq!(control.params().mass, 0.5);
+        // Again: nothing changes.
+        assert_eq!(values.apply_to(&mut control), Ok(false));
+        // A corrupt value is refused by the table's validation.
+        let mut bad = values;
+        bad.values[control.index_of("MASS").unwrap()] = -1.0;
+        assert!(bad.apply_to(&mut control).is_err());
+        assert_eq!(control.params().mass, 0.5);
     }
 
     #[test]

@@ -18,8 +18,8 @@ use crate::Agent;
 use crate::failsafe::{FailsafeSettings, Mode, Reaction, Setpoint, setpoint};
 use crate::rt::{Histogram, PeriodicLoop, priority};
 use crate::topics::{
-    ControlTarget, FailsafeEvent, LoopId, LoopTiming, PeerState, Prediction, PwmCommand, STATES,
-    Stamp, StateEstimate, TargetReference, Trajectory, estimate_flags,
+    ControlTarget, FailsafeEvent, LoopId, LoopTiming, ParameterValues, PeerState, Prediction,
+    PwmCommand, STATES, Stamp, StateEstimate, TargetReference, Trajectory, estimate_flags,
 };
 
 /// Peers the control task keeps (by vehicle index).
@@ -29,11 +29,14 @@ const MAX_PEERS: usize = crate::agent::MAX_PEERS;
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let super::TaskContext {
         scenario,
-        params,
+        mut params,
         config,
         node,
         mut report,
     } = super::TaskContext::new(plan, TaskKind::Control, vehicle, priority::CONTROL)?;
+    let mut parameter_values = node.subscriber::<ParameterValues>()?;
+    let mut parameters = crate::parameters::ParameterTable::new(params, config);
+    let mut pending_parameters: Option<ParameterValues> = None;
     let period_ns = (config.dt() * 1e9).round() as u64;
     let mut estimates = node.subscriber::<StateEstimate>()?;
     let mut peers = node.subscriber::<PeerState>()?;
@@ -47,8 +50,10 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     // The operator's newest target (ground link), flown in place of the mission's reference.
     let mut operator_target: Option<(Vector3<f64>, Option<f64>)> = None;
     // All four motors at full PWM: the scale of ATTITUDE_TARGET's thrust.
-    let full_thrust =
-        model::mixer::thrust_torque(&params, &Pwm::repeat(params.pwm_max))[0].max(f64::EPSILON);
+    let full_thrust_of = |params: &model::Params| {
+        model::mixer::thrust_torque(params, &Pwm::repeat(params.pwm_max))[0].max(f64::EPSILON)
+    };
+    let mut full_thrust = full_thrust_of(&params);
     // While the failsafe holds or descends, the vehicle flies alone to its setpoint.
     let holding = Coordination {
         formation: None,
@@ -132,6 +137,27 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 report.count("operator_targets", 1);
             }
         })?;
+        // Parameters set over the ground link: a new controller, built on the ground (motors
+        // off), so no flight sees its warm starts and integrators reset.
+        parameter_values.drain(|v| pending_parameters = Some(v))?;
+        if let Some(values) = pending_parameters
+            && matches!(mode.0, Mode::Disarmed | Mode::Armed | Mode::Landed)
+        {
+            pending_parameters = None;
+            match values.apply_to(&mut parameters) {
+                Ok(true) => match Agent::new(*parameters.params(), *parameters.config()) {
+                    Ok(a) => {
+                        agent = a;
+                        params = *parameters.params();
+                        full_thrust = full_thrust_of(&params);
+                        report.count("parameters_applied", 1);
+                    }
+                    Err(_) => report.count("parameters_refused", 1),
+                },
+                Ok(false) => {}
+                Err(_) => report.count("parameters_refused", 1),
+            }
+        }
         let Some(estimate) = latest else {
             report.count("steps_without_estimate", 1);
             continue;

@@ -30,8 +30,8 @@ use crate::ipc::{TaskNode, TopicPublisher, TopicSubscriber};
 use crate::parameters::{ParameterError, ParameterTable, from_wire};
 use crate::rt::now_ns;
 use crate::topics::{
-    CommandAnswer, ControlTarget, FailsafeEvent, OperatorCommand, PwmCommand, Stamp, StateEstimate,
-    TargetReference, Topic, answer_codes, estimate_flags, service,
+    CommandAnswer, ControlTarget, FailsafeEvent, OperatorCommand, ParameterValues, PwmCommand,
+    Stamp, StateEstimate, TargetReference, Topic, answer_codes, estimate_flags, service,
 };
 
 /// Link id of the ground link in the vehicle's signatures (docs/link.md).
@@ -106,6 +106,8 @@ pub struct GroundLink {
     answers: TopicSubscriber<CommandAnswer>,
     commands: TopicPublisher<OperatorCommand>,
     targets: TopicPublisher<TargetReference>,
+    parameter_values: TopicPublisher<ParameterValues>,
+    parameter_seq: u64,
     estimate: Option<StateEstimate>,
     control_target: Option<ControlTarget>,
     pwm: [f64; 4],
@@ -216,6 +218,8 @@ impl GroundLink {
             answers: node.subscriber::<CommandAnswer>()?,
             commands: node.publisher::<OperatorCommand>()?,
             targets: node.publisher::<TargetReference>()?,
+            parameter_values: node.publisher::<ParameterValues>()?,
+            parameter_seq: 0,
             estimate: None,
             control_target: None,
             pwm: [0.0; 4],
@@ -476,6 +480,12 @@ impl GroundLink {
                 match self.parameters.set(name, from_wire(*value)) {
                     Ok(i) => {
                         report.count("ground_params_set", 1);
+                        // The control and sensor tasks apply them the next time on the ground.
+                        self.parameter_values.send(&ParameterValues::of(
+                            Stamp::now(self.parameter_seq),
+                            &self.parameters,
+                        ))?;
+                        self.parameter_seq += 1;
                         self.send_param(i, report)?;
                     }
                     Err(e) => {

@@ -56,9 +56,10 @@ use crate::ipc::{TaskNode, TopicSubscriber};
 use crate::log::LogError;
 use crate::rt::{PeriodicLoop, now_ns, rt_flags};
 use crate::topics::{
-    FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming, OperatorCommand, PeerState, PositionFix,
-    Prediction, PwmCommand, STATES, Stamp, StateEstimate, Topic, Trajectory, estimate_flags,
-    service, service_name,
+    CommandAnswer, ControlTarget, FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming,
+    OperatorCommand, ParameterValues, PeerState, PositionFix, Prediction, PwmCommand, STATES,
+    Stamp, StateEstimate, TargetReference, Topic, Trajectory, estimate_flags, service,
+    service_name,
 };
 
 /// How often the logger drains its subscribers.
@@ -70,7 +71,7 @@ pub const FLUSH_PERIOD_NS: u64 = 500_000_000;
 /// The logger's nice value (SCHED_OTHER).
 pub const NICE: i32 = 10;
 /// The topics the logger records, as its channels are named: every topic of the catalogue.
-pub const TOPICS: [&str; 11] = [
+pub const TOPICS: [&str; 15] = [
     service::STATE_ESTIMATE,
     service::PWM_COMMAND,
     service::PREDICTION,
@@ -79,6 +80,10 @@ pub const TOPICS: [&str; 11] = [
     service::FAILSAFE,
     service::LOOP_TIMING,
     service::OPERATOR_COMMAND,
+    service::COMMAND_ANSWER,
+    service::TARGET_REFERENCE,
+    service::CONTROL_TARGET,
+    service::PARAMETER_VALUES,
     service::IMU,
     service::HW_IMU,
     service::HW_MOTORS,
@@ -475,6 +480,10 @@ impl Opener<'_> {
             service::FAILSAFE => self.stream::<FailsafeEvent>(log, topic),
             service::LOOP_TIMING => self.stream::<LoopTiming>(log, topic),
             service::OPERATOR_COMMAND => self.stream::<OperatorCommand>(log, topic),
+            service::COMMAND_ANSWER => self.stream::<CommandAnswer>(log, topic),
+            service::TARGET_REFERENCE => self.stream::<TargetReference>(log, topic),
+            service::CONTROL_TARGET => self.stream::<ControlTarget>(log, topic),
+            service::PARAMETER_VALUES => self.stream::<ParameterValues>(log, topic),
             service::IMU | service::HW_IMU => self.stream::<ImuSample>(log, topic),
             other => Err(TaskError::Invalid(format!(
                 "the logger knows no message type of topic `{other}`"
@@ -813,6 +822,100 @@ impl Logged for OperatorCommand {
     }
 }
 
+impl Logged for CommandAnswer {
+    const SCHEMA: &'static str = "quad.CommandAnswer";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "the failsafe's answer to an operator command",
+            json!({"request_id": integer("the command's request id"),
+                "command": string("Arm, Disarm, TakeOff, Land or Kill"),
+                "outcome": string("accepted, or why it was refused"),
+                "mode": string("the mode after the decision")}),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let command = OperatorCommand {
+            command: self.command,
+            ..OperatorCommand::default()
+        }
+        .decode()
+        .map_or_else(|_| self.command.to_string(), |c| format!("{c:?}"));
+        let outcome = if self.outcome == crate::topics::answer_codes::ACCEPTED {
+            "accepted"
+        } else {
+            super::operator::refusal_reason(self.outcome)
+        };
+        let mode = crate::failsafe::Mode::try_from(self.mode)
+            .map_or_else(|c| c.to_string(), |m| format!("{m:?}"));
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "request_id": self.request_id, "command": command, "outcome": outcome, "mode": mode,
+        })
+    }
+}
+
+impl Logged for TargetReference {
+    const SCHEMA: &'static str = "quad.TargetReference";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "an operator's position target from the ground link",
+            json!({"position": vector3_schema("target [m, world]"),
+                "yaw": number("heading [rad], null when the target keeps the mission's")}),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "position": xyz(&self.position),
+            "yaw": (self.has_yaw == 1).then_some(self.yaw),
+        })
+    }
+}
+
+impl Logged for ControlTarget {
+    const SCHEMA: &'static str = "quad.ControlTarget";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "what the controller flies: position reference, attitude reference, thrust",
+            json!({"position": vector3_schema("position reference [m, world]"),
+                "yaw": number("heading reference [rad]"),
+                "attitude": object_of(&["roll", "pitch", "yaw"], "attitude reference [rad]"),
+                "thrust": number("collective thrust [N]"),
+                "thrust_fraction": number("thrust over all motors at full PWM")}),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let [roll, pitch, yaw] = self.attitude;
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "position": xyz(&self.position), "yaw": self.yaw,
+            "attitude": angles(roll, pitch, yaw),
+            "thrust": self.thrust, "thrust_fraction": self.thrust_fraction,
+        })
+    }
+}
+
+impl Logged for ParameterValues {
+    const SCHEMA: &'static str = "quad.ParameterValues";
+    fn schema() -> Value {
+        message_schema(
+            Self::SCHEMA,
+            "every parameter's value after a set over the ground link, by PARAM index",
+            json!({"values": array(number("value"), "by PARAM index")}),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let n = (self.count as usize).min(self.values.len());
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "values": &self.values[..n],
+        })
+    }
+}
+
 impl Logged for LoopTiming {
     const SCHEMA: &'static str = "quad.LoopTiming";
     fn schema() -> Value {
@@ -913,6 +1016,19 @@ mod tests {
         fields_are_in_the_schema(&FailsafeEvent::default());
         fields_are_in_the_schema(&OperatorCommand::new(s, Command::Land));
         fields_are_in_the_schema(&LoopTiming::default());
+        fields_are_in_the_schema(&CommandAnswer::default());
+        fields_are_in_the_schema(&TargetReference::default());
+        fields_are_in_the_schema(&ControlTarget::default());
+        fields_are_in_the_schema(&ParameterValues::default());
+        assert_eq!(
+            CommandAnswer {
+                command: 1,
+                outcome: crate::topics::answer_codes::NOT_READY,
+                ..CommandAnswer::default()
+            }
+            .to_json(EPOCH_NS)["command"],
+            "Arm"
+        );
         assert_eq!(
             OperatorCommand::new(s, Command::Land).to_json(EPOCH_NS)["command"],
             "Land"

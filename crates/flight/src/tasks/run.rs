@@ -65,6 +65,25 @@ pub struct VehicleConfig {
     /// The I²C devices.
     #[serde(default)]
     pub hardware: HardwareSettings,
+    /// The ground-station link (none without this section).
+    #[serde(default)]
+    pub ground: Option<GroundConfig>,
+}
+
+/// `[ground]` of [`VehicleConfig`]: the MAVLink link to QGroundControl, pymavlink, MAVSDK.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroundConfig {
+    /// Where the ground link binds (`0.0.0.0:<port>`).
+    pub listen: String,
+    /// Stations the telemetry goes to (QGroundControl listens on port 14550).
+    #[serde(default)]
+    pub stations: Vec<String>,
+    /// File holding the ground key (64 hex digits).
+    pub key_file: PathBuf,
+    /// Accept unsigned frames (a lab bench only).
+    #[serde(default)]
+    pub allow_unsigned: bool,
 }
 
 fn default_report_dir() -> PathBuf {
@@ -166,6 +185,20 @@ impl VehicleConfig {
         {
             return Err(invalid("duration", format!("must be > 0 s (is {d})")));
         }
+        if let Some(g) = &self.ground {
+            for address in g.stations.iter().chain([&g.listen]) {
+                super::resolve(address).map_err(|e| invalid("ground", e))?;
+            }
+            let text = std::fs::read_to_string(&g.key_file).map_err(|e| {
+                invalid("ground.key_file", format!("{}: {e}", g.key_file.display()))
+            })?;
+            link::SigningKey::from_hex(&text).map_err(|e| {
+                invalid(
+                    "ground.key_file",
+                    format!("{}: {e} (64 hex digits)", g.key_file.display()),
+                )
+            })?;
+        }
         self.hardware
             .validate()
             .map_err(|e| invalid("hardware", format!("{}: {}", e.field, e.reason)))?;
@@ -193,7 +226,19 @@ impl VehicleConfig {
             comm_addresses: self.network.vehicles.clone(),
             comm_bind: Some(self.network.listen.clone()),
             ground_start: true,
-            ground: None,
+            ground: self.ground.as_ref().and_then(|g| {
+                // Checked by `load`; a key file changed since then leaves the link off.
+                let key = std::fs::read_to_string(&g.key_file).ok()?;
+                let key = link::SigningKey::from_hex(&key).ok()?;
+                Some(super::ground::GroundSettings {
+                    // The plan's list is by vehicle index; this plan flies one vehicle.
+                    bind: vec![g.listen.clone(); self.vehicle + 1],
+                    stations: g.stations.clone(),
+                    key_hex: key.to_hex(),
+                    allow_unsigned: g.allow_unsigned,
+                    param_dir: None,
+                })
+            }),
             hardware: Some(self.hardware.clone()),
             key_hex: key.to_hex(),
             report_dir: self.report_dir.clone(),
@@ -351,6 +396,29 @@ mod tests {
         assert_eq!(plan.hardware, Some(HardwareSettings::default()));
         assert_eq!(plan.end_ns - plan.epoch_ns, 30_000_000_000);
         assert_eq!(plan.key().unwrap(), key);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_ground_section_gives_the_plan_a_ground_link() {
+        let dir = fixture("ground");
+        write(&dir, "ground.key", &"cd".repeat(32));
+        let section = format!(
+            "[ground]\nlisten = \"0.0.0.0:14560\"\nstations = [\"127.0.0.1:14550\"]\nkey_file = {:?}\n",
+            dir.join("ground.key").to_string_lossy()
+        );
+        let (vehicle, key) = VehicleConfig::load(&config(&dir, 2, THREE, &section)).unwrap();
+        let ground = vehicle.plan(&key).ground.expect("a ground link");
+        assert_eq!(ground.bind[2], "0.0.0.0:14560");
+        assert_eq!(ground.stations, vec!["127.0.0.1:14550".to_owned()]);
+        assert_eq!(ground.key_hex, "cd".repeat(32));
+        assert!(!ground.allow_unsigned);
+        // A missing ground key is named.
+        let missing = section.replace("ground.key", "absent.key");
+        let e = VehicleConfig::load(&config(&dir, 2, THREE, &missing))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`ground.key_file`"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -29,7 +29,8 @@ use crate::rt::{PeriodicLoop, now_ns, period, priority};
 use crate::topics::ESTIMATED;
 use crate::topics::{
     CommandAnswer, FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming, OperatorCommand,
-    PeerState, PositionFix, PwmCommand, Stamp, StateEstimate, estimate_flags, service,
+    ParameterValues, PeerState, PositionFix, PwmCommand, Stamp, StateEstimate, estimate_flags,
+    service,
 };
 
 /// The estimate's covariance is not reported yet: +∞ ("unobserved") rather than a made-up
@@ -40,11 +41,14 @@ const COVARIANCE_NOT_REPORTED: [f64; ESTIMATED] = [f64::INFINITY; ESTIMATED];
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let super::TaskContext {
         scenario,
-        params,
+        mut params,
         config,
         node,
         mut report,
     } = super::TaskContext::new(plan, TaskKind::Sensor, vehicle, priority::SENSOR_FUSION)?;
+    let mut parameter_values = node.subscriber::<ParameterValues>()?;
+    let mut parameters = crate::parameters::ParameterTable::new(params, config);
+    let mut pending_parameters: Option<ParameterValues> = None;
     let mut imu_in = node.subscriber_on::<ImuSample>(service::HW_IMU)?;
     let mut motors = node.publisher_on::<PwmCommand>(service::HW_MOTORS)?;
     let mut fixes = node.subscriber::<PositionFix>()?;
@@ -259,6 +263,33 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         for tr in changes.iter().flatten() {
             publish(&mut events, &mut event_seq, tr)?;
             report.count("failsafe_transitions", 1);
+        }
+        // Parameters set over the ground link: applied with the motors off on the ground. New
+        // physical parameters restart the observer (it calibrates again before arming).
+        parameter_values.drain(|v| pending_parameters = Some(v))?;
+        if let Some(values) = pending_parameters
+            && matches!(failsafe.mode(), Mode::Disarmed | Mode::Landed)
+        {
+            pending_parameters = None;
+            match values.apply_to(&mut parameters) {
+                Ok(true) => match Agent::new(*parameters.params(), *parameters.config()) {
+                    Ok(agent) => {
+                        fallback = agent;
+                        if *parameters.params() != params {
+                            params = *parameters.params();
+                            observer =
+                                Observer::new(params, ObserverSettings::default(), launch_yaw)
+                                    .map_err(|e| TaskError::Observer(e.to_string()))?;
+                            observer.set_on_ground(true);
+                            observer.set_input(t, &model::mixer::thrust_torque(&params, &applied));
+                        }
+                        report.count("parameters_applied", 1);
+                    }
+                    Err(_) => report.count("parameters_refused", 1),
+                },
+                Ok(false) => {}
+                Err(_) => report.count("parameters_refused", 1),
+            }
         }
 
         // 4. The PWM.
