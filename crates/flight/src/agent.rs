@@ -186,6 +186,14 @@ impl Agent {
         })
     }
 
+    /// Forgets the last flight: warm starts, integrators, the formation reference and the
+    /// shared packet (on arming, so a take-off never starts from a landing's state).
+    pub fn reset(&mut self) {
+        self.cascade.reset();
+        self.formation = None;
+        self.packet = None;
+    }
+
     /// The cascade.
     pub fn cascade(&self) -> &FlightCascade {
         &self.cascade

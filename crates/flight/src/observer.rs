@@ -136,6 +136,25 @@ impl Filter {
         }
     }
 
+    /// At rest on the ground: velocity zero, no horizontal disturbance, and d̃_z the push that
+    /// holds the vehicle (`dz`).
+    fn rest(&mut self, dz: f64) {
+        match self {
+            Filter::Full(f) => {
+                for i in [3, 4, 5, 12, 13] {
+                    f.x[i] = 0.0;
+                }
+                f.x[14] = dz;
+            }
+            Filter::Decoupled(f) => {
+                for i in [3, 4, 5, 6, 7] {
+                    f.x_pos[i] = 0.0;
+                }
+                f.x_pos[8] = dz;
+            }
+        }
+    }
+
     /// Roll and pitch estimates lowered by `(d_roll, d_pitch)`, d̃_x,y raised by `(dx, dy)`.
     fn shift_tilt(&mut self, d_roll: f64, d_pitch: f64, dx: f64, dy: f64) {
         match self {
@@ -700,6 +719,16 @@ impl Observer {
                     let (a, b) = (tm * cpit, -tm * cr);
                     ekf.shift_tilt(cr, cpit, cp * a - sp * b, sp * a + cp * b);
                     self.tilt_corrected += Vector3::new(cr, cpit, 0.0);
+                }
+                if self.on_ground {
+                    // Resting on the ground (a zero-velocity update): it pushes back whatever
+                    // the thrust does not carry. Without this, a landing left the EKF with the
+                    // flight's d̃ while the thrust stopped: the estimate fell 1-2 m through the
+                    // ground for seconds (SIL), and the flight's d̃_x,y sent the next take-off
+                    // sideways.
+                    let x = ekf.output().state;
+                    let tilt = x[6].cos() * x[7].cos();
+                    ekf.rest(self.params.gravity - thrust_now / self.params.mass * tilt);
                 }
                 let d = if self.on_ground {
                     Vector3::zeros() // the ground's push is no disturbance to fly against

@@ -467,6 +467,9 @@ mod tests {
             let e = t.set(name, value).unwrap_err();
             assert!(e.to_string().contains(name), "{e}");
         }
+        // The positive range reads as such (not its 2.2e-308 lower bound in full).
+        let e = t.set("MASS", -1.0).unwrap_err().to_string();
+        assert!(e.contains("(0, 100]") && e.len() < 80, "{e}");
         assert!(matches!(
             t.set("NO_SUCH", 1.0),
             Err(ParameterError::Unknown(_))

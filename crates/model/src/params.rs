@@ -74,7 +74,7 @@ pub enum ParamError {
         value: f64,
     },
     /// The value lies outside the accepted range.
-    #[error("parameter `{field}` = {value} is outside [{min}, {max}]")]
+    #[error("parameter `{field}` = {value} is outside {}", range_text(*.min, *.max))]
     OutOfRange {
         /// Field name as in the TOML file.
         field: &'static str,
@@ -95,6 +95,24 @@ pub enum ParamError {
         /// Highest PWM available.
         pwm_max: f64,
     },
+}
+
+/// `(0, max]` for the strictly positive ranges (whose lower bound is the smallest positive
+/// normal number, 2.2e-308, unreadable in full), `[min, max]` otherwise.
+fn range_text(min: f64, max: f64) -> RangeText {
+    RangeText(min, max)
+}
+
+struct RangeText(f64, f64);
+
+impl core::fmt::Display for RangeText {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.0 == f64::MIN_POSITIVE {
+            write!(f, "(0, {}]", self.1)
+        } else {
+            write!(f, "[{}, {}]", self.0, self.1)
+        }
+    }
 }
 
 impl Params {

@@ -209,9 +209,16 @@ impl Plant {
         self.steps += 1;
         let mut contact = None;
         if next[2] < 0.0 {
+            // Pressed onto flat ground (the thrust does not carry the weight): the ground
+            // carries it, its friction stops the sliding and the turning, and the feet level
+            // it (docs/deviations.md S3). Without this a landed vehicle kept its touchdown
+            // velocity and rates, motors off: it slid and rolled over on the ground.
             let impact_speed = (-next[5]).max(0.0);
             next[2] = 0.0;
             next[5] = next[5].max(0.0);
+            for i in [3, 4, 6, 7, 9, 10, 11] {
+                next[i] = 0.0;
+            }
             if !self.on_ground {
                 contact = Some(GroundContact {
                     t,
@@ -341,6 +348,26 @@ mod tests {
         let mut plant = hovering(2.0, 1.0 / 400.0, 0.0);
         plant.command(&Pwm::repeat(30.0));
         assert_eq!(plant.motor_pwm(), Pwm::repeat(30.0));
+    }
+
+    #[test]
+    fn a_vehicle_resting_on_the_ground_neither_slides_nor_turns() {
+        let params = Params::default();
+        let mut x = model::State::zeros();
+        x[3] = 0.4; // sliding in at touchdown
+        x[6] = 0.2; // tilted
+        x[9] = 1.0; // rolling
+        x[11] = 0.5; // turning
+        let mut plant = Plant::new(0, params, x, 1.0 / 400.0, 0.0);
+        plant.command(&Pwm::zeros());
+        for _ in 0..400 {
+            plant.step(&Vector3::zeros()).unwrap();
+        }
+        let s = plant.state();
+        assert!(plant.on_ground());
+        assert_eq!((s[2], s[3], s[4], s[5]), (0.0, 0.0, 0.0, 0.0));
+        assert_eq!((s[6], s[7], s[9], s[10], s[11]), (0.0, 0.0, 0.0, 0.0, 0.0));
+        assert!(s[0].abs() < 0.01, "slid {} m", s[0]);
     }
 
     #[test]

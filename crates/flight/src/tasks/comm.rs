@@ -160,7 +160,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         if let Some(TaskError::Ipc(e)) = publish_error {
             return Err(e.into());
         }
-        if let Some(g) = ground.as_mut() {
+        // The ground link comes up with the flight (before its epoch no sensor task would
+        // answer a command).
+        if let Some(g) = ground.as_mut()
+            && plan.flight_time(crate::rt::now_ns()) >= 0.0
+        {
             g.service(&mut report)?;
         }
     }

@@ -48,7 +48,8 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut control_targets = node.publisher::<ControlTarget>()?;
     let mut agent = Agent::new(params, config)?;
     // The operator's newest target (ground link), flown in place of the mission's reference.
-    let mut operator_target: Option<(Vector3<f64>, Option<f64>)> = None;
+    // (position, yaw, flight time received).
+    let mut operator_target: Option<(Vector3<f64>, Option<f64>, f64)> = None;
     // All four motors at full PWM: the scale of ATTITUDE_TARGET's thrust.
     let full_thrust_of = |params: &model::Params| {
         model::mixer::thrust_torque(params, &Pwm::repeat(params.pwm_max))[0].max(f64::EPSILON)
@@ -127,13 +128,18 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 if m == Mode::Flying && mission_start.is_none() {
                     mission_start = Some(since);
                 }
+                if m == Mode::Armed && mode.0 != Mode::Armed {
+                    agent.reset();
+                    report.count("resets_on_arming", 1);
+                }
                 mode = (m, r, Vector3::from(e.anchor), since);
             }
         })?;
         targets.drain(|target| {
             if crate::topics::Topic::validate(&target).is_ok() {
                 let yaw = (target.has_yaw == 1).then_some(target.yaw);
-                operator_target = Some((Vector3::from(target.position), yaw));
+                let received = plan.flight_time(target.stamp.t_ns);
+                operator_target = Some((Vector3::from(target.position), yaw, received));
                 report.count("operator_targets", 1);
             }
         })?;
@@ -197,12 +203,16 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         } else {
             scenario.reference_at(vehicle, t_mission)
         };
-        if let Some((position, yaw)) = operator_target {
+        if let Some((position, yaw, _)) = operator_target {
             mission.position = position;
             if let Some(yaw) = yaw {
                 mission.yaw = yaw;
             }
         }
+        // A target the operator gave after a hold began is flown instead of the hold point:
+        // the operator has seen the hold and takes over (alone, without the formation).
+        let operator_after_hold = operator_target
+            .is_some_and(|(_, _, received)| mode.1 == Reaction::Hold && received >= mode.3);
         let (reference, coordination) =
             match setpoint(mode.0, mode.1, &mode.2, t - mode.3, &settings) {
                 Setpoint::MotorsOff | Setpoint::Idle => {
@@ -241,9 +251,14 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 Setpoint::Position(p) => {
                     // Back on the mission later, its altitude is approached from there.
                     mission_z = None;
+                    let position = if operator_after_hold {
+                        mission.position
+                    } else {
+                        p
+                    };
                     (
                         Reference {
-                            position: p,
+                            position,
                             yaw: mission.yaw,
                         },
                         &holding,

@@ -25,7 +25,7 @@ use link::{Inbound, Link, LinkConfig, UdpLink, WorldConvention};
 use serde::{Deserialize, Serialize};
 
 use super::{Plan, TaskError, TaskReport};
-use crate::failsafe::{Command, Mode, Reaction};
+use crate::failsafe::{Command, Mode, Reaction, Trigger};
 use crate::ipc::{TaskNode, TopicPublisher, TopicSubscriber};
 use crate::parameters::{ParameterError, ParameterTable, from_wire};
 use crate::rt::now_ns;
@@ -112,7 +112,8 @@ pub struct GroundLink {
     control_target: Option<ControlTarget>,
     pwm: [f64; 4],
     mode: Mode,
-    reaction: Reaction,
+    /// A failsafe reaction (not the operator's command) is in force.
+    failsafe: bool,
     streams: Vec<Stream>,
     pending: Vec<Pending>,
     next_request: u64,
@@ -228,7 +229,7 @@ impl GroundLink {
             } else {
                 Mode::Flying
             },
-            reaction: Reaction::None,
+            failsafe: false,
             streams,
             pending: Vec::new(),
             next_request: u64::from(std::process::id()) << 32,
@@ -311,13 +312,20 @@ impl GroundLink {
             }
         })?;
         let mut texts: Vec<(MavSeverity, String)> = Vec::new();
-        let (mode, reaction) = (&mut self.mode, &mut self.reaction);
+        let (mode, failsafe) = (&mut self.mode, &mut self.failsafe);
         self.events.drain(|e| {
             if let Ok((previous, m, trigger, r)) = e.decode() {
                 *mode = m;
-                *reaction = r;
+                // The operator's own commands (a land, a kill) are no failsafe.
+                let commanded = matches!(trigger, Trigger::Command | Trigger::OperatorKill);
+                *failsafe = !commanded && r != Reaction::None;
+                let severity = match trigger {
+                    Trigger::Command => MavSeverity::MAV_SEVERITY_INFO,
+                    Trigger::OperatorKill => MavSeverity::MAV_SEVERITY_WARNING,
+                    _ => severity_of(r),
+                };
                 texts.push((
-                    severity_of(r),
+                    severity,
                     format!("{previous:?} -> {m:?}: {trigger:?}, {r:?}"),
                 ));
             }
@@ -653,7 +661,7 @@ impl GroundLink {
                     Mode::Armed | Mode::TakeOff | Mode::Flying | Mode::Landing
                 ),
                 airborne: self.mode.motors_on(),
-                failsafe: self.reaction != Reaction::None,
+                failsafe: self.failsafe,
             }),
             1 => {
                 let flags = self

@@ -8,6 +8,8 @@ Submodules:
     payload  -- hanging-payload statics: tensions, inverse kinematics (thesis 3.1.2)
     planner  -- formation, collision avoidance, reference ramp (thesis 3.3)
     sim      -- scenarios flown by the flight software, with metrics and MCAP logs (thesis 4.1)
+    ground   -- a ground station for the vehicles' MAVLink 2 ground link (needs pymavlink:
+                ``pip install pyquad[ground]``; imported on first use, ``from pyquad import ground``)
 Top level:
     Params   -- vehicle parameters
     dare     -- discrete algebraic Riccati equation (3.60)
@@ -29,6 +31,16 @@ from ._pyquad import (
 )
 from . import model, payload, planner, sim
 
+
+def __getattr__(name: str):
+    # `ground` needs pymavlink, an optional dependency: imported on first use only.
+    if name == "ground":
+        import importlib
+
+        return importlib.import_module(".ground", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
     "Ekf",
     "Fmpc",
@@ -36,6 +48,7 @@ __all__ = [
     "Params",
     "PositionKf",
     "dare",
+    "ground",
     "identify_inertia",
     "model",
     "multilaterate",
