@@ -69,14 +69,21 @@ pub fn decode_keys(bytes: &[u8]) -> Vec<Key> {
             b'+' | b'=' => Key::Step([0.0, 0.0, 1.0]),
             b'-' | b'_' => Key::Step([0.0, 0.0, -1.0]),
             b'0'..=b'9' => Key::Select(b - b'0'),
-            0x1b if bytes.get(i) == Some(&b'[') && i + 1 < bytes.len() => {
-                let arrow = bytes[i + 1];
-                i += 2;
-                match arrow {
-                    b'A' => Key::Step([1.0, 0.0, 0.0]),
-                    b'B' => Key::Step([-1.0, 0.0, 0.0]),
-                    b'D' => Key::Step([0.0, 1.0, 0.0]),
-                    b'C' => Key::Step([0.0, -1.0, 0.0]),
+            // A control sequence `ESC [ parameters final`: only the bare arrows mean something
+            // here; the rest (F-keys, Ctrl-arrows, PgUp) are skipped whole, so their digits
+            // never select a vehicle.
+            0x1b if bytes.get(i) == Some(&b'[') => {
+                let start = i + 1;
+                let end = bytes[start..]
+                    .iter()
+                    .position(|b| (0x40..=0x7e).contains(b))
+                    .map_or(bytes.len(), |k| start + k);
+                i = (end + 1).min(bytes.len());
+                match (end - start, bytes.get(end)) {
+                    (0, Some(b'A')) => Key::Step([1.0, 0.0, 0.0]),
+                    (0, Some(b'B')) => Key::Step([-1.0, 0.0, 0.0]),
+                    (0, Some(b'D')) => Key::Step([0.0, 1.0, 0.0]),
+                    (0, Some(b'C')) => Key::Step([0.0, -1.0, 0.0]),
                     _ => continue,
                 }
             }
@@ -109,8 +116,10 @@ pub struct VehicleView {
     pub mode: Option<u32>,
     /// Position \[m, world\].
     pub position: Option<[f64; 3]>,
-    /// The target it flies \[m, world\].
+    /// The target it reports \[m, world\].
     pub target: Option<[f64; 3]>,
+    /// The last target this station gave it in this flight \[m, world\]: steps add to it.
+    pub commanded: Option<[f64; 3]>,
 }
 
 /// The keyboard station: its link and its view of the vehicles.
@@ -123,16 +132,11 @@ pub struct Station {
     convention: WorldConvention,
 }
 
-fn mode_name(code: u32) -> &'static str {
-    match code {
-        0 => "Disarmed",
-        1 => "Armed",
-        2 => "TakeOff",
-        3 => "Flying",
-        4 => "Landing",
-        5 => "Landed",
-        _ => "?",
-    }
+fn mode_name(code: u32) -> String {
+    u8::try_from(code)
+        .ok()
+        .and_then(|c| crate::failsafe::Mode::try_from(c).ok())
+        .map_or_else(|| format!("mode {code}"), |m| format!("{m:?}"))
 }
 
 impl Station {
@@ -178,12 +182,18 @@ impl Station {
                 learned = true;
                 (from, VehicleView::default())
             });
-            entry.0 = from;
+            if entry.0 != from {
+                // A restarted vehicle on another port.
+                entry.0 = from;
+                learned = true;
+            }
             let view = &mut entry.1;
             match msg {
                 MavMessage::HEARTBEAT(h) => {
                     if view.mode != Some(h.custom_mode) {
                         lines.push(format!("vehicle {id}: {}", mode_name(h.custom_mode)));
+                        // The vehicle forgets operator targets on arming and landing.
+                        view.commanded = None;
                     }
                     view.mode = Some(h.custom_mode);
                 }
@@ -264,14 +274,14 @@ impl Station {
                     .collect();
                 for id in ids {
                     let view = self.vehicles[&id].1;
-                    let Some(from) = view.target.or(view.position) else {
+                    let Some(from) = view.commanded.or(view.target).or(view.position) else {
                         write!(out, "vehicle {id}: no position yet\r\n")?;
                         continue;
                     };
                     let target = [from[0] + step[0], from[1] + step[1], from[2] + step[2]];
                     self.goto(id, target)?;
                     if let Some(v) = self.vehicles.get_mut(&id) {
-                        v.1.target = Some(target);
+                        v.1.commanded = Some(target);
                     }
                     write!(
                         out,
@@ -405,6 +415,8 @@ mod tests {
 
     #[test]
     fn keys_decode_letters_digits_and_arrows() {
+        // F5 (`ESC [ 1 5 ~`) and Ctrl-Up (`ESC [ 1 ; 5 A`) are skipped whole.
+        assert_eq!(decode_keys(b"\x1b[15~\x1b[1;5A"), vec![]);
         let keys = decode_keys(b"atlkd\x1b[A\x1b[D+-3q?");
         assert_eq!(
             keys,

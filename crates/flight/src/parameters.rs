@@ -34,6 +34,16 @@ pub const ABBREVIATIONS: [(&str, &str); 9] = [
 /// Controller keys that are not parameters.
 const NOT_PARAMETERS: [&str; 1] = ["rate_hz"];
 
+/// Whether the tasks apply a parameter set in `mode`: on the ground with the motors off, where
+/// a rebuilt controller and a restarted observer cannot disturb a flight (the same rule for the
+/// control and the sensor task, so they never fly different values).
+pub fn applies_in(mode: crate::failsafe::Mode) -> bool {
+    matches!(
+        mode,
+        crate::failsafe::Mode::Disarmed | crate::failsafe::Mode::Landed
+    )
+}
+
 /// Why a parameter was not set.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParameterError {
@@ -67,6 +77,14 @@ pub enum ParameterError {
         value: f64,
         /// What load-time validation said.
         reason: String,
+    },
+    /// A set of values for another table (a different length).
+    #[error("{got} values for a table of {expected} parameters")]
+    Mismatch {
+        /// This table's length.
+        expected: usize,
+        /// The values given.
+        got: usize,
     },
     /// Writing the files.
     #[error("writing {path}: {reason}")]
@@ -211,6 +229,32 @@ fn leaf_mut<'a>(root: &'a mut Value, entry: &Entry) -> Option<&'a mut Value> {
     }
 }
 
+/// The TOML value of `value` for `entry`: finite, whole for an integer, 0 or 1 for a boolean.
+fn leaf_value(entry: &Entry, value: f64) -> Result<Value, ParameterError> {
+    if !value.is_finite() {
+        return Err(ParameterError::NonFinite {
+            name: entry.name.clone(),
+            value,
+        });
+    }
+    Ok(match entry.kind {
+        Kind::Float => Value::Float(value),
+        Kind::Integer if value.fract() == 0.0 && value.abs() < 1e15 => Value::Integer(value as i64),
+        Kind::Boolean if value == 0.0 || value == 1.0 => Value::Boolean(value == 1.0),
+        kind => {
+            return Err(ParameterError::WrongKind {
+                name: entry.name.clone(),
+                value,
+                kind: if kind == Kind::Integer {
+                    "integer"
+                } else {
+                    "boolean (0 or 1)"
+                },
+            });
+        }
+    })
+}
+
 fn number(v: &Value) -> f64 {
     match v {
         Value::Float(x) => *x,
@@ -289,66 +333,86 @@ impl ParameterTable {
         let index = self
             .index_of(name)
             .ok_or_else(|| ParameterError::Unknown(name.to_owned()))?;
-        let entry = self.entries[index].clone();
-        if !value.is_finite() {
-            return Err(ParameterError::NonFinite {
-                name: entry.name,
-                value,
+        self.apply(&[(index, value)])?;
+        Ok(index)
+    }
+
+    /// Sets every parameter to `values` (by index) at once, validated together as at load
+    /// time: a set of values that is only valid as a whole (a higher `PWM_MAX` with a heavier
+    /// `MASS`) is accepted, whatever the order. Returns whether anything changed; on an error
+    /// nothing changed.
+    pub fn set_all(&mut self, values: &[f64]) -> Result<bool, ParameterError> {
+        if values.len() != self.len() {
+            return Err(ParameterError::Mismatch {
+                expected: self.len(),
+                got: values.len(),
             });
         }
-        let new_leaf = match entry.kind {
-            Kind::Float => Value::Float(value),
-            Kind::Integer if value.fract() == 0.0 && value.abs() < 1e15 => {
-                Value::Integer(value as i64)
+        let changes: Vec<(usize, f64)> = values
+            .iter()
+            .enumerate()
+            .filter(|(i, v)| self.value(*i) != Some(**v))
+            .map(|(i, v)| (i, *v))
+            .collect();
+        if changes.is_empty() {
+            return Ok(false);
+        }
+        self.apply(&changes)?;
+        Ok(true)
+    }
+
+    /// Writes `changes` (index, value) into copies of both files, validates each changed file
+    /// once, and keeps them only if all pass.
+    fn apply(&mut self, changes: &[(usize, f64)]) -> Result<(), ParameterError> {
+        let mut physical = self.physical.clone();
+        let mut controller = self.controller.clone();
+        let (mut physical_changed, mut controller_changed) = (false, false);
+        for &(index, value) in changes {
+            let entry = &self.entries[index];
+            let new_leaf = leaf_value(entry, value)?;
+            let root = match entry.source {
+                Source::Physical => {
+                    physical_changed = true;
+                    &mut physical
+                }
+                Source::Controller => {
+                    controller_changed = true;
+                    &mut controller
+                }
+            };
+            if let Some(v) = leaf_mut(root, entry) {
+                *v = new_leaf;
             }
-            Kind::Boolean if value == 0.0 || value == 1.0 => Value::Boolean(value == 1.0),
-            kind => {
-                return Err(ParameterError::WrongKind {
-                    name: entry.name,
-                    value,
-                    kind: if kind == Kind::Integer {
-                        "integer"
-                    } else {
-                        "boolean (0 or 1)"
-                    },
-                });
-            }
-        };
+        }
+        // Errors name the (first) parameter set and the value.
+        let (first, value) = changes[0];
         let invalid = |reason: String| ParameterError::Invalid {
-            name: entry.name.clone(),
+            name: self.entries[first].name.clone(),
             value,
             reason,
         };
-        match entry.source {
-            Source::Physical => {
-                let mut root = self.physical.clone();
-                if let Some(v) = leaf_mut(&mut root, &entry) {
-                    *v = new_leaf;
-                }
-                let text = toml::to_string(&root).map_err(|e| invalid(e.to_string()))?;
-                let params =
-                    model::Params::from_toml_str(&text).map_err(|e| invalid(e.to_string()))?;
-                self.physical = root;
-                self.params = params;
-            }
-            Source::Controller => {
-                let mut root = self.controller.clone();
-                if let Some(v) = leaf_mut(&mut root, &entry) {
-                    *v = new_leaf;
-                }
-                let text = toml::to_string(&root).map_err(|e| invalid(e.to_string()))?;
-                let config = crate::config::parse_profile(&text, Path::new("(parameter set)"))
-                    .map_err(|e| match e {
-                        crate::config::ConfigError::Invalid { source, .. } => {
-                            invalid(source.to_string())
-                        }
-                        other => invalid(other.to_string()),
-                    })?;
-                self.controller = root;
-                self.config = config;
-            }
-        }
-        Ok(index)
+        let params = if physical_changed {
+            let text = toml::to_string(&physical).map_err(|e| invalid(e.to_string()))?;
+            model::Params::from_toml_str(&text).map_err(|e| invalid(e.to_string()))?
+        } else {
+            self.params
+        };
+        let config = if controller_changed {
+            let text = toml::to_string(&controller).map_err(|e| invalid(e.to_string()))?;
+            crate::config::parse_profile(&text, Path::new("(parameter set)")).map_err(
+                |e| match e {
+                    crate::config::ConfigError::Invalid { source, .. } => {
+                        invalid(source.to_string())
+                    }
+                    other => invalid(other.to_string()),
+                },
+            )?
+        } else {
+            self.config
+        };
+        (self.physical, self.controller) = (physical, controller);
+        (self.params, self.config) = (params, config);
+        Ok(())
     }
 
     /// Writes the physical parameters and the controller profile as TOML files that load as
@@ -476,6 +540,46 @@ mod tests {
         ));
         assert_eq!(t.params().mass, mass);
         assert_eq!(t.value(t.index_of("POS_Q0").unwrap()), Some(q0));
+    }
+
+    #[test]
+    fn a_set_valid_only_as_a_whole_is_applied_at_once() {
+        let mut ground = table();
+        ground.set("PWM_MAX", 80.0).unwrap();
+        let mut vehicle = ground.clone();
+        // A mass that needs more than 80 % PWM to hover, less than 100 %.
+        let hovers = |mass: f64, pwm_max: f64| {
+            let mut p = *ground.params();
+            (p.mass, p.pwm_max) = (mass, pwm_max);
+            p.validate().is_ok()
+        };
+        let heavy = (1..200)
+            .map(|k| 0.4234 + 0.01 * f64::from(k))
+            .find(|m| !hovers(*m, 80.0) && hovers(*m, 100.0))
+            .expect("a mass between the two limits");
+        // The ground table takes PWM_MAX = 100, then the heavy MASS…
+        ground.set("PWM_MAX", 100.0).unwrap();
+        ground.set("MASS", heavy).unwrap();
+        let values: Vec<f64> = (0..ground.len())
+            .map(|i| ground.value(i).unwrap())
+            .collect();
+        // …and the vehicle's copy takes both together, although MASS comes first by index and
+        // is refused alone.
+        assert!(vehicle.clone().set("MASS", heavy).is_err());
+        assert_eq!(vehicle.set_all(&values), Ok(true));
+        assert_eq!(vehicle.params().mass, heavy);
+        assert_eq!(vehicle.set_all(&values), Ok(false));
+        assert!(matches!(
+            vehicle.set_all(&values[1..]),
+            Err(ParameterError::Mismatch { .. })
+        ));
+        // A refused whole leaves everything as it was.
+        let mut bad = values.clone();
+        bad[vehicle.index_of("MASS").unwrap()] = -1.0;
+        bad[vehicle.index_of("MPC_MAX_TILT").unwrap()] = 15.0;
+        assert!(vehicle.set_all(&bad).is_err());
+        assert_ne!(vehicle.config().max_tilt_deg, 15.0);
+        assert!(vehicle.len() <= 64, "ParameterValues carries at most 64");
     }
 
     #[test]

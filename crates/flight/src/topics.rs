@@ -1072,6 +1072,9 @@ pub struct TargetReference {
     pub reserved: [u8; 7],
 }
 
+/// The lowest operator target \[m\]: half the take-off altitude (landing is a command; a
+/// target on the ground would press a flying vehicle into it with the motors on).
+pub const MIN_TARGET_ALTITUDE: f64 = 0.5;
 /// How far from the origin an operator target may be \[m\].
 pub const MAX_TARGET_DISTANCE: f64 = 100.0;
 
@@ -1094,12 +1097,12 @@ impl Topic for TargetReference {
                 max: MAX_TARGET_DISTANCE,
             });
         }
-        if self.position[2] < 0.0 {
+        if self.position[2] < MIN_TARGET_ALTITUDE {
             return Err(TopicError::OutOfRange {
                 topic: T,
                 field: "position z",
                 value: self.position[2],
-                min: 0.0,
+                min: MIN_TARGET_ALTITUDE,
                 max: MAX_TARGET_DISTANCE,
             });
         }
@@ -1217,29 +1220,15 @@ impl ParameterValues {
         m
     }
 
-    /// Applies the values that differ to `table` (each validated as at load time). Returns
-    /// whether anything changed; a message for another table (its count differs) or a refused
-    /// value is an error naming it, and the table keeps what it had before that value.
+    /// Applies the values to `table`, all at once ([`crate::parameters::ParameterTable::set_all`]).
+    /// Returns whether anything changed; a message for another table or a refused set is an
+    /// error, and the table keeps what it had.
     pub fn apply_to(
         &self,
         table: &mut crate::parameters::ParameterTable,
     ) -> Result<bool, crate::parameters::ParameterError> {
-        if self.count as usize != table.len() {
-            return Err(crate::parameters::ParameterError::Unknown(format!(
-                "a table of {} parameters (this one has {})",
-                self.count,
-                table.len()
-            )));
-        }
-        let mut changed = false;
-        for i in 0..table.len() {
-            if table.value(i) != Some(self.values[i]) {
-                let name = table.name(i).unwrap_or_default().to_owned();
-                table.set(&name, self.values[i])?;
-                changed = true;
-            }
-        }
-        Ok(changed)
+        let n = (self.count as usize).min(MAX_PARAMETERS);
+        table.set_all(&self.values[..n])
     }
 }
 
@@ -1380,6 +1369,8 @@ mod tests {
         };
         assert!(t.validate().is_ok());
         t.position[2] = -0.1; // below the ground
+        assert!(t.validate().is_err());
+        t.position[2] = 0.2; // on it: landing is a command
         assert!(t.validate().is_err());
         t.position = [150.0, 0.0, 1.0];
         assert!(t.validate().is_err());

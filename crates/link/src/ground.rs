@@ -94,6 +94,8 @@ pub struct CommandRequest {
     pub id: MavCmd,
     /// The sender (the ack's target).
     pub from: (u8, u8),
+    /// 0 for the first transmission, more for a retransmission (its ack was lost).
+    pub confirmation: u8,
 }
 
 /// A position target in the world frame.
@@ -151,6 +153,20 @@ pub fn request(
                 command: vehicle_command(d),
                 id: d.command,
                 from: sender,
+                confirmation: d.confirmation,
+            })
+        }
+        // QGroundControl and MAVSDK send some commands as COMMAND_INT: none is implemented,
+        // but each gets its answer (they would retry until a timeout otherwise).
+        MavMessage::COMMAND_INT(d) => {
+            if !addressed_to(own, d.target_system, d.target_component) {
+                return Ok(None);
+            }
+            GroundRequest::Command(CommandRequest {
+                command: VehicleCommand::Unsupported,
+                id: d.command,
+                from: sender,
+                confirmation: 0,
             })
         }
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => {
@@ -227,10 +243,16 @@ fn vehicle_command(d: &COMMAND_LONG_DATA) -> VehicleCommand {
         MavCmd::MAV_CMD_NAV_LAND => VehicleCommand::Land,
         MavCmd::MAV_CMD_DO_FLIGHTTERMINATION if d.param1 >= 0.5 => VehicleCommand::Kill,
         MavCmd::MAV_CMD_PREFLIGHT_STORAGE if d.param1 == 1.0 => VehicleCommand::StoreParameters,
-        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL if d.param1.is_finite() && d.param2.is_finite() => {
+        // A message id is a whole number below 2^24; the interval finite and at least −1.
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+            if d.param1.fract() == 0.0
+                && (0.0..16_777_216.0).contains(&d.param1)
+                && d.param2.is_finite()
+                && d.param2 >= -1.0 =>
+        {
             VehicleCommand::SetMessageInterval {
-                id: d.param1.max(0.0) as u32,
-                interval_us: d.param2 as i64,
+                id: d.param1 as u32,
+                interval_us: d.param2.min(1e12) as i64,
             }
         }
         _ => VehicleCommand::Unsupported,
@@ -347,7 +369,8 @@ pub fn sys_status(health: &Health, counters: &DropCounters) -> MavMessage {
         enabled.remove(S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
     }
     let dropped = counters.dropped();
-    let seen = dropped + counters.accepted;
+    // Frames refused by the typed layer are in both `accepted` and `dropped`.
+    let seen = dropped + counters.accepted - counters.invalid_value.min(counters.accepted);
     let drop_rate = (dropped * 10_000).checked_div(seen).map_or(0, saturate_u16);
     let other =
         dropped - counters.unsigned - counters.bad_signature - counters.replayed - counters.stale;
@@ -518,19 +541,29 @@ pub fn servo_output(time_usec: u32, pwm_percent: [f64; 4]) -> MavMessage {
 /// MAVLink 2 reassembles them.
 pub fn statustext(severity: MavSeverity, text: &str, id: u16) -> impl Iterator<Item = MavMessage> {
     let one = text.len() <= STATUSTEXT_LEN;
+    // A chunk shorter than 50 bytes ends the text: a long text is cut in ASCII (anything else
+    // as '?'), so every chunk but the last is exactly 50 bytes.
+    let text: String = if one {
+        text.to_owned()
+    } else {
+        text.chars()
+            .map(|c| if c.is_ascii() { c } else { '?' })
+            .collect()
+    };
     let id = if one { 0 } else { id.max(1) };
-    let mut rest = Some(text);
+    let mut rest = Some(0usize);
     let mut seq = 0u8;
     core::iter::from_fn(move || {
-        let t = rest?;
+        let t = &text[rest?..];
         let mut end = t.len().min(STATUSTEXT_LEN);
         while !t.is_char_boundary(end) {
             end -= 1;
         }
         let (chunk, tail) = t.split_at(end);
         // The end is a chunk shorter than 50 bytes (its NUL ends the text).
+        let consumed = text.len() - tail.len();
         rest = (!one && (chunk.len() == STATUSTEXT_LEN || !tail.is_empty()) && seq < u8::MAX)
-            .then_some(tail);
+            .then_some(consumed);
         let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
             severity,
             text: chunk.into(),
@@ -772,6 +805,18 @@ mod tests {
                 },
             ),
         ];
+        // Message intervals with an id that is no message id are unsupported (not HEARTBEAT).
+        for (p1, p2) in [(-1.0, -1.0), (0.5, 1000.0), (f32::NAN, 0.0), (30.0, -2.0)] {
+            let Ok(Some(GroundRequest::Command(c))) = request(
+                &command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p1, p2, 4),
+                4,
+                (255, 0),
+                NWU,
+            ) else {
+                panic!("{p1} {p2}");
+            };
+            assert_eq!(c.command, VehicleCommand::Unsupported, "{p1} {p2}");
+        }
         for (cmd, p1, p2, want) in cases {
             for target in [0, 4] {
                 let Ok(Some(GroundRequest::Command(c))) =
@@ -829,13 +874,19 @@ mod tests {
                 .collect()
         };
         assert_eq!(texts("short"), vec![("short".to_owned(), 0, 0)]);
-        // 40 two-byte characters: a 50-byte chunk and a 30-byte one, never a split character.
-        let long = "é".repeat(40);
+        // A long text in chunks of exactly 50 bytes but the last (a shorter chunk ends it),
+        // non-ASCII as '?' so no character is split.
+        let long = format!("{}{}", "é".repeat(40), "x".repeat(40));
         let chunks = texts(&long);
         assert_eq!(chunks.len(), 2);
         assert_eq!((chunks[0].0.len(), chunks[0].1, chunks[0].2), (50, 7, 0));
         assert_eq!((chunks[1].0.len(), chunks[1].1, chunks[1].2), (30, 7, 1));
-        assert_eq!(format!("{}{}", chunks[0].0, chunks[1].0), long);
+        assert_eq!(
+            format!("{}{}", chunks[0].0, chunks[1].0),
+            format!("{}{}", "?".repeat(40), "x".repeat(40))
+        );
+        // A short text keeps its characters.
+        assert_eq!(texts("é").len(), 1);
         // Exactly 100 bytes: an empty chunk says where it ends.
         let chunks = texts(&"a".repeat(100));
         assert_eq!(

@@ -59,18 +59,26 @@ impl UdpLink {
     }
 
     /// Sign `msg` once and send it to every destination. Returns the destinations reached; a
-    /// full socket buffer (`WouldBlock`) skips that destination rather than blocking.
+    /// full socket buffer (`WouldBlock`) skips that destination rather than blocking, and a
+    /// destination that fails (unreachable, refused) does not keep the frame from the others:
+    /// the first error is returned only when no destination was reached.
     pub fn send(&mut self, msg: &MavMessage) -> io::Result<usize> {
         let frame = self.link.encode(msg);
         let mut sent = 0;
+        let mut first_error = None;
         for i in 0..self.destinations.len() {
             match self.socket.send_to(frame.as_bytes(), self.destinations[i]) {
                 Ok(_) => sent += 1,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-                Err(e) => return Err(e),
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
             }
         }
-        Ok(sent)
+        match first_error {
+            Some(e) if sent == 0 => Err(e),
+            _ => Ok(sent),
+        }
     }
 
     /// Sign `msg` and send it to `to` only.

@@ -132,6 +132,10 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                     agent.reset();
                     report.count("resets_on_arming", 1);
                 }
+                // An operator's target is for the flight it was given in.
+                if matches!(m, Mode::Armed | Mode::Landed | Mode::Disarmed) {
+                    operator_target = None;
+                }
                 mode = (m, r, Vector3::from(e.anchor), since);
             }
         })?;
@@ -147,7 +151,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         // off), so no flight sees its warm starts and integrators reset.
         parameter_values.drain(|v| pending_parameters = Some(v))?;
         if let Some(values) = pending_parameters
-            && matches!(mode.0, Mode::Disarmed | Mode::Armed | Mode::Landed)
+            && crate::parameters::applies_in(mode.0)
         {
             pending_parameters = None;
             match values.apply_to(&mut parameters) {
@@ -248,17 +252,22 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                     r.position.z = *z;
                     (r, &scenario.coordination)
                 }
+                Setpoint::Position(_) if operator_after_hold => {
+                    // The operator's target, its altitude approached at the climb rate as
+                    // the mission's is.
+                    let dz = settings.climb_rate * config.dt();
+                    let z = mission_z.get_or_insert(state[2]);
+                    *z = mission.position.z.clamp(*z - dz, *z + dz);
+                    let mut r = mission;
+                    r.position.z = *z;
+                    (r, &holding)
+                }
                 Setpoint::Position(p) => {
                     // Back on the mission later, its altitude is approached from there.
                     mission_z = None;
-                    let position = if operator_after_hold {
-                        mission.position
-                    } else {
-                        p
-                    };
                     (
                         Reference {
-                            position,
+                            position: p,
                             yaw: mission.yaw,
                         },
                         &holding,
@@ -278,10 +287,17 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         };
         let (pwm, flown) = agent.step(&observation);
         send(&mut commands, &mut seq, estimate.stamp.t_ns, &pwm, streak)?;
+        // POSITION_TARGET_LOCAL_NED reports the target as commanded (the mission's or the
+        // operator's), not the point the ramp and the climb limit fly towards on the way.
+        let commanded = if reference.position.xy() == mission.position.xy() {
+            mission.position
+        } else {
+            reference.position
+        };
         let target = ControlTarget {
             stamp: Stamp::new(estimate.stamp.t_ns, seq),
-            position: flown.target.position.into(),
-            yaw: flown.target.yaw,
+            position: commanded.into(),
+            yaw: reference.yaw,
             attitude: flown.output.attitude_reference.into(),
             thrust: flown.output.input[0],
             thrust_fraction: flown.output.input[0] / full_thrust,

@@ -38,6 +38,14 @@ use crate::topics::{
 pub const GROUND_LINK_ID: u8 = 2;
 /// Stations learned from authenticated frames that are remembered (the oldest is forgotten).
 pub const MAX_CLIENTS: usize = 8;
+/// A learned station silent for this long is forgotten \[ns\].
+pub const CLIENT_TIMEOUT_NS: u64 = 5_000_000_000;
+/// How long an ack is kept to answer a retransmission of its command \[ns\].
+const ACK_MEMORY_NS: u64 = 2_000_000_000;
+/// How old the estimate or the control target may be and still be sent \[ns\].
+const TELEMETRY_FRESH_NS: u64 = 500_000_000;
+/// The slowest interval `MAV_CMD_SET_MESSAGE_INTERVAL` may ask for \[ns\].
+const MAX_INTERVAL_NS: u64 = 60_000_000_000;
 /// How long a command waits for the failsafe's answer before it is acknowledged as failed.
 pub const ANSWER_TIMEOUT_NS: u64 = 500_000_000;
 /// PARAM_VALUE messages sent per pass of the comm loop while a list is being sent.
@@ -98,7 +106,8 @@ pub struct GroundLink {
     convention: WorldConvention,
     udp: UdpLink,
     stations: Vec<SocketAddr>,
-    clients: VecDeque<SocketAddr>,
+    /// Stations learned from authenticated frames, least recently heard first.
+    clients: VecDeque<(SocketAddr, u64)>,
     estimates: TopicSubscriber<StateEstimate>,
     events: TopicSubscriber<FailsafeEvent>,
     motors: TopicSubscriber<PwmCommand>,
@@ -116,6 +125,9 @@ pub struct GroundLink {
     failsafe: bool,
     streams: Vec<Stream>,
     pending: Vec<Pending>,
+    /// Acks sent lately (request, result, reason, when): a retransmitted command (its ack was
+    /// lost) gets the same ack again instead of running twice.
+    recent_acks: VecDeque<(CommandRequest, MavResult, i32, u64)>,
     next_request: u64,
     command_seq: u64,
     target_seq: u64,
@@ -192,6 +204,9 @@ impl GroundLink {
         let mut udp = UdpLink::bind(bind, Link::new(config_link))
             .map_err(io_error(&format!("binding the ground link at {bind}")))?;
         udp.set_destinations(stations.clone());
+        // A station may be a broadcast address (a lab network's x.x.x.255).
+        udp.set_broadcast(true)
+            .map_err(io_error("allowing broadcast on the ground link"))?;
         let now = now_ns();
         let streams = TELEMETRY
             .iter()
@@ -232,6 +247,7 @@ impl GroundLink {
             failsafe: false,
             streams,
             pending: Vec::new(),
+            recent_acks: VecDeque::with_capacity(16),
             next_request: u64::from(std::process::id()) << 32,
             command_seq: 0,
             target_seq: 0,
@@ -279,12 +295,32 @@ impl GroundLink {
         }
     }
 
+    /// Sends to the stations and clients. A failed send (an unreachable station, a dropped
+    /// route) is counted, never an error: the ground link must not take the comm task, which
+    /// carries the fixes and the peers, down with it.
     fn send(&mut self, msg: &MavMessage, report: &mut TaskReport) -> Result<(), TaskError> {
-        self.udp
-            .send(msg)
-            .map_err(io_error("sending to the ground stations"))?;
-        report.count("ground_sent", 1);
+        match self.udp.send(msg) {
+            Ok(_) => report.count("ground_sent", 1),
+            Err(_) => report.count("ground_send_errors", 1),
+        }
         Ok(())
+    }
+
+    fn ack(
+        &mut self,
+        request: &CommandRequest,
+        result: MavResult,
+        reason: i32,
+        report: &mut TaskReport,
+    ) -> Result<(), TaskError> {
+        let now = now_ns();
+        while self.recent_acks.front().is_some_and(|a| {
+            now.saturating_sub(a.3) > ACK_MEMORY_NS || self.recent_acks.len() >= 16
+        }) {
+            self.recent_acks.pop_front();
+        }
+        self.recent_acks.push_back((*request, result, reason, now));
+        self.send(&ground::command_ack(request, result, reason), report)
     }
 
     fn text(
@@ -317,9 +353,12 @@ impl GroundLink {
             if let Ok((previous, m, trigger, r)) = e.decode() {
                 *mode = m;
                 // The operator's own commands (a land, a kill) are no failsafe.
+                // A touchdown ends a failsafe landing: on the ground it is over.
                 let commanded = matches!(trigger, Trigger::Command | Trigger::OperatorKill);
-                *failsafe = !commanded && r != Reaction::None;
+                let landed = m == Mode::Landed;
+                *failsafe = !commanded && !landed && r != Reaction::None;
                 let severity = match trigger {
+                    _ if landed => MavSeverity::MAV_SEVERITY_NOTICE,
                     Trigger::Command => MavSeverity::MAV_SEVERITY_INFO,
                     Trigger::OperatorKill => MavSeverity::MAV_SEVERITY_WARNING,
                     _ => severity_of(r),
@@ -345,16 +384,15 @@ impl GroundLink {
             };
             let pending = self.pending.swap_remove(k);
             if a.outcome == answer_codes::ACCEPTED {
-                let ack = ground::command_ack(&pending.request, MavResult::MAV_RESULT_ACCEPTED, 0);
-                self.send(&ack, report)?;
+                self.ack(&pending.request, MavResult::MAV_RESULT_ACCEPTED, 0, report)?;
                 report.count("ground_commands_accepted", 1);
             } else {
-                let ack = ground::command_ack(
+                self.ack(
                     &pending.request,
                     MavResult::MAV_RESULT_DENIED,
                     i32::from(a.outcome),
-                );
-                self.send(&ack, report)?;
+                    report,
+                )?;
                 let mode = Mode::try_from(a.mode).unwrap_or_default();
                 // Short enough for one STATUSTEXT (pymavlink does not reassemble chunks).
                 let command = pending.request.command;
@@ -363,6 +401,7 @@ impl GroundLink {
                 } else {
                     format!("{command:?} refused: not allowed in {mode:?}")
                 };
+
                 self.text(MavSeverity::MAV_SEVERITY_WARNING, &text, report)?;
                 report.count("ground_commands_denied", 1);
             }
@@ -373,17 +412,33 @@ impl GroundLink {
     fn read_socket(&mut self, report: &mut TaskReport) -> Result<(), TaskError> {
         let own = self.system_id;
         let convention = self.convention;
+        let now = now_ns();
         let (inbox, clients) = (&mut self.inbox, &mut self.clients);
-        let mut learned = false;
+        // Stations silent for CLIENT_TIMEOUT are forgotten.
+        let before = clients.len();
+        clients.retain(|(_, heard)| now.saturating_sub(*heard) < CLIENT_TIMEOUT_NS);
+        let mut learned = clients.len() != before;
         let mut ignored = 0;
         self.udp
             .poll(64, |received, from| {
-                if !clients.contains(&from) {
-                    if clients.len() == MAX_CLIENTS {
-                        clients.pop_front();
+                // Only a signed frame teaches an address (an unsigned one, on a bench link that
+                // lets them in, could name anyone as a telemetry target).
+                if received.signature.is_some() {
+                    match clients.iter().position(|(a, _)| *a == from) {
+                        Some(k) => {
+                            if let Some(mut c) = clients.remove(k) {
+                                c.1 = now;
+                                clients.push_back(c);
+                            }
+                        }
+                        None => {
+                            if clients.len() == MAX_CLIENTS {
+                                clients.pop_front();
+                            }
+                            clients.push_back((from, now));
+                            learned = true;
+                        }
                     }
-                    clients.push_back(from);
-                    learned = true;
                 }
                 let sender = (received.header.system_id, received.header.component_id);
                 let msg = match received.inbound {
@@ -405,9 +460,14 @@ impl GroundLink {
         }
         if learned {
             let mut destinations = self.stations.clone();
-            destinations.extend(self.clients.iter().filter(|c| !self.stations.contains(c)));
+            destinations.extend(
+                self.clients
+                    .iter()
+                    .map(|(a, _)| *a)
+                    .filter(|a| !self.stations.contains(a)),
+            );
             self.udp.set_destinations(destinations);
-            report.count("ground_clients", 1);
+            report.count("ground_client_changes", 1);
         }
         Ok(())
     }
@@ -528,6 +588,24 @@ impl GroundLink {
 
     fn command(&mut self, c: &CommandRequest, report: &mut TaskReport) -> Result<(), TaskError> {
         report.count("ground_commands", 1);
+        if c.confirmation > 0 {
+            let now = now_ns();
+            let earlier = self.recent_acks.iter().rev().find(|a| {
+                a.0.from == c.from && a.0.id == c.id && now.saturating_sub(a.3) <= ACK_MEMORY_NS
+            });
+            if let Some(&(_, result, reason, _)) = earlier {
+                report.count("ground_commands_repeated", 1);
+                return self.send(&ground::command_ack(c, result, reason), report);
+            }
+            // Still waiting for the failsafe: its ack will answer both.
+            if self
+                .pending
+                .iter()
+                .any(|p| p.request.from == c.from && p.request.id == c.id)
+            {
+                return Ok(());
+            }
+        }
         if let Some(command) = command_of(c.command) {
             let request_id = self.next_request;
             self.next_request += 1;
@@ -545,6 +623,15 @@ impl GroundLink {
             return Ok(());
         }
         let result = match c.command {
+            // Files are written on the ground only (the write blocks this loop).
+            VehicleCommand::StoreParameters if self.mode.motors_on() => {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "parameters are written on the ground",
+                    report,
+                )?;
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            }
             VehicleCommand::StoreParameters => {
                 let physical = self
                     .param_dir
@@ -569,10 +656,11 @@ impl GroundLink {
                     Some(s) => {
                         s.interval_ns = match interval_us {
                             -1 => None,
-                            0 => Some(s.default_ns),
-                            us if us > 0 => {
-                                Some((us as u64 * 1000).max((1e9 / MAX_RATE_HZ) as u64))
-                            }
+                            us if us > 0 => Some(
+                                (us as u64)
+                                    .saturating_mul(1000)
+                                    .clamp((1e9 / MAX_RATE_HZ) as u64, MAX_INTERVAL_NS),
+                            ),
                             _ => Some(s.default_ns),
                         };
                         s.next_ns = now_ns();
@@ -583,17 +671,14 @@ impl GroundLink {
             }
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
-        self.send(&ground::command_ack(c, result, 0), report)
+        self.ack(c, result, 0, report)
     }
 
     fn expire_commands(&mut self, report: &mut TaskReport) -> Result<(), TaskError> {
         let now = now_ns();
         while let Some(k) = self.pending.iter().position(|p| p.deadline_ns <= now) {
             let p = self.pending.swap_remove(k);
-            self.send(
-                &ground::command_ack(&p.request, MavResult::MAV_RESULT_FAILED, 0),
-                report,
-            )?;
+            self.ack(&p.request, MavResult::MAV_RESULT_FAILED, 0, report)?;
             self.text(
                 MavSeverity::MAV_SEVERITY_ERROR,
                 "command not answered: is the sensor task running?",
@@ -638,9 +723,9 @@ impl GroundLink {
             // The next one an interval after this one's due time (the rate stays exact when a
             // pass is late); after a long stall, from now.
             self.streams[k].next_ns = if now - s.next_ns > interval {
-                now + interval
+                now.saturating_add(interval)
             } else {
-                s.next_ns + interval
+                s.next_ns.saturating_add(interval)
             };
             if let Some(msg) = self.telemetry(s.id, boot_ms, now) {
                 self.send(&msg, report)?;
@@ -652,7 +737,14 @@ impl GroundLink {
     fn telemetry(&self, id: u32, boot_ms: u32, now: u64) -> Option<MavMessage> {
         let c = self.convention;
         let fresh = |stamp_ns: u64, limit_ns: u64| now.saturating_sub(stamp_ns) < limit_ns;
-        let state = self.estimate.map(|e| e.state);
+        // Old data is not sent as if it were live (a task that stopped publishing).
+        let state = self
+            .estimate
+            .filter(|e| fresh(e.stamp.t_ns, TELEMETRY_FRESH_NS))
+            .map(|e| e.state);
+        let control_target = self
+            .control_target
+            .filter(|t| fresh(t.stamp.t_ns, TELEMETRY_FRESH_NS));
         Some(match id {
             0 => ground::heartbeat(&ground::VehicleStatus {
                 mode: self.mode as u8,
@@ -691,11 +783,11 @@ impl GroundLink {
                 ground::local_position(boot_ms, [x[0], x[1], x[2]], [x[3], x[4], x[5]], c)
             }
             85 => {
-                let t = self.control_target?;
+                let t = control_target?;
                 ground::position_target(boot_ms, t.position, t.yaw, c)
             }
             83 => {
-                let t = self.control_target?;
+                let t = control_target?;
                 ground::attitude_target(boot_ms, t.attitude, t.thrust_fraction, c)
             }
             36 => ground::servo_output(((now - self.boot_ns) / 1000) as u32, self.pwm),

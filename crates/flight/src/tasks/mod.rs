@@ -277,16 +277,26 @@ impl Plan {
         })
     }
 
-    /// Writes it.
+    /// Writes it, readable by its owner only (it holds the swarm and ground keys).
     pub fn save(&self, path: &Path) -> Result<(), TaskError> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| TaskError::Plan {
+        use std::io::Write;
+        use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+        let error = |e: &dyn std::fmt::Display| TaskError::Plan {
             path: path.to_path_buf(),
             detail: e.to_string(),
-        })?;
-        std::fs::write(path, text).map_err(|e| TaskError::Plan {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
-        })
+        };
+        let text = serde_json::to_string_pretty(self).map_err(|e| error(&e))?;
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(path)
+            .map_err(|e| error(&e))?;
+        // An existing file keeps its mode on open: narrow it too.
+        file.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .map_err(|e| error(&e))?;
+        file.write_all(text.as_bytes()).map_err(|e| error(&e))
     }
 
     /// The scenario with its overrides.

@@ -268,7 +268,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         // physical parameters restart the observer (it calibrates again before arming).
         parameter_values.drain(|v| pending_parameters = Some(v))?;
         if let Some(values) = pending_parameters
-            && matches!(failsafe.mode(), Mode::Disarmed | Mode::Landed)
+            && crate::parameters::applies_in(failsafe.mode())
         {
             pending_parameters = None;
             match values.apply_to(&mut parameters) {
@@ -277,9 +277,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                         fallback = agent;
                         if *parameters.params() != params {
                             params = *parameters.params();
-                            observer =
-                                Observer::new(params, ObserverSettings::default(), launch_yaw)
-                                    .map_err(|e| TaskError::Observer(e.to_string()))?;
+                            // The IMU cannot observe the heading: the new observer starts
+                            // from the current one's, not the launch heading.
+                            let yaw = estimate.as_ref().map_or(launch_yaw, |x| x[8]);
+                            observer = Observer::new(params, ObserverSettings::default(), yaw)
+                                .map_err(|e| TaskError::Observer(e.to_string()))?;
                             observer.set_on_ground(true);
                             observer.set_input(t, &model::mixer::thrust_torque(&params, &applied));
                         }
