@@ -88,9 +88,13 @@ enum Command {
         /// written to the plan.
         #[arg(long = "ground", value_name = "HOST:PORT")]
         ground_stations: Vec<String>,
-        /// The ground link's signing key, 64 hex digits.
-        #[arg(long, conflicts_with = "ground_passphrase")]
+        /// The ground link's signing key, 64 hex digits (visible to local users in the process
+        /// list: prefer --ground-key-file).
+        #[arg(long, conflicts_with_all = ["ground_passphrase", "ground_key_file"])]
         ground_key: Option<String>,
+        /// A file holding the ground link's key (64 hex digits).
+        #[arg(long, conflicts_with = "ground_passphrase")]
+        ground_key_file: Option<PathBuf>,
         /// The ground link's signing key as SHA-256 of a passphrase (MAVProxy's and
         /// QGroundControl's convention).
         #[arg(long)]
@@ -130,9 +134,12 @@ enum Command {
         /// Where to listen (the vehicles' `--ground` address).
         #[arg(long, default_value = "127.0.0.1:14550")]
         listen: String,
-        /// The ground key, 64 hex digits.
-        #[arg(long, conflicts_with = "passphrase")]
+        /// The ground key, 64 hex digits (visible in the process list: prefer --key-file).
+        #[arg(long, conflicts_with_all = ["passphrase", "key_file"])]
         key: Option<String>,
+        /// A file holding the ground key (64 hex digits).
+        #[arg(long, conflicts_with = "passphrase")]
+        key_file: Option<PathBuf>,
         /// The ground key as SHA-256 of a passphrase.
         #[arg(long)]
         passphrase: Option<String>,
@@ -216,11 +223,23 @@ fn main() -> ExitCode {
             ground_start,
             ground_stations,
             ground_key,
+            ground_key_file,
             ground_passphrase,
             ground_unsigned,
         } => {
             let mut options = flight::tasks::sil::SilOptions::new(&scenario);
             options.ground_start = ground_start;
+            let ground_key = match (ground_key, ground_key_file) {
+                (Some(hex), _) => Some(hex),
+                (None, Some(path)) => match std::fs::read_to_string(&path) {
+                    Ok(text) => Some(text),
+                    Err(e) => {
+                        eprintln!("error: the ground key file {}: {e}", path.display());
+                        return ExitCode::from(2);
+                    }
+                },
+                (None, None) => None,
+            };
             let key = match (ground_key, ground_passphrase) {
                 (Some(hex), _) => Some(link::SigningKey::from_hex(&hex)),
                 (None, Some(text)) => Some(link::SigningKey::from_passphrase(&text)),
@@ -236,7 +255,7 @@ fn main() -> ExitCode {
             if key.is_some() || ground_unsigned || !ground_stations.is_empty() {
                 if key.is_none() && !ground_unsigned {
                     eprintln!(
-                        "error: the ground link needs --ground-key or --ground-passphrase (or --ground-unsigned on a lab bench)"
+                        "error: the ground link needs --ground-key-file, --ground-key or --ground-passphrase (or --ground-unsigned on a lab bench)"
                     );
                     return ExitCode::from(2);
                 }
@@ -394,15 +413,27 @@ fn main() -> ExitCode {
         Command::Ground {
             listen,
             key,
+            key_file,
             passphrase,
             vehicles,
             step,
         } => {
+            let key = match (key, key_file) {
+                (Some(hex), _) => Some(hex),
+                (None, Some(path)) => match std::fs::read_to_string(&path) {
+                    Ok(text) => Some(text),
+                    Err(e) => {
+                        eprintln!("error: the ground key file {}: {e}", path.display());
+                        return ExitCode::from(2);
+                    }
+                },
+                (None, None) => None,
+            };
             let key = match (key, passphrase) {
                 (Some(hex), _) => link::SigningKey::from_hex(&hex),
                 (None, Some(text)) => link::SigningKey::from_passphrase(&text),
                 (None, None) => {
-                    eprintln!("error: the ground link needs --key or --passphrase");
+                    eprintln!("error: the ground link needs --key-file, --key or --passphrase");
                     return ExitCode::from(2);
                 }
             };
