@@ -14,16 +14,39 @@
 //! frames with 1–8 random mutations (bit flips, byte writes, truncation, extension, insertion,
 //! deletion, header field rewrites); authentic frames (right CRC, right signature, fresh
 //! timestamp) around random payloads of every message id of the dialect, so the payload parsers
-//! and the typed conversions see arbitrary bytes; and datagrams packing several of those.
+//! and the typed conversions see arbitrary bytes; and datagrams packing several of those. Every
+//! frame accepted also goes through the ground link's request parser
+//! ([`link::ground::request`]): no panic, and a position target it returns is finite.
 
 mod common;
 
 use common::{key, link, other_key, raw_frame};
 use link::dialect::{self, MavMessage, Message, QUAD_ANCHOR_RANGES_ID, QUAD_PEER_STATE_ID};
-use link::{DropReason, Link, LinkConfig, PeerState, SigningTime};
+use link::{DropReason, Inbound, Link, LinkConfig, PeerState, Received, SigningTime};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use std::time::Instant;
+
+/// The ground link's parser on an accepted frame (addressed to system 1, for which random
+/// targets often are): total, and a target it makes is finite. Returns whether it was a request.
+fn ground_request(r: &Received) -> bool {
+    let Inbound::Other(msg) = &r.inbound else {
+        return false;
+    };
+    let sender = (r.header.system_id, r.header.component_id);
+    for own in [1, r.header.system_id.wrapping_add(1)] {
+        if let Ok(Some(link::ground::GroundRequest::Target(t))) =
+            link::ground::request(msg, own, sender, link::WorldConvention::Nwu)
+        {
+            assert!(t.position.iter().all(|v| v.is_finite()), "{t:?}");
+            assert!(t.yaw.is_none_or(f64::is_finite), "{t:?}");
+        }
+    }
+    matches!(
+        link::ground::request(msg, 1, sender, link::WorldConvention::Nwu),
+        Ok(Some(_)) | Err(_)
+    )
+}
 
 fn env_u64(name: &str, default: u64) -> u64 {
     std::env::var(name)
@@ -116,6 +139,7 @@ fn decoder_survives_random_and_mutated_frames() {
     let mut authentic_ts = now.0;
     let mut authentic_sent = 0u64;
     let mut authentic_ok = 0u64;
+    let mut ground_requests = 0u64;
     let mut reached_parser = 0u64;
     let started = Instant::now();
     for i in 0..inputs {
@@ -193,6 +217,9 @@ fn decoder_survives_random_and_mutated_frames() {
                 || bytes.is_empty()
         );
         if let Some(r) = r {
+            if let Ok(received) = &r {
+                ground_requests += u64::from(ground_request(received));
+            }
             match &r {
                 Ok(_) => {
                     assert!(kind >= 2, "random bytes accepted: {bytes:02x?}");
@@ -207,12 +234,16 @@ fn decoder_survives_random_and_mutated_frames() {
             }
         }
         // The bench receiver sees the same bytes (with random ones as unsigned frames).
-        let _ = bench.receive_at(&bytes, now);
+        if let Ok(received) = bench.receive_at(&bytes, now) {
+            ground_requests += u64::from(ground_request(&received));
+        }
         if kind == 1 && bytes.len() > 9 {
             // A random payload behind a right CRC, unsigned: reaches the parser on the bench.
             let id = ids[rng.random_range(0..ids.len())];
             let f = raw_frame(2, 1, 0, id, &bytes[..bytes.len().min(255)], None);
-            let _ = bench.receive_at(&f, now);
+            if let Ok(received) = bench.receive_at(&f, now) {
+                ground_requests += u64::from(ground_request(&received));
+            }
             assert_eq!(rx.receive_at(&f, now).err(), Some(DropReason::Unsigned));
         }
     }
@@ -220,14 +251,14 @@ fn decoder_survives_random_and_mutated_frames() {
     let c = rx.counters();
     println!(
         "fuzz: {inputs} inputs (seed {seed}) in {:.2} s, {:.2} µs/input; counters {c:?}; \
-         authentic {authentic_ok}/{authentic_sent} accepted and typed, {reached_parser} refused by a parser or the typed layer; bench {:?}",
+         authentic {authentic_ok}/{authentic_sent} accepted and typed, {reached_parser} refused by a parser or the typed layer; {ground_requests} ground requests parsed; bench {:?}",
         elapsed.as_secs_f64(),
         elapsed.as_secs_f64() * 1e6 / inputs as f64,
         bench.counters()
     );
     // The generators reach every stage.
     if inputs >= 1000 {
-        assert!(authentic_ok > 0 && reached_parser > 0);
+        assert!(authentic_ok > 0 && reached_parser > 0 && ground_requests > 0);
         for n in [
             c.truncated,
             c.malformed,
