@@ -175,13 +175,18 @@ fn test(no_python: bool, no_cross: bool) -> Result<(), String> {
     }
     if !no_python {
         let python = python_env()?;
-        // The ground-link tests fly `flight sil` (the dev build the Rust tests use).
-        run("build flight", cargo().args(["build", "-p", "flight"]))?;
+        // The ground-link tests fly `flight sil`: the dev binary `cargo test` built for the
+        // flight crate's integration tests (a separate `cargo build -p flight` resolves other
+        // features and rebuilds some 50 crates).
+        let flight = root().join("target/debug/flight");
+        if !flight.exists() {
+            run("build flight", cargo().args(["build", "-p", "flight"]))?;
+        }
         run(
             "python tests",
             Command::new(&python)
                 .current_dir(root())
-                .env("FLIGHT_BIN", root().join("target/debug/flight"))
+                .env("FLIGHT_BIN", &flight)
                 .args(["-m", "pytest", "-q", "crates/pyquad/tests"]),
         )?;
     }
