@@ -21,10 +21,7 @@ use std::net::SocketAddr;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use link::dialect::{
-    COMMAND_LONG_DATA, MavCmd, MavFrame, MavMessage, PositionTargetTypemask,
-    SET_POSITION_TARGET_LOCAL_NED_DATA,
-};
+use link::dialect::{COMMAND_LONG_DATA, MavCmd, MavMessage};
 use link::{Inbound, Link, LinkConfig, SigningKey, UdpLink, WorldConvention};
 
 /// Link id of a ground station's signatures.
@@ -297,25 +294,7 @@ impl Station {
 
     /// Sends vehicle `id` the world target `position`.
     pub fn goto(&mut self, id: u8, position: [f64; 3]) -> io::Result<()> {
-        type M = PositionTargetTypemask;
-        let [x, y, z] = self.convention.position_to_ned(position).map(|v| v as f32);
-        let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-            x,
-            y,
-            z,
-            type_mask: M::POSITION_TARGET_TYPEMASK_VX_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_AX_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_YAW_IGNORE
-                | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-            target_system: id,
-            target_component: 1,
-            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            ..Default::default()
-        });
+        let msg = link::ground::set_position_target(id, position, None, self.convention);
         self.udp.send(&msg).map(|_| ())
     }
 }

@@ -229,26 +229,10 @@ fn main() -> ExitCode {
         } => {
             let mut options = flight::tasks::sil::SilOptions::new(&scenario);
             options.ground_start = ground_start;
-            let ground_key = match (ground_key, ground_key_file) {
-                (Some(hex), _) => Some(hex),
-                (None, Some(path)) => match std::fs::read_to_string(&path) {
-                    Ok(text) => Some(text),
-                    Err(e) => {
-                        eprintln!("error: the ground key file {}: {e}", path.display());
-                        return ExitCode::from(2);
-                    }
-                },
-                (None, None) => None,
-            };
-            let key = match (ground_key, ground_passphrase) {
-                (Some(hex), _) => Some(link::SigningKey::from_hex(&hex)),
-                (None, Some(text)) => Some(link::SigningKey::from_passphrase(&text)),
-                (None, None) => None,
-            };
-            let key = match key.transpose() {
+            let key = match ground_key_of(ground_key, ground_key_file, ground_passphrase) {
                 Ok(k) => k,
                 Err(e) => {
-                    eprintln!("error: the ground key: {e}");
+                    eprintln!("error: {e}");
                     return ExitCode::from(2);
                 }
             };
@@ -418,39 +402,18 @@ fn main() -> ExitCode {
             vehicles,
             step,
         } => {
-            let key = match (key, key_file) {
-                (Some(hex), _) => Some(hex),
-                (None, Some(path)) => match std::fs::read_to_string(&path) {
-                    Ok(text) => Some(text),
-                    Err(e) => {
-                        eprintln!("error: the ground key file {}: {e}", path.display());
-                        return ExitCode::from(2);
-                    }
-                },
-                (None, None) => None,
-            };
-            let key = match (key, passphrase) {
-                (Some(hex), _) => link::SigningKey::from_hex(&hex),
-                (None, Some(text)) => link::SigningKey::from_passphrase(&text),
-                (None, None) => {
+            let key = match ground_key_of(key, key_file, passphrase) {
+                Ok(Some(k)) => k,
+                Ok(None) => {
                     eprintln!("error: the ground link needs --key-file, --key or --passphrase");
                     return ExitCode::from(2);
                 }
-            };
-            let key = match key {
-                Ok(k) => k,
                 Err(e) => {
-                    eprintln!("error: the ground key: {e}");
+                    eprintln!("error: {e}");
                     return ExitCode::from(2);
                 }
             };
-            let parse = |text: &str| {
-                use std::net::ToSocketAddrs;
-                text.to_socket_addrs()
-                    .ok()
-                    .and_then(|mut a| a.next())
-                    .ok_or_else(|| format!("`{text}` is not a host:port"))
-            };
+            let parse = flight::tasks::resolve;
             let addresses: Result<Vec<_>, _> = vehicles.iter().map(|v| parse(v)).collect();
             let (listen, vehicles) = match (parse(&listen), addresses) {
                 (Ok(l), Ok(v)) => (l, v),
@@ -565,4 +528,27 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+/// The ground key from `--…key` (hex), `--…key-file` or `--…passphrase` (clap lets one through);
+/// `None` when none is given.
+fn ground_key_of(
+    hex: Option<String>,
+    file: Option<PathBuf>,
+    passphrase: Option<String>,
+) -> Result<Option<link::SigningKey>, String> {
+    let hex = match (hex, file) {
+        (Some(hex), _) => Some(hex),
+        (None, Some(path)) => Some(
+            std::fs::read_to_string(&path)
+                .map_err(|e| format!("the ground key file {}: {e}", path.display()))?,
+        ),
+        (None, None) => None,
+    };
+    let key = match (hex, passphrase) {
+        (Some(hex), _) => Some(link::SigningKey::from_hex(&hex)),
+        (None, Some(text)) => Some(link::SigningKey::from_passphrase(&text)),
+        (None, None) => None,
+    };
+    key.transpose().map_err(|e| format!("the ground key: {e}"))
 }

@@ -15,7 +15,7 @@ use crate::dialect::{
     MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamError, MavParamType, MavResult, MavSeverity,
     MavState, MavSysStatusSensor, MavSysStatusSensorExtended, MavType, PARAM_ERROR_DATA,
     PARAM_VALUE_DATA, POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask,
-    SERVO_OUTPUT_RAW_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    SERVO_OUTPUT_RAW_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use crate::messages::{WorldConvention, euler_zyx_from_quat, quat_from_euler_zyx};
 
@@ -264,6 +264,11 @@ pub fn yaw_from_ned(yaw_ned: f64, convention: WorldConvention) -> f64 {
     euler_from_ned([0.0, 0.0, yaw_ned], convention)[2]
 }
 
+/// A heading about the world's z axis as a NED yaw.
+pub fn yaw_to_ned(yaw: f64, convention: WorldConvention) -> f64 {
+    euler_to_ned([0.0, 0.0, yaw], convention)[2]
+}
+
 /// World/FLU Euler angles (Z-Y-X: roll, pitch, yaw) as NED/FRD Euler angles.
 pub fn euler_to_ned(euler: [f64; 3], convention: WorldConvention) -> [f64; 3] {
     let q = quat_from_euler_zyx(euler[0], euler[1], euler[2]);
@@ -471,21 +476,53 @@ pub fn position_target(
     yaw: f64,
     convention: WorldConvention,
 ) -> MavMessage {
-    type M = PositionTargetTypemask;
     let [x, y, z] = f32s(convention.position_to_ned(position));
     MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
         time_boot_ms,
         x,
         y,
         z,
-        yaw: euler_to_ned([0.0, 0.0, yaw], convention)[2] as f32,
-        type_mask: M::POSITION_TARGET_TYPEMASK_VX_IGNORE
-            | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
-            | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-            | M::POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
-            | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        yaw: yaw_to_ned(yaw, convention) as f32,
+        type_mask: position_only(true),
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    })
+}
+
+/// The type mask of a position target: velocity, acceleration and yaw rate ignored, and the
+/// yaw too unless `with_yaw`.
+fn position_only(with_yaw: bool) -> PositionTargetTypemask {
+    type M = PositionTargetTypemask;
+    let mut mask = M::POSITION_TARGET_TYPEMASK_VX_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_VY_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | M::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+    if !with_yaw {
+        mask |= M::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
+    }
+    mask
+}
+
+/// `SET_POSITION_TARGET_LOCAL_NED` of a station: fly system `target_system` (0: all) to the
+/// world `position`, at heading `yaw` if given (the inverse of [`request`]'s parsing).
+pub fn set_position_target(
+    target_system: u8,
+    position: [f64; 3],
+    yaw: Option<f64>,
+    convention: WorldConvention,
+) -> MavMessage {
+    let [x, y, z] = f32s(convention.position_to_ned(position));
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        x,
+        y,
+        z,
+        yaw: yaw.map_or(0.0, |y| yaw_to_ned(y, convention) as f32),
+        type_mask: position_only(yaw.is_some()),
+        target_system,
+        target_component: 1,
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
         ..Default::default()
     })
@@ -626,7 +663,7 @@ fn name_field(name: &str) -> [u8; PARAM_ID_LEN] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dialect::{COMMAND_LONG_DATA, PARAM_SET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
+    use crate::dialect::{COMMAND_LONG_DATA, PARAM_SET_DATA};
 
     const NWU: WorldConvention = WorldConvention::Nwu;
 
@@ -730,6 +767,21 @@ mod tests {
             ),
             Err(RequestError::UnsupportedFrame)
         );
+    }
+
+    #[test]
+    fn a_station_target_parses_back_to_itself() {
+        for yaw in [None, Some(0.7)] {
+            let msg = set_position_target(3, [1.0, -2.0, 1.5], yaw, NWU);
+            let Ok(Some(GroundRequest::Target(t))) = request(&msg, 3, (255, 190), NWU) else {
+                panic!("{msg:?}");
+            };
+            assert_eq!(t.position, [1.0, -2.0, 1.5]);
+            assert_eq!(
+                t.yaw.map(|y| (y * 1e6).round()),
+                yaw.map(|y| (y * 1e6).round())
+            );
+        }
     }
 
     fn command(command: MavCmd, param1: f32, param2: f32, target: u8) -> MavMessage {

@@ -165,7 +165,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         if let Some(g) = ground.as_mut()
             && plan.flight_time(crate::rt::now_ns()) >= 0.0
         {
-            g.service(&mut report)?;
+            g.serve(&mut report)?;
         }
     }
     if let Some(g) = &ground {

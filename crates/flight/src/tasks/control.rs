@@ -217,7 +217,9 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         // the operator has seen the hold and takes over (alone, without the formation).
         let operator_after_hold = operator_target
             .is_some_and(|(_, _, received)| mode.1 == Reaction::Hold && received >= mode.3);
-        let (reference, coordination) =
+        // The reference flown, the coordination it is flown with, and the target as commanded
+        // (reported in POSITION_TARGET_LOCAL_NED: not the climb limit's point on the way).
+        let (reference, coordination, commanded) =
             match setpoint(mode.0, mode.1, &mode.2, t - mode.3, &settings) {
                 Setpoint::MotorsOff | Setpoint::Idle => {
                     send(
@@ -241,37 +243,31 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                     }
                     continue;
                 }
-                Setpoint::Mission => {
-                    // The mission's altitude is approached at the climb rate from where the
-                    // vehicle was when it began flying (after a take-off, 1 m): a step up
-                    // would ask for the thrust that saturates the accelerometer.
-                    let dz = settings.climb_rate * config.dt();
-                    let z = mission_z.get_or_insert(state[2]);
-                    *z = mission.position.z.clamp(*z - dz, *z + dz);
-                    let mut r = mission;
-                    r.position.z = *z;
-                    (r, &scenario.coordination)
-                }
-                Setpoint::Position(_) if operator_after_hold => {
-                    // The operator's target, its altitude approached at the climb rate as
-                    // the mission's is.
-                    let dz = settings.climb_rate * config.dt();
-                    let z = mission_z.get_or_insert(state[2]);
-                    *z = mission.position.z.clamp(*z - dz, *z + dz);
-                    let mut r = mission;
-                    r.position.z = *z;
-                    (r, &holding)
-                }
-                Setpoint::Position(p) => {
+                Setpoint::Position(p) if !operator_after_hold => {
                     // Back on the mission later, its altitude is approached from there.
                     mission_z = None;
-                    (
-                        Reference {
-                            position: p,
-                            yaw: mission.yaw,
-                        },
-                        &holding,
-                    )
+                    let r = Reference {
+                        position: p,
+                        yaw: mission.yaw,
+                    };
+                    (r, &holding, p)
+                }
+                // The mission's target, or through a hold the operator's: its altitude is
+                // approached at the climb rate from where the vehicle was when it began flying
+                // (after a take-off, 1 m): a step up would ask for the thrust that saturates the
+                // accelerometer.
+                _ => {
+                    let dz = settings.climb_rate * config.dt();
+                    let z = mission_z.get_or_insert(state[2]);
+                    *z = mission.position.z.clamp(*z - dz, *z + dz);
+                    let mut r = mission;
+                    r.position.z = *z;
+                    let coordination = if operator_after_hold {
+                        &holding
+                    } else {
+                        &scenario.coordination
+                    };
+                    (r, coordination, mission.position)
                 }
             };
         let disturbance = (estimate.flags & estimate_flags::DISTURBANCE_VALID != 0)
@@ -287,13 +283,6 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         };
         let (pwm, flown) = agent.step(&observation);
         send(&mut commands, &mut seq, estimate.stamp.t_ns, &pwm, streak)?;
-        // POSITION_TARGET_LOCAL_NED reports the target as commanded (the mission's or the
-        // operator's), not the point the ramp and the climb limit fly towards on the way.
-        let commanded = if reference.position.xy() == mission.position.xy() {
-            mission.position
-        } else {
-            reference.position
-        };
         let target = ControlTarget {
             stamp: Stamp::new(estimate.stamp.t_ns, seq),
             position: commanded.into(),

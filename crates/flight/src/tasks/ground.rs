@@ -269,7 +269,7 @@ impl GroundLink {
     }
 
     /// One pass: the vehicle's topics, the socket, the answers due, the telemetry due.
-    pub fn service(&mut self, report: &mut TaskReport) -> Result<(), TaskError> {
+    pub fn serve(&mut self, report: &mut TaskReport) -> Result<(), TaskError> {
         self.read_topics(report)?;
         self.read_socket(report)?;
         let inbox = std::mem::take(&mut self.inbox);

@@ -370,7 +370,7 @@ impl Plan {
 pub const POSITIONING_SYSTEM_ID: u8 = 200;
 
 /// `host:port` (a name resolved by the system, first address taken) as a socket address.
-fn resolve(text: &str) -> Result<SocketAddr, String> {
+pub fn resolve(text: &str) -> Result<SocketAddr, String> {
     use std::net::ToSocketAddrs;
     text.to_socket_addrs()
         .map_err(|e| format!("`{text}`: {e}"))?
