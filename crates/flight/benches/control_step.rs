@@ -1,5 +1,6 @@
 //! One full control step of the agent (three MPCs, feed-forward, bounds, mixer) in a closed loop
-//! on the nonlinear plant, and the hover and payload-transport scenarios' speed against real time.
+//! on the nonlinear plant; scenarios' speed against real time, and what their MCAP log adds to
+//! their wall time (issue 10: < 5 %).
 //!
 //! Prints a markdown table and writes it to `target/flight-bench.md` (`cargo xtask bench` shows it).
 //!
@@ -115,59 +116,58 @@ fn main() {
         *times.last().unwrap_or(&0.0),
     );
 
-    // Hover scenario without the log, best of three runs.
-    let options = SimOptions {
-        no_log: true,
-        ..SimOptions::default()
-    };
-    let mut best = f64::INFINITY;
-    let mut simulated = 0.0;
-    for _ in 0..3 {
-        let start = Instant::now();
-        let outcome = run_scenario("hover", &options, &mut |_| {}).expect("hover scenario");
-        best = best.min(start.elapsed().as_secs_f64());
-        simulated = outcome.run.t.last().copied().unwrap_or(0.0);
-    }
-    let with_log = {
-        let path = std::env::temp_dir().join("flight-bench-hover.mcap");
-        let options = SimOptions {
+    // What the MCAP log costs a scenario: runs with and without it interleaved (so the machine's
+    // load drifts into both alike), medians compared.
+    let overhead = |scenario: &str, pairs: usize| {
+        let path = std::env::temp_dir().join(format!("flight-bench-{scenario}.mcap"));
+        let without = SimOptions {
+            no_log: true,
+            ..SimOptions::default()
+        };
+        let with = SimOptions {
             log_path: Some(path.clone()),
             ..SimOptions::default()
         };
-        let start = Instant::now();
-        run_scenario("hover", &options, &mut |_| {}).expect("hover scenario");
-        let wall = start.elapsed().as_secs_f64();
-        let _ = std::fs::remove_file(path);
-        wall
-    };
-    // The payload transport (three vehicles, rapier payload, network), best of three.
-    let (transport_best, transport_simulated) = {
-        let mut best = f64::INFINITY;
+        let (mut plain, mut logged) = (Vec::new(), Vec::new());
         let mut simulated = 0.0;
-        for _ in 0..3 {
-            let start = Instant::now();
-            let outcome = run_scenario("payload_transport", &options, &mut |_| {})
-                .expect("payload_transport scenario");
-            best = best.min(start.elapsed().as_secs_f64());
-            simulated = outcome.run.t.last().copied().unwrap_or(0.0);
+        for _ in 0..pairs {
+            for (options, times) in [(&without, &mut plain), (&with, &mut logged)] {
+                let start = Instant::now();
+                let outcome = run_scenario(scenario, options, &mut |_| {}).expect("scenario");
+                times.push(start.elapsed().as_secs_f64());
+                simulated = outcome.run.t.last().copied().unwrap_or(0.0);
+            }
         }
-        (best, simulated)
+        let _ = std::fs::remove_file(path);
+        plain.sort_by(f64::total_cmp);
+        logged.sort_by(f64::total_cmp);
+        let (a, b) = (plain[pairs / 2], logged[pairs / 2]);
+        (simulated, a, b)
     };
+    let mut scenarios = String::new();
+    for (scenario, pairs) in [
+        ("hover", 7),
+        ("payload_transport", 5),
+        ("payload_obstacle", 5),
+    ] {
+        let (simulated, plain, logged) = overhead(scenario, pairs);
+        scenarios += &format!(
+            "| {scenario} | {simulated:.1} s | {plain:.4} s | {logged:.4} s | {:+.1} % | {:.0} |\n",
+            (logged / plain - 1.0) * 100.0,
+            simulated / plain,
+        );
+    }
     let table = format!(
         "| measurement | median | p99 | max | Newton steps (mean): position, attitude, altitude |\n|---|---|---|---|---|\n\
          | full control step, sim profile (µs, {} closed-loop steps) | {median:.2} | {p99:.2} | {max:.2} | {:.2}, {:.2}, {:.2} |\n\n\
-         | scenario | simulated | wall (best of 3) | × real time |\n|---|---|---|---|\n\
-         | hover, no log | {simulated:.1} s | {:.4} s | {:.0} |\n\
-         | hover, with MCAP log | {simulated:.1} s | {with_log:.4} s | {:.0} |\n\
-         | payload_transport (3 vehicles + payload), no log | {transport_simulated:.1} s | {transport_best:.4} s | {:.0} |\n",
+         Scenario wall time without and with its MCAP log (medians of runs interleaved: 7 pairs for \
+         hover, 5 for the others):\n\n\
+         | scenario | simulated | wall, no log | wall, with log | logging adds | × real time (no log) |\n|---|---|---|---|---|---|\n\
+         {scenarios}",
         times.len(),
         newton_steps[0],
         newton_steps[1],
         newton_steps[2],
-        best,
-        simulated / best,
-        simulated / with_log,
-        transport_simulated / transport_best,
     );
     println!("\n{table}");
     let target = std::env::var_os("CARGO_TARGET_DIR")

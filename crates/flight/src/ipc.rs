@@ -167,10 +167,13 @@ impl Qos {
                 buffer: 8,
                 ..base
             },
-            // 40 Hz to the comm task, which sends the newest.
-            service::PREDICTION => Self {
+            // 40 Hz to the comm task (predictions) or the ground link (targets), which take the
+            // newest. Buffer 8 for the logger: `flight replay` compares every one of them, and
+            // 2 last 50 ms there, less than a late wake-up of the logger (one was lost in a
+            // 60 s SIL flight); 8 last 200 ms.
+            service::PREDICTION | service::CONTROL_TARGET => Self {
                 history: 0,
-                buffer: 2,
+                buffer: 8,
                 ..base
             },
             // One message per peer packet (40 Hz each), drained by the controller every 25 ms:
@@ -207,6 +210,12 @@ impl Qos {
             service::TARGET_REFERENCE | service::PARAMETER_VALUES => Self {
                 history: 1,
                 buffer: 2,
+                ..base
+            },
+            // 40 Hz to the logger only, which drains every 10 ms: 8 last 200 ms.
+            service::CONTROL_STEP => Self {
+                history: 0,
+                buffer: 8,
                 ..base
             },
             // ~1 Hz from each of the three periodic loops to the logger.

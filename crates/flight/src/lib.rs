@@ -7,6 +7,8 @@
 //! * [`failsafe`]: the flight-mode state machine and its reactions to faults.
 //! * `keyboard`: `flight ground`, the operator keyboard as a MAVLink ground station.
 //! * [`log`]: MCAP logs for Foxglove.
+//! * [`log_reader`]: those logs read back (messages, metadata, columns per topic, summaries),
+//!   also when cut short by a crash: `flight log`, `flight replay`, `pyquad.log`.
 //! * [`parameters`]: the parameters of the MAVLink PARAM protocol over the TOML files.
 //! * [`observer`]: output feedback: gyro-bias calibration, Madgwick, UWB multilateration and the
 //!   decoupled EKF between the sensors and the cascade (issue 5).
@@ -14,7 +16,8 @@
 //! * [`tasks`]: the sensor, control and comm task processes and `flight sil`, which flies them
 //!   in real time against the simulator.
 //!
-//! The binary `flight` is the command line: `flight sim [scenario]`, `flight scenarios`.
+//! The binary `flight` is the command line: `flight sim [scenario]`, `flight scenarios`,
+//! `flight sil`, `flight replay`, `flight log info|export`, …
 
 pub mod agent;
 pub mod config;
@@ -24,6 +27,7 @@ pub mod ipc;
 #[cfg(feature = "runtime")]
 pub mod keyboard;
 pub mod log;
+pub mod log_reader;
 pub mod observer;
 pub mod parameters;
 pub mod rt;

@@ -68,7 +68,7 @@ fn numbers(fields: &[&str]) -> Value {
 }
 
 /// The JSON schema of each schema name this module writes.
-fn schema(name: &str) -> Value {
+pub(crate) fn schema(name: &str) -> Value {
     match name {
         "foxglove.PoseInFrame" => json!({"title": name, "type": "object", "properties": {
             "timestamp": time_schema(), "frame_id": {"type": "string"}, "pose": pose_schema()}}),
@@ -200,7 +200,7 @@ fn nanos(t: f64) -> u64 {
     }
 }
 
-fn stamp(t: f64) -> Value {
+pub(crate) fn stamp(t: f64) -> Value {
     let ns = nanos(t);
     json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }
@@ -331,7 +331,7 @@ impl McapLog {
     }
 }
 
-fn pose(state: &State) -> Value {
+pub(crate) fn pose(state: &State) -> Value {
     let q = UnitQuaternion::from_euler_angles(state[6], state[7], state[8]);
     json!({
         "position": {"x": num(state[0]), "y": num(state[1]), "z": num(state[2])},

@@ -150,6 +150,29 @@ enum Command {
         #[arg(long, default_value_t = 0.5)]
         step: f64,
     },
+    /// Replay a vehicle's flight log (`<report dir>/v<i>.mcap` of `flight sil` or `flight run`)
+    /// through its control step: reproduces the logged PWM commands, control targets and
+    /// predictions bit for bit on the same build, or reports the first sample that differs.
+    Replay {
+        /// The vehicle's log.
+        log: PathBuf,
+        /// Replay with a changed parameter: a PARAM name (MASS, POS_Q0, MPC_MAX_TILT, …) or a
+        /// scenario key, as `flight sim --set`. Repeatable. The replayed outputs go to a new
+        /// log.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Where the replayed outputs go (default with --set: <log>.replay.mcap).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the outcome as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Inspect and export MCAP logs.
+    Log {
+        #[command(subcommand)]
+        command: LogCommand,
+    },
     /// Run one task process of a flight (started by `flight sil`, or on the vehicle).
     Task {
         /// sensor, control, comm, logger or hardware.
@@ -160,6 +183,31 @@ enum Command {
         /// Vehicle index.
         #[arg(long)]
         vehicle: usize,
+    },
+}
+
+#[derive(Subcommand)]
+enum LogCommand {
+    /// Topics, message counts, rates, sequence gaps, dropouts, duration; also of a log cut
+    /// short by a crash (read up to its last complete chunk).
+    Info {
+        /// The log.
+        log: PathBuf,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Export topics as CSV, one file per topic (`<out>/<topic>.csv`, `/` in a topic as `.`):
+    /// one row per message, nested fields as `a.b` columns, arrays as `a[i]`.
+    Export {
+        /// The log.
+        log: PathBuf,
+        /// A topic to export (repeatable; default: all).
+        #[arg(long = "topic")]
+        topics: Vec<String>,
+        /// The folder for the CSV files.
+        #[arg(long, default_value = ".")]
+        out: PathBuf,
     },
 }
 
@@ -441,6 +489,45 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Replay {
+            log,
+            set,
+            out,
+            json,
+        } => {
+            let set = match parse_overrides(set) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let options = flight::tasks::replay::ReplayOptions { log, set, out };
+            match flight::tasks::replay::replay(&options) {
+                Ok(outcome) => {
+                    if json {
+                        println!(
+                            "{}",
+                            serde_json::to_string_pretty(&outcome).unwrap_or_default()
+                        );
+                    } else {
+                        print_replay(&outcome);
+                    }
+                    // A replay without changes that does not reproduce the log fails; with
+                    // changes a difference is the expected answer.
+                    if outcome.reproduced() || !options.set.is_empty() {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    }
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Log { command } => log_command(command),
         Command::Scenarios => {
             for (name, description, _) in sim::list_scenarios() {
                 println!("{name:28} {description}");
@@ -551,4 +638,103 @@ fn ground_key_of(
         (None, None) => None,
     };
     key.transpose().map_err(|e| format!("the ground key: {e}"))
+}
+
+fn print_replay(outcome: &flight::tasks::replay::ReplayOutcome) {
+    println!(
+        "{} (vehicle {}): {} control steps replayed, {} outputs compared, {} identical, {} \
+         not in the log",
+        outcome.log.display(),
+        outcome.vehicle,
+        outcome.steps,
+        outcome.compared,
+        outcome.identical,
+        outcome.not_logged
+    );
+    if let Some(why) = &outcome.stopped {
+        println!("stopped early: {why}");
+    }
+    match &outcome.first_difference {
+        None if outcome.reproduced() => println!("reproduced bit for bit"),
+        None => {}
+        Some(d) => println!(
+            "{} of {} outputs differ; the first at step {} (t = {:.3} s), {} field {}: logged {}, \
+             replayed {}",
+            outcome.differences,
+            outcome.compared,
+            d.step,
+            d.t,
+            d.topic,
+            d.field,
+            d.logged,
+            d.replayed
+        ),
+    }
+    if let Some(out) = &outcome.out {
+        println!("replayed outputs: {}", out.display());
+    }
+}
+
+fn log_command(command: LogCommand) -> ExitCode {
+    match command {
+        LogCommand::Info { log, json } => match flight::log_reader::read(&log) {
+            Ok(file) => {
+                let summary = file.summary();
+                if json {
+                    println!(
+                        "{}",
+                        serde_json::to_string_pretty(&summary).unwrap_or_default()
+                    );
+                } else {
+                    print!("{summary}");
+                }
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        LogCommand::Export { log, topics, out } => {
+            let file = match flight::log_reader::read(&log) {
+                Ok(f) => f,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::FAILURE;
+                }
+            };
+            let topics: Vec<String> = if topics.is_empty() {
+                file.topics().iter().map(|t| (*t).to_owned()).collect()
+            } else {
+                topics
+            };
+            if let Err(e) = std::fs::create_dir_all(&out) {
+                eprintln!("error: {}: {e}", out.display());
+                return ExitCode::FAILURE;
+            }
+            for topic in &topics {
+                let Some(table) = file.table(topic) else {
+                    eprintln!(
+                        "error: no topic `{topic}` in {} (it has: {})",
+                        log.display(),
+                        file.topics().join(", ")
+                    );
+                    return ExitCode::FAILURE;
+                };
+                let name = topic.trim_start_matches('/').replace('/', ".");
+                let path = out.join(format!("{name}.csv"));
+                let written = std::fs::File::create(&path).and_then(|f| {
+                    let mut w = std::io::BufWriter::new(f);
+                    table.write_csv(&mut w)?;
+                    std::io::Write::flush(&mut w)
+                });
+                if let Err(e) = written {
+                    eprintln!("error: {}: {e}", path.display());
+                    return ExitCode::FAILURE;
+                }
+                println!("{}: {} rows", path.display(), table.rows);
+            }
+            ExitCode::SUCCESS
+        }
+    }
 }

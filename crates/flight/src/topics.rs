@@ -62,6 +62,8 @@ pub mod service {
     pub const CONTROL_TARGET: &str = "control_target";
     /// [`super::ParameterValues`]: ground link (comm task) → control and sensor tasks.
     pub const PARAMETER_VALUES: &str = "parameter_values";
+    /// [`super::ControlStep`]: control task → logger, 40 Hz: what each step consumed.
+    pub const CONTROL_STEP: &str = "control_step";
     /// [`super::ImuSample`] from the simulated IMU (`flight sil`) → sensor task, in place of the
     /// MPU9250 driver.
     pub const HW_IMU: &str = "hw/imu";
@@ -1151,6 +1153,62 @@ impl Topic for ControlTarget {
             "yaw, thrust",
             &[self.yaw, self.thrust, self.thrust_fraction],
         )
+    }
+}
+
+/// The inputs one control step consumed, by reference to the messages of their topics: control
+/// task → logger, 40 Hz. `flight replay` feeds the logged messages it names through the same
+/// step ([`crate::tasks::control::ControlLoop`]) and compares the outputs with the logged ones.
+///
+/// Each input topic's messages drained by the step are `consumed_count[i]` messages of that
+/// topic's publisher from sequence number `consumed_first[i]` on (index [`control_inputs`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quadswarm::ControlStep.v1")]
+pub struct ControlStep {
+    /// The step's wake-up time, and the step's index since the control task started.
+    pub stamp: Stamp,
+    /// Deadlines skipped before this release (the deadline-miss streak grows on them).
+    pub skipped: u64,
+    /// Sequence number of the state estimate the step flew on ([`NO_MESSAGE`]: none yet).
+    pub estimate_seq: u64,
+    /// First sequence number drained per input ([`control_inputs`]).
+    pub consumed_first: [u64; control_inputs::COUNT],
+    /// Messages drained per input.
+    pub consumed_count: [u32; control_inputs::COUNT],
+}
+
+/// `ControlStep::estimate_seq` of a step before the first estimate.
+pub const NO_MESSAGE: u64 = u64::MAX;
+
+/// The control step's drained inputs, as indices of [`ControlStep::consumed_first`].
+pub mod control_inputs {
+    /// [`super::PeerState`].
+    pub const PEER_STATE: usize = 0;
+    /// [`super::FailsafeEvent`].
+    pub const FAILSAFE: usize = 1;
+    /// [`super::TargetReference`].
+    pub const TARGET_REFERENCE: usize = 2;
+    /// [`super::ParameterValues`].
+    pub const PARAMETER_VALUES: usize = 3;
+    /// Inputs.
+    pub const COUNT: usize = 4;
+    /// Their topics, by index.
+    pub const TOPICS: [&str; COUNT] = [
+        super::service::PEER_STATE,
+        super::service::FAILSAFE,
+        super::service::TARGET_REFERENCE,
+        super::service::PARAMETER_VALUES,
+    ];
+}
+
+impl Topic for ControlStep {
+    const SERVICE: &'static str = service::CONTROL_STEP;
+    fn stamp(&self) -> Stamp {
+        self.stamp
+    }
+    fn validate(&self) -> Result<(), TopicError> {
+        Ok(())
     }
 }
 

@@ -54,6 +54,22 @@ fn logger_pid(plan: &Path, vehicle: usize) -> Option<i32> {
         })
 }
 
+/// The JSON `flight <args> <log>` prints (whatever its exit status).
+fn flight_json(args: &[&str], log: &Path) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_flight"))
+        .args(args)
+        .arg(log)
+        .output()
+        .expect("flight runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(&stdout).unwrap_or_else(|e| {
+        panic!(
+            "flight {args:?}: {e}: {stdout} {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
 fn wait_until(t_ns: u64) {
     while now_ns() < t_ns {
         std::thread::sleep(Duration::from_millis(2));
@@ -257,6 +273,15 @@ fn every_topic_is_logged_and_a_stopped_or_killed_logger_blocks_nothing() {
         }
     }
     assert_ordered(&messages);
+    // Foxglove's 3D panel: the estimate as a pose too.
+    assert_eq!(
+        channels.get("/pose").map(|c| c.0.as_str()),
+        Some("foxglove.PoseInFrame")
+    );
+    // The complete log replays bit for bit.
+    let replay = flight_json(&["replay", "--json"], &dir.join("v0.mcap"));
+    assert_eq!(replay["identical"], replay["compared"], "{replay}");
+    assert!(replay["compared"].as_u64().unwrap() > 300, "{replay}");
     let stats = summary.stats.as_ref().expect("statistics");
     assert_eq!(stats.message_count, messages.len() as u64);
 
@@ -264,9 +289,11 @@ fn every_topic_is_logged_and_a_stopped_or_killed_logger_blocks_nothing() {
     assert_eq!(logger.len(), 1);
     let logger = logger[0];
     assert_eq!(logger["realtime_granted"], false, "{logger}");
+    // Every message of a topic, besides the Foxglove companions (`/pose`, `/log`).
+    let of_topics = messages.iter().filter(|m| !m.0.starts_with('/')).count();
     assert_eq!(
         counter(logger, "logged_total"),
-        messages.len() as u64,
+        of_topics as u64,
         "{logger}"
     );
     assert_eq!(
@@ -305,6 +332,13 @@ fn every_topic_is_logged_and_a_stopped_or_killed_logger_blocks_nothing() {
         "the last estimate read is at {last} s"
     );
     assert_ordered(&messages);
+    // `flight log info` reads as far.
+    let info = flight_json(&["log", "info", "--json"], &dir.join("v1.mcap"));
+    assert_eq!(info["messages"], messages.len() as u64, "{info}");
+    assert!(
+        info["end"].as_str().unwrap().starts_with("truncated"),
+        "{info}"
+    );
 
     // Vehicle 2: stopped 2 s. It lost samples, finished its file, and nobody waited for it.
     let logger = reports(&outcome, "logger", 2);
@@ -323,6 +357,14 @@ fn every_topic_is_logged_and_a_stopped_or_killed_logger_blocks_nothing() {
     let iterations = |v| reports(&outcome, "sensor", v)[0]["main_loop"]["iterations"].as_u64();
     let (ran, undisturbed) = (iterations(2).unwrap(), iterations(0).unwrap());
     assert!(ran + 20 >= undisturbed, "{ran} vs {undisturbed} iterations");
+    // The estimates it lost cannot be replayed: the replay says where it stopped.
+    let replay = flight_json(&["replay", "--json"], &dir.join("v2.mcap"));
+    assert!(
+        replay["stopped"]
+            .as_str()
+            .is_some_and(|s| s.contains("not in the log")),
+        "{replay}"
+    );
 
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_file(&stderr_path);

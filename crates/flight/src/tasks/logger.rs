@@ -32,8 +32,13 @@
 //! stamp's. Each message also carries `t`, its flight time \[s\]. Non-finite numbers are
 //! `null` (JSON has no ∞: an unobserved variance).
 //!
-//! Metadata `run`: the plan (JSON), scenario, vehicle, software version and this process's
-//! scheduling (`realtime_granted`, `scheduling`); at a clean end, `logger`: the counts.
+//! Two Foxglove companions: each estimate also as a `foxglove.PoseInFrame` on `/pose` (3D panel)
+//! and each failsafe transition as a `foxglove.Log` on `/log` (Log panel).
+//!
+//! Metadata `run`: the plan (JSON), scenario, vehicle, software version, this process's
+//! scheduling (`realtime_granted`, `scheduling`), and the scenario and controller-profile files
+//! as flown (`scenario_toml`, `profile_toml`: `flight replay` needs nothing but the log); at a
+//! clean end, `logger`: the counts.
 //!
 //! Crash safety: chunks of [`CHUNK_SIZE`] and, every [`FLUSH_PERIOD_NS`], a flush that closes the
 //! open chunk and hands it to the kernel; a logger killed with SIGKILL leaves a file whose every
@@ -56,10 +61,10 @@ use crate::ipc::{TaskNode, TopicSubscriber};
 use crate::log::LogError;
 use crate::rt::{PeriodicLoop, now_ns, rt_flags};
 use crate::topics::{
-    CommandAnswer, ControlTarget, FailsafeEvent, FixKind, ImuSample, LoopId, LoopTiming,
-    OperatorCommand, ParameterValues, PeerState, PositionFix, Prediction, PwmCommand, STATES,
-    Stamp, StateEstimate, TargetReference, Topic, Trajectory, estimate_flags, service,
-    service_name,
+    CommandAnswer, ControlStep, ControlTarget, FailsafeEvent, FixKind, ImuSample, LoopId,
+    LoopTiming, NO_MESSAGE, OperatorCommand, ParameterValues, PeerState, PositionFix, Prediction,
+    PwmCommand, STATES, Stamp, StateEstimate, TargetReference, Topic, Trajectory, control_inputs,
+    estimate_flags, service, service_name,
 };
 
 /// How often the logger drains its subscribers.
@@ -71,7 +76,7 @@ pub const FLUSH_PERIOD_NS: u64 = 500_000_000;
 /// The logger's nice value (SCHED_OTHER).
 pub const NICE: i32 = 10;
 /// The topics the logger records, as its channels are named: every topic of the catalogue.
-pub const TOPICS: [&str; 15] = [
+pub const TOPICS: [&str; 16] = [
     service::STATE_ESTIMATE,
     service::PWM_COMMAND,
     service::PREDICTION,
@@ -83,6 +88,7 @@ pub const TOPICS: [&str; 15] = [
     service::COMMAND_ANSWER,
     service::TARGET_REFERENCE,
     service::CONTROL_TARGET,
+    service::CONTROL_STEP,
     service::PARAMETER_VALUES,
     service::IMU,
     service::HW_IMU,
@@ -117,6 +123,14 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         ..TaskReport::default()
     };
     let mut log = FlightLog::create(&log_path(plan, vehicle))?;
+    let scenario_text = std::fs::read_to_string(&plan.scenario_path).unwrap_or_default();
+    let profile = plan
+        .profile
+        .clone()
+        .unwrap_or_else(|| scenario.controller_profile.clone());
+    let profile_text = crate::config::load_profile(&profile)
+        .map(|(_, text)| text)
+        .unwrap_or_default();
     // The plan without the swarm's signing key: a log is for sharing.
     let mut plan_json =
         serde_json::to_value(plan).map_err(|e| TaskError::Invalid(format!("plan: {e}")))?;
@@ -138,6 +152,9 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                     .to_owned(),
             ),
             ("plan", plan_json.to_string()),
+            // The files as flown, so `flight replay` needs nothing but the log.
+            ("scenario_toml", scenario_text),
+            ("profile_toml", profile_text),
         ],
     )?;
     let open = Opener {
@@ -251,14 +268,14 @@ fn lower_priority() -> (String, bool) {
 
 /// The MCAP file being written (the conventions of [`crate::log::McapLog`], with chunks closed
 /// on a timer, a `publish_time` of its own and one schema per message type).
-struct FlightLog {
+pub(crate) struct FlightLog {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
     schemas: BTreeMap<&'static str, u16>,
 }
 
 impl FlightLog {
-    fn create(path: &Path) -> Result<Self, LogError> {
+    pub(crate) fn create(path: &Path) -> Result<Self, LogError> {
         let file = crate::log::create_file(path)?;
         let writer = mcap::WriteOptions::new()
             .compression(None)
@@ -285,7 +302,11 @@ impl FlightLog {
     }
 
     /// The channel of `topic`, with the schema of `T`.
-    fn channel<T: Logged>(&mut self, topic: &str, service: String) -> Result<u16, LogError> {
+    pub(crate) fn channel<T: Logged>(
+        &mut self,
+        topic: &str,
+        service: String,
+    ) -> Result<u16, LogError> {
         let schema_id = match self.schemas.get(T::SCHEMA) {
             Some(&id) => id,
             None => {
@@ -304,7 +325,27 @@ impl FlightLog {
             .map_err(|e| self.error(e))
     }
 
-    fn write(
+    /// A channel of `topic` with the project's schema `schema` ([`crate::log`]: Foxglove's
+    /// well-known ones).
+    fn channel_named(&mut self, topic: &str, schema: &'static str) -> Result<u16, LogError> {
+        let schema_id = match self.schemas.get(schema) {
+            Some(&id) => id,
+            None => {
+                let text = crate::log::schema(schema).to_string();
+                let id = self
+                    .writer
+                    .add_schema(schema, "jsonschema", text.as_bytes())
+                    .map_err(|e| self.error(e))?;
+                self.schemas.insert(schema, id);
+                id
+            }
+        };
+        self.writer
+            .add_channel(schema_id, topic, "json", &BTreeMap::new())
+            .map_err(|e| self.error(e))
+    }
+
+    pub(crate) fn write(
         &mut self,
         channel_id: u16,
         plan: &Plan,
@@ -325,7 +366,11 @@ impl FlightLog {
             .map_err(|e| self.error(e))
     }
 
-    fn metadata(&mut self, name: &str, entries: &[(&str, String)]) -> Result<(), LogError> {
+    pub(crate) fn metadata(
+        &mut self,
+        name: &str,
+        entries: &[(&str, String)],
+    ) -> Result<(), LogError> {
         let metadata = Metadata {
             name: name.to_owned(),
             metadata: entries
@@ -344,7 +389,7 @@ impl FlightLog {
     }
 
     /// Writes the summary and the footer.
-    fn finish(mut self) -> Result<PathBuf, LogError> {
+    pub(crate) fn finish(mut self) -> Result<PathBuf, LogError> {
         self.writer.finish().map_err(|e| self.error(e))?;
         Ok(self.path)
     }
@@ -355,7 +400,7 @@ impl FlightLog {
 // ---------------------------------------------------------------------------------------------
 
 /// A topic as the logger writes it.
-trait Logged: Topic {
+pub(crate) trait Logged: Topic {
     /// The schema's name.
     const SCHEMA: &'static str;
     /// The JSON schema of [`Logged::to_json`]'s messages.
@@ -365,6 +410,15 @@ trait Logged: Topic {
     /// Which publisher's sequence the message's `seq` counts (below [`SOURCES`]).
     fn source(&self) -> usize {
         0
+    }
+    /// The message in a Foxglove well-known schema as well, for the 3D and Log panels:
+    /// (topic, schema name, message); none for most topics.
+    fn foxglove(
+        &self,
+        _epoch_ns: u64,
+        _vehicle: usize,
+    ) -> Option<(&'static str, &'static str, Value)> {
+        None
     }
 }
 
@@ -416,6 +470,9 @@ struct Stream<T: Logged> {
     topic: &'static str,
     subscriber: TopicSubscriber<T>,
     channel: u16,
+    // The channel of the Foxglove companion ([`Logged::foxglove`]), made on first use.
+    foxglove_channel: Option<u16>,
+    vehicle: usize,
     gaps: Gaps,
     logged: u64,
 }
@@ -437,6 +494,15 @@ impl<T: Logged> Poll for Stream<T> {
                 received,
                 &m.to_json(plan.epoch_ns),
             )?;
+            if let Some((topic, schema, message)) = m.foxglove(plan.epoch_ns, self.vehicle) {
+                let channel = match self.foxglove_channel {
+                    Some(c) => c,
+                    None => *self
+                        .foxglove_channel
+                        .insert(log.channel_named(topic, schema)?),
+                };
+                log.write(channel, plan, stamp, received, &message)?;
+            }
             self.logged += 1;
             n += 1;
         }
@@ -483,6 +549,7 @@ impl Opener<'_> {
             service::COMMAND_ANSWER => self.stream::<CommandAnswer>(log, topic),
             service::TARGET_REFERENCE => self.stream::<TargetReference>(log, topic),
             service::CONTROL_TARGET => self.stream::<ControlTarget>(log, topic),
+            service::CONTROL_STEP => self.stream::<ControlStep>(log, topic),
             service::PARAMETER_VALUES => self.stream::<ParameterValues>(log, topic),
             service::IMU | service::HW_IMU => self.stream::<ImuSample>(log, topic),
             other => Err(TaskError::Invalid(format!(
@@ -503,6 +570,8 @@ impl Opener<'_> {
             topic,
             subscriber,
             channel,
+            foxglove_channel: None,
+            vehicle: self.vehicle,
             gaps: Gaps::default(),
             logged: 0,
         }))
@@ -657,6 +726,16 @@ impl Logged for StateEstimate {
         v["disturbance_valid"] = json!(flag(estimate_flags::DISTURBANCE_VALID));
         v
     }
+    fn foxglove(
+        &self,
+        epoch_ns: u64,
+        _vehicle: usize,
+    ) -> Option<(&'static str, &'static str, Value)> {
+        let t = flight_time(epoch_ns, self.stamp.t_ns);
+        let pose = crate::log::pose(&model::State::from(self.state));
+        let m = json!({"timestamp": crate::log::stamp(t), "frame_id": "world", "pose": pose});
+        Some(("/pose", "foxglove.PoseInFrame", m))
+    }
 }
 
 impl Logged for PwmCommand {
@@ -712,6 +791,7 @@ impl Logged for PeerState {
             json!({
                 "sender": integer("the sender's vehicle index"),
                 "sender_t": number("flight time of the sender's stamp [s]"),
+                "sender_t_ns": integer("the sender's stamp [ns, CLOCK_MONOTONIC]"),
                 "state": {"type": "object", "properties": state_schema(),
                     "description": "the sender's estimate"},
                 "prediction": trajectory_schema("the sender's prediction"),
@@ -722,6 +802,7 @@ impl Logged for PeerState {
         json!({
             "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
             "sender": self.sender, "sender_t": flight_time(epoch_ns, self.sender_t_ns),
+            "sender_t_ns": self.sender_t_ns,
             "state": state(&self.state), "prediction": trajectory(&self.prediction),
         })
     }
@@ -798,6 +879,27 @@ impl Logged for FailsafeEvent {
                 "reaction": self.reaction},
             "detail": self.detail, "anchor": xyz(&self.anchor),
         })
+    }
+    fn foxglove(
+        &self,
+        epoch_ns: u64,
+        vehicle: usize,
+    ) -> Option<(&'static str, &'static str, Value)> {
+        let t = flight_time(epoch_ns, self.stamp.t_ns);
+        let v = self.to_json(epoch_ns);
+        let text = |k: &str| v[k].as_str().unwrap_or("?").to_owned();
+        let reacting = v["reaction"] != "None";
+        let message = format!(
+            "{} -> {} ({}, reaction {})",
+            text("previous"),
+            text("mode"),
+            text("trigger"),
+            text("reaction")
+        );
+        // foxglove.Log levels: 2 info, 3 warning.
+        let m = json!({"timestamp": crate::log::stamp(t), "level": if reacting { 3 } else { 2 },
+            "message": message, "name": format!("failsafe v{vehicle}"), "file": "", "line": 0});
+        Some(("/log", "foxglove.Log", m))
     }
 }
 
@@ -894,6 +996,47 @@ impl Logged for ControlTarget {
             "position": xyz(&self.position), "yaw": self.yaw,
             "attitude": angles(roll, pitch, yaw),
             "thrust": self.thrust, "thrust_fraction": self.thrust_fraction,
+        })
+    }
+}
+
+impl Logged for ControlStep {
+    const SCHEMA: &'static str = "quad.ControlStep";
+    fn schema() -> Value {
+        let range = object_of(
+            &["first", "count"],
+            "sequence numbers drained: first, how many",
+        );
+        let mut consumed = serde_json::Map::new();
+        for topic in control_inputs::TOPICS {
+            consumed.insert(topic.to_owned(), range.clone());
+        }
+        message_schema(
+            Self::SCHEMA,
+            "what a control step consumed (stamp: its wake-up), for flight replay",
+            json!({
+                "skipped": integer("deadlines skipped before this release"),
+                "estimate_seq": integer("the estimate flown on (null: none yet)"),
+                "consumed": {"type": "object", "properties": consumed,
+                    "description": "the messages drained per input topic"},
+            }),
+        )
+    }
+    fn to_json(&self, epoch_ns: u64) -> Value {
+        let consumed: serde_json::Map<String, Value> = control_inputs::TOPICS
+            .iter()
+            .enumerate()
+            .map(|(i, topic)| {
+                let range =
+                    json!({"first": self.consumed_first[i], "count": self.consumed_count[i]});
+                ((*topic).to_owned(), range)
+            })
+            .collect();
+        json!({
+            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
+            "skipped": self.skipped,
+            "estimate_seq": (self.estimate_seq != NO_MESSAGE).then_some(self.estimate_seq),
+            "consumed": consumed,
         })
     }
 }
@@ -1002,6 +1145,7 @@ mod tests {
         assert_eq!(e.to_json(EPOCH_NS)["covariance"][0], Value::Null);
         assert_eq!(e.to_json(EPOCH_NS)["t"], 0.5);
         fields_are_in_the_schema(&PwmCommand::default());
+        fields_are_in_the_schema(&ControlStep::default());
         fields_are_in_the_schema(&Prediction::default());
         fields_are_in_the_schema(&PeerState::default());
         fields_are_in_the_schema(&PositionFix {

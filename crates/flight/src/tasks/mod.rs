@@ -5,7 +5,8 @@
 //!   failsafe state machine ([`crate::failsafe`]), the PWM written to the ESCs, and a fallback
 //!   autopilot that lands the vehicle when the control task is gone.
 //! * [`control`] (40 Hz): planner and fast-MPC cascade ([`crate::Agent`]) on the estimate,
-//!   publishing the PWM command and the predicted trajectory.
+//!   publishing the PWM command and the predicted trajectory, and journalling what each step
+//!   consumed; the step itself is [`control::ControlLoop`], which [`replay`] re-runs on a log.
 //! * [`comm`]: the signed MAVLink 2 links ([`link`]) to the peers and the positioning system
 //!   over UDP: our state and prediction out, the peers' and the position fixes or anchor ranges
 //!   in.
@@ -24,6 +25,7 @@ pub mod ground;
 pub mod hardware;
 pub mod logger;
 pub mod operator;
+pub mod replay;
 pub mod run;
 pub mod sensor;
 pub mod sil;

@@ -1,0 +1,815 @@
+//! Reading the MCAP logs of [`crate::log`] and of the logger task back: messages, channels,
+//! metadata, and columns per topic for analysis (`flight log`, `flight replay`, `pyquad.log`).
+//!
+//! A log cut short (a process killed mid-flight) reads up to its last complete record: the
+//! records before the first that does not parse are kept and [`LogEnd::Truncated`] says why
+//! reading stopped. Only JSON-encoded channels are decoded (every channel this project writes);
+//! a message of another encoding is a typed error, not skipped silently.
+//!
+//! JSON numbers read back exactly: `serde_json`'s `float_roundtrip` parsing is on for the
+//! workspace, so a logged `f64` is the same bits after reading (what replay compares).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use mcap::records::Record;
+use serde_json::Value;
+
+/// Why a log could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum LogReadError {
+    /// The file could not be read.
+    #[error("log {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file does not start as an MCAP file.
+    #[error("log {path}: not an MCAP file ({reason})")]
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+        /// What the reader found.
+        reason: String,
+    },
+    /// A message could not be decoded.
+    #[error("log {path}: message {sequence} on `{topic}`: {reason}")]
+    Message {
+        /// The file.
+        path: PathBuf,
+        /// The message's channel.
+        topic: String,
+        /// Its sequence number.
+        sequence: u32,
+        /// What was wrong.
+        reason: String,
+    },
+}
+
+/// How a log ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LogEnd {
+    /// Summary and footer read: the writer finished the file.
+    Complete,
+    /// Reading stopped before the end of a finished file: everything before `reason` was read.
+    Truncated {
+        /// The reader's error at the first record that did not parse.
+        reason: String,
+    },
+}
+
+/// One channel of a log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelInfo {
+    /// The channel's topic.
+    pub topic: String,
+    /// Its schema's name (`quad.StateEstimate`, `foxglove.PoseInFrame`, …).
+    pub schema: String,
+    /// The message encoding (`json`).
+    pub encoding: String,
+    /// The channel's metadata (the logger task: the full iceoryx2 service name).
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// One message of a log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogMessage {
+    /// Its channel's topic.
+    pub topic: String,
+    /// MCAP log time \[ns\] (since the start of the run or the flight epoch).
+    pub log_time_ns: u64,
+    /// MCAP publish time \[ns\].
+    pub publish_time_ns: u64,
+    /// MCAP sequence number.
+    pub sequence: u32,
+    /// The message.
+    pub data: Value,
+}
+
+/// A log read back.
+#[derive(Debug, Clone)]
+pub struct LogFile {
+    /// The file.
+    pub path: PathBuf,
+    /// Its size \[bytes\].
+    pub bytes: u64,
+    /// Every message, in file order.
+    pub messages: Vec<LogMessage>,
+    /// The channels, by topic.
+    pub channels: BTreeMap<String, ChannelInfo>,
+    /// The metadata records, by name (a name written twice: the later one).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Whether the file was finished.
+    pub end: LogEnd,
+}
+
+/// Reads the log at `path` (a truncated one too: [`LogEnd::Truncated`]).
+pub fn read(path: &Path) -> Result<LogFile, LogReadError> {
+    let bytes = std::fs::read(path).map_err(|source| LogReadError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    read_bytes(path, &bytes)
+}
+
+/// Reads a log from its bytes; `path` names it in errors.
+pub fn read_bytes(path: &Path, bytes: &[u8]) -> Result<LogFile, LogReadError> {
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    if !bytes.starts_with(MAGIC) {
+        return Err(LogReadError::NotMcap {
+            path: path.to_owned(),
+            reason: if bytes.len() < MAGIC.len() {
+                format!("{} bytes, shorter than the magic", bytes.len())
+            } else {
+                "no MCAP magic at the start".to_owned()
+            },
+        });
+    }
+    let records = mcap::read::ChunkFlattener::new_with_options(
+        bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .map_err(|e| LogReadError::NotMcap {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })?;
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels_by_id: BTreeMap<u16, ChannelInfo> = BTreeMap::new();
+    let mut log = LogFile {
+        path: path.to_owned(),
+        bytes: bytes.len() as u64,
+        messages: Vec::new(),
+        channels: BTreeMap::new(),
+        metadata: BTreeMap::new(),
+        end: LogEnd::Truncated {
+            reason: "no footer: the file ends inside its data".to_owned(),
+        },
+    };
+    for record in records {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                log.end = LogEnd::Truncated {
+                    reason: e.to_string(),
+                };
+                break;
+            }
+        };
+        match record {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let info = ChannelInfo {
+                    topic: c.topic.clone(),
+                    schema: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
+                    encoding: c.message_encoding.clone(),
+                    metadata: c.metadata.into_iter().collect(),
+                };
+                log.channels.insert(c.topic, info.clone());
+                channels_by_id.insert(c.id, info);
+            }
+            Record::Message { header, data } => {
+                let channel = channels_by_id.get(&header.channel_id);
+                let topic =
+                    channel.map_or_else(|| format!("#{}", header.channel_id), |c| c.topic.clone());
+                let error = |reason: String| LogReadError::Message {
+                    path: path.to_owned(),
+                    topic: topic.clone(),
+                    sequence: header.sequence,
+                    reason,
+                };
+                let Some(channel) = channel else {
+                    return Err(error("no channel record before it".to_owned()));
+                };
+                if channel.encoding != "json" {
+                    return Err(error(format!("encoding `{}`, not json", channel.encoding)));
+                }
+                let data: Value =
+                    serde_json::from_slice(&data).map_err(|e| error(e.to_string()))?;
+                log.messages.push(LogMessage {
+                    topic: channel.topic.clone(),
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    sequence: header.sequence,
+                    data,
+                });
+            }
+            Record::Metadata(m) => {
+                log.metadata
+                    .insert(m.name, m.metadata.into_iter().collect());
+            }
+            Record::Footer(_) => log.end = LogEnd::Complete,
+            _ => {}
+        }
+    }
+    Ok(log)
+}
+
+impl LogFile {
+    /// The topics of the log's channels, sorted.
+    pub fn topics(&self) -> Vec<&str> {
+        self.channels.keys().map(String::as_str).collect()
+    }
+
+    /// The messages of `topic`, in file order.
+    pub fn messages_of<'a>(&'a self, topic: &'a str) -> impl Iterator<Item = &'a LogMessage> + 'a {
+        self.messages.iter().filter(move |m| m.topic == topic)
+    }
+
+    /// The messages of `topic` as columns; `None` for a topic the log has no channel of.
+    pub fn table(&self, topic: &str) -> Option<Table> {
+        self.channels
+            .contains_key(topic)
+            .then(|| Table::of(topic, self.messages_of(topic)))
+    }
+}
+
+/// The messages of one topic as columns, one row per message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table {
+    /// The topic.
+    pub topic: String,
+    /// Messages.
+    pub rows: usize,
+    /// `log_time` first, then the messages' fields in order of first appearance.
+    pub columns: Vec<Column>,
+}
+
+/// One field of a topic over its messages.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Column {
+    /// The field's path, objects joined by `.` (`position.x`, `pwm.m1`); `log_time` for the
+    /// messages' log time \[s\].
+    pub name: String,
+    /// The shape of one row's value: `[]` a scalar, `[15]` an array, `[20, 4]` an array of
+    /// arrays (the largest over the rows; shorter rows padded).
+    pub shape: Vec<usize>,
+    /// The values, row-major: `rows × shape.product()`.
+    pub values: ColumnValues,
+}
+
+/// A column's values.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ColumnValues {
+    /// Numbers; `null`, a missing value and padding are NaN.
+    Float(Vec<f64>),
+    /// Integers (a scalar field that is an integer in every message).
+    Int(Vec<i64>),
+    /// Booleans (a scalar field that is a boolean in every message).
+    Bool(Vec<bool>),
+    /// Text, and anything that is not one of the above (a missing value: "").
+    Text(Vec<String>),
+}
+
+/// What one field holds in one message.
+enum Cell<'a> {
+    /// A number (the JSON value).
+    Number(&'a Value),
+    Bool(bool),
+    Text(&'a str),
+    Null,
+    /// An array of numbers, or of such arrays.
+    Array(&'a Value),
+    /// Anything else (an array of objects): its JSON text.
+    Json(&'a Value),
+}
+
+impl Table {
+    fn of<'a>(topic: &str, messages: impl Iterator<Item = &'a LogMessage>) -> Self {
+        // Field → one cell per row (None: absent in that message).
+        let mut names: Vec<String> = Vec::new();
+        let mut cells: BTreeMap<String, Vec<Option<Cell<'a>>>> = BTreeMap::new();
+        let mut log_time = Vec::new();
+        for (row, m) in messages.enumerate() {
+            log_time.push(m.log_time_ns as f64 * 1e-9);
+            let mut fields = Vec::new();
+            flatten("", &m.data, &mut fields);
+            for (name, cell) in fields {
+                let column = cells.entry(name.clone()).or_insert_with(|| {
+                    names.push(name);
+                    Vec::new()
+                });
+                column.resize_with(row, || None);
+                column.push(Some(cell));
+            }
+        }
+        let rows = log_time.len();
+        let mut columns = vec![Column {
+            name: "log_time".to_owned(),
+            shape: Vec::new(),
+            values: ColumnValues::Float(log_time),
+        }];
+        for name in names {
+            let mut column = cells.remove(&name).unwrap_or_default();
+            column.resize_with(rows, || None);
+            columns.push(Column::of(name, &column));
+        }
+        Table {
+            topic: topic.to_owned(),
+            rows,
+            columns,
+        }
+    }
+
+    /// The column named `name`.
+    pub fn column(&self, name: &str) -> Option<&Column> {
+        self.columns.iter().find(|c| c.name == name)
+    }
+}
+
+/// The leaves of `value`: objects recursed into, arrays of numbers kept whole.
+fn flatten<'a>(prefix: &str, value: &'a Value, out: &mut Vec<(String, Cell<'a>)>) {
+    let cell = match value {
+        Value::Object(map) => {
+            for (key, v) in map {
+                let name = if prefix.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{prefix}.{key}")
+                };
+                flatten(&name, v, out);
+            }
+            return;
+        }
+        Value::Array(_) if numeric_array(value) => Cell::Array(value),
+        // Arrays of objects (scene entities) or of text: kept as their JSON text.
+        Value::Array(_) => Cell::Json(value),
+        Value::Number(_) => Cell::Number(value),
+        Value::Bool(b) => Cell::Bool(*b),
+        Value::String(s) => Cell::Text(s),
+        Value::Null => Cell::Null,
+    };
+    out.push((prefix.to_owned(), cell));
+}
+
+/// Whether `value` is an array whose leaves are all numbers or null.
+fn numeric_array(value: &Value) -> bool {
+    match value {
+        Value::Array(items) => items.iter().all(|v| {
+            matches!(v, Value::Number(_) | Value::Null) || (v.is_array() && numeric_array(v))
+        }),
+        _ => false,
+    }
+}
+
+/// The extent of a numeric (nested) array: its length, then the largest extent of its items.
+fn extent(value: &Value) -> Vec<usize> {
+    match value {
+        Value::Array(items) => {
+            let mut inner: Vec<usize> = Vec::new();
+            for item in items {
+                let e = extent(item);
+                if e.len() > inner.len() {
+                    inner.resize(e.len(), 0);
+                }
+                for (a, b) in inner.iter_mut().zip(e) {
+                    *a = (*a).max(b);
+                }
+            }
+            let mut shape = vec![items.len()];
+            shape.extend(inner);
+            shape
+        }
+        _ => Vec::new(),
+    }
+}
+
+/// Appends `value` laid out in `shape` (row-major), NaN where it has no number.
+fn fill(value: Option<&Value>, shape: &[usize], out: &mut Vec<f64>) {
+    match shape.split_first() {
+        None => out.push(value.and_then(Value::as_f64).unwrap_or(f64::NAN)),
+        Some((&n, rest)) => {
+            let items = value.and_then(Value::as_array);
+            for i in 0..n {
+                fill(items.and_then(|a| a.get(i)), rest, out);
+            }
+        }
+    }
+}
+
+impl Column {
+    fn of(name: String, cells: &[Option<Cell<'_>>]) -> Self {
+        let present = || cells.iter().flatten();
+        let all_int = present().all(|c| matches!(c, Cell::Number(v) if v.is_i64()))
+            && cells.iter().all(Option::is_some);
+        let all_bool =
+            present().all(|c| matches!(c, Cell::Bool(_))) && cells.iter().all(Option::is_some);
+        let numeric = present().all(|c| matches!(c, Cell::Number(_) | Cell::Null | Cell::Array(_)));
+        if all_int {
+            let values = present()
+                .map(|c| match c {
+                    Cell::Number(v) => v.as_i64().unwrap_or_default(),
+                    _ => 0,
+                })
+                .collect();
+            return Column {
+                name,
+                shape: Vec::new(),
+                values: ColumnValues::Int(values),
+            };
+        }
+        if all_bool {
+            let values = present().map(|c| matches!(c, Cell::Bool(true))).collect();
+            return Column {
+                name,
+                shape: Vec::new(),
+                values: ColumnValues::Bool(values),
+            };
+        }
+        if numeric {
+            let mut shape: Vec<usize> = Vec::new();
+            for c in present() {
+                if let Cell::Array(v) = c {
+                    let e = extent(v);
+                    if e.len() > shape.len() {
+                        shape.resize(e.len(), 0);
+                    }
+                    for (a, b) in shape.iter_mut().zip(e) {
+                        *a = (*a).max(b);
+                    }
+                }
+            }
+            let mut values = Vec::with_capacity(cells.len() * shape.iter().product::<usize>());
+            for c in cells {
+                // A row whose value is not of the column's shape (a scalar among arrays) is
+                // NaN where it has no element.
+                let value = match c {
+                    Some(Cell::Number(v)) | Some(Cell::Array(v)) => Some(*v),
+                    _ => None,
+                };
+                fill(value, &shape, &mut values);
+            }
+            return Column {
+                name,
+                shape,
+                values: ColumnValues::Float(values),
+            };
+        }
+        let values = cells
+            .iter()
+            .map(|c| match c {
+                None | Some(Cell::Null) => String::new(),
+                Some(Cell::Text(s)) => (*s).to_owned(),
+                Some(Cell::Bool(b)) => b.to_string(),
+                Some(Cell::Number(v)) | Some(Cell::Array(v)) | Some(Cell::Json(v)) => v.to_string(),
+            })
+            .collect();
+        Column {
+            name,
+            shape: Vec::new(),
+            values: ColumnValues::Text(values),
+        }
+    }
+}
+
+/// One topic of [`LogSummary`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TopicSummary {
+    /// The topic.
+    pub topic: String,
+    /// Its schema.
+    pub schema: String,
+    /// Messages.
+    pub messages: u64,
+    /// Log time of the first and the last message \[s\].
+    pub first_s: f64,
+    /// See `first_s`.
+    pub last_s: f64,
+    /// Mean rate over its span \[Hz\] (0 with fewer than two messages).
+    pub rate_hz: f64,
+    /// Sequence numbers missing between consecutive messages of the same publisher (a lost
+    /// message; a publisher that skips on purpose, e.g. a step without a prediction, shows too).
+    pub sequence_gaps: u64,
+    /// Gaps in log time longer than three median periods (of the same publisher): dropouts.
+    pub dropouts: u64,
+    /// The longest gap between two messages of the same publisher \[s\].
+    pub longest_gap_s: f64,
+}
+
+/// What `flight log info` prints.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LogSummary {
+    /// The file.
+    pub path: PathBuf,
+    /// Its size \[bytes\].
+    pub bytes: u64,
+    /// Messages in all.
+    pub messages: u64,
+    /// From the first to the last message \[s\].
+    pub duration_s: f64,
+    /// `complete`, or `truncated: <why>`.
+    pub end: String,
+    /// The metadata records' names.
+    pub metadata: Vec<String>,
+    /// Per topic.
+    pub topics: Vec<TopicSummary>,
+}
+
+impl LogFile {
+    /// Topics, counts, rates, gaps and dropouts.
+    pub fn summary(&self) -> LogSummary {
+        let mut topics = Vec::new();
+        let (mut first_all, mut last_all) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (topic, channel) in &self.channels {
+            let times: Vec<f64> = self
+                .messages_of(topic)
+                .map(|m| m.log_time_ns as f64 * 1e-9)
+                .collect();
+            let first = times.first().copied().unwrap_or(0.0);
+            let last = times.last().copied().unwrap_or(0.0);
+            if !times.is_empty() {
+                first_all = first_all.min(first);
+                last_all = last_all.max(last);
+            }
+            // Per publisher (the loops sharing `loop_timing` tell themselves apart by `loop`):
+            // sequence gaps (a sequence going back is a restart, not a gap) and periods.
+            let mut previous: BTreeMap<String, (Option<u64>, f64)> = BTreeMap::new();
+            let mut sequence_gaps = 0;
+            let mut periods: Vec<f64> = Vec::new();
+            for m in self.messages_of(topic) {
+                let source = m.data["loop"].as_str().unwrap_or("").to_owned();
+                let seq = m.data["stamp"]["seq"].as_u64();
+                let t = m.log_time_ns as f64 * 1e-9;
+                if let Some((previous_seq, previous_t)) = previous.insert(source, (seq, t)) {
+                    periods.push(t - previous_t);
+                    if let (Some(p), Some(s)) = (previous_seq, seq)
+                        && s > p + 1
+                    {
+                        sequence_gaps += s - p - 1;
+                    }
+                }
+            }
+            let longest_gap_s = periods.iter().copied().fold(0.0, f64::max);
+            periods.sort_by(f64::total_cmp);
+            let median = periods.get(periods.len() / 2).copied().unwrap_or(0.0);
+            let dropouts = if median > 0.0 {
+                periods.iter().filter(|p| **p > 3.0 * median).count() as u64
+            } else {
+                0
+            };
+            topics.push(TopicSummary {
+                topic: topic.clone(),
+                schema: channel.schema.clone(),
+                messages: times.len() as u64,
+                first_s: first,
+                last_s: last,
+                rate_hz: if times.len() > 1 && last > first {
+                    (times.len() - 1) as f64 / (last - first)
+                } else {
+                    0.0
+                },
+                sequence_gaps,
+                dropouts,
+                longest_gap_s,
+            });
+        }
+        LogSummary {
+            path: self.path.clone(),
+            bytes: self.bytes,
+            messages: self.messages.len() as u64,
+            duration_s: if last_all >= first_all {
+                last_all - first_all
+            } else {
+                0.0
+            },
+            end: match &self.end {
+                LogEnd::Complete => "complete".to_owned(),
+                LogEnd::Truncated { reason } => format!("truncated: {reason}"),
+            },
+            metadata: self.metadata.keys().cloned().collect(),
+            topics,
+        }
+    }
+}
+
+impl std::fmt::Display for LogSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "{}", self.path.display())?;
+        writeln!(
+            f,
+            "  {} bytes, {} messages over {:.3} s, {}",
+            self.bytes, self.messages, self.duration_s, self.end
+        )?;
+        writeln!(f, "  metadata: {}", self.metadata.join(", "))?;
+        writeln!(
+            f,
+            "  {:<28} {:<26} {:>8} {:>9} {:>9} {:>9} {:>6} {:>8}",
+            "topic", "schema", "messages", "rate Hz", "first s", "last s", "gaps", "dropouts"
+        )?;
+        for t in &self.topics {
+            writeln!(
+                f,
+                "  {:<28} {:<26} {:>8} {:>9.2} {:>9.3} {:>9.3} {:>6} {:>8}",
+                t.topic,
+                t.schema,
+                t.messages,
+                t.rate_hz,
+                t.first_s,
+                t.last_s,
+                t.sequence_gaps,
+                t.dropouts
+            )?;
+        }
+        Ok(())
+    }
+}
+
+impl Table {
+    /// The column names as CSV headers: an array column becomes one header per element,
+    /// `name[i]` (`name[i][j]` for two dimensions).
+    fn headers(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for c in &self.columns {
+            let n: usize = c.shape.iter().product();
+            if c.shape.is_empty() {
+                out.push(c.name.clone());
+                continue;
+            }
+            for k in 0..n {
+                let mut index = Vec::new();
+                let mut rest = k;
+                for d in c.shape.iter().rev() {
+                    index.push(rest % d);
+                    rest /= d;
+                }
+                let suffix: String = index.iter().rev().map(|i| format!("[{i}]")).collect();
+                out.push(format!("{}{suffix}", c.name));
+            }
+        }
+        out
+    }
+
+    /// Writes the table as CSV: a header row, one row per message; NaN as an empty field;
+    /// numbers in Rust's shortest round-trip form.
+    pub fn write_csv(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        let quote = |s: &str| {
+            if s.contains([',', '"', '\n']) {
+                format!("\"{}\"", s.replace('"', "\"\""))
+            } else {
+                s.to_owned()
+            }
+        };
+        let headers: Vec<String> = self.headers().iter().map(|h| quote(h)).collect();
+        writeln!(out, "{}", headers.join(","))?;
+        let mut fields = Vec::new();
+        for row in 0..self.rows {
+            fields.clear();
+            for c in &self.columns {
+                let n: usize = c.shape.iter().product();
+                match &c.values {
+                    ColumnValues::Float(v) => {
+                        fields.extend(v[row * n..(row + 1) * n].iter().map(|x| {
+                            if x.is_nan() {
+                                String::new()
+                            } else {
+                                x.to_string()
+                            }
+                        }))
+                    }
+                    ColumnValues::Int(v) => fields.push(v[row].to_string()),
+                    ColumnValues::Bool(v) => fields.push(v[row].to_string()),
+                    ColumnValues::Text(v) => fields.push(quote(&v[row])),
+                }
+            }
+            writeln!(out, "{}", fields.join(","))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::log::McapLog;
+    use serde_json::json;
+
+    fn write_log(path: &Path, messages: usize) {
+        let mut log = McapLog::create(path).unwrap();
+        log.metadata("run", &[("scenario", "hover".to_owned())])
+            .unwrap();
+        for i in 0..messages {
+            let t = i as f64 * 0.01;
+            let m = json!({"t": t, "x": 0.1 * i as f64 + 1e-17, "n": i, "ok": i % 2 == 0,
+                "pwm": {"m1": 50.0, "m2": null}, "mode": "Flying",
+                "points": (0..(i % 3)).map(|k| [k as f64, 1.0 / 3.0]).collect::<Vec<_>>()});
+            log.write("/vehicle0/state", "quad.VehicleState", t, &m)
+                .unwrap();
+        }
+        log.finish().unwrap();
+    }
+
+    #[test]
+    fn a_finished_log_reads_back_exactly_with_its_metadata() {
+        let path = std::env::temp_dir().join(format!("log-reader-{}.mcap", std::process::id()));
+        write_log(&path, 50);
+        let log = read(&path).unwrap();
+        assert_eq!(log.end, LogEnd::Complete);
+        assert_eq!(log.topics(), vec!["/vehicle0/state"]);
+        assert_eq!(log.channels["/vehicle0/state"].schema, "quad.VehicleState");
+        assert_eq!(log.metadata["run"]["scenario"], "hover");
+        assert_eq!(log.messages.len(), 50);
+        // Bit for bit: the f64 written is the f64 read.
+        let x = log.messages[7].data["x"].as_f64().unwrap();
+        assert_eq!(x.to_bits(), (0.1 * 7.0 + 1e-17f64).to_bits());
+        let table = log.table("/vehicle0/state").unwrap();
+        assert_eq!(table.rows, 50);
+        let names: Vec<&str> = table.columns.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "log_time", "mode", "n", "ok", "points", "pwm.m1", "pwm.m2", "t", "x"
+            ]
+        );
+        assert!(matches!(&table.column("n").unwrap().values, ColumnValues::Int(v) if v[49] == 49));
+        assert!(
+            matches!(&table.column("ok").unwrap().values, ColumnValues::Bool(v) if v[0] && !v[1])
+        );
+        assert!(
+            matches!(&table.column("mode").unwrap().values, ColumnValues::Text(v) if v[3] == "Flying")
+        );
+        let ColumnValues::Float(m2) = &table.column("pwm.m2").unwrap().values else {
+            panic!()
+        };
+        assert!(m2.iter().all(|v| v.is_nan()));
+        // Ragged arrays: the largest shape, padded with NaN.
+        let points = table.column("points").unwrap();
+        assert_eq!(points.shape, [2, 2]);
+        let ColumnValues::Float(p) = &points.values else {
+            panic!()
+        };
+        assert_eq!(p.len(), 50 * 4);
+        assert!(p[..4].iter().all(|v| v.is_nan()), "row 0 has no points");
+        assert_eq!(&p[4..6], &[0.0, 1.0 / 3.0]);
+        assert!(p[6].is_nan());
+        let ColumnValues::Float(t) = &table.column("log_time").unwrap().values else {
+            panic!()
+        };
+        assert!((t[10] - 0.1).abs() < 1e-12);
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn a_cut_log_reads_up_to_its_last_complete_record() {
+        let path = std::env::temp_dir().join(format!("log-reader-cut-{}.mcap", std::process::id()));
+        write_log(&path, 20_000);
+        let bytes = std::fs::read(&path).unwrap();
+        let whole = read_bytes(&path, &bytes).unwrap();
+        let cut = read_bytes(&path, &bytes[..bytes.len() / 2]).unwrap();
+        assert!(matches!(cut.end, LogEnd::Truncated { .. }));
+        assert!(!cut.messages.is_empty() && cut.messages.len() < whole.messages.len());
+        assert_eq!(cut.messages[..], whole.messages[..cut.messages.len()]);
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn the_summary_counts_and_the_csv_has_a_row_per_message() {
+        let path = std::env::temp_dir().join(format!("log-reader-csv-{}.mcap", std::process::id()));
+        write_log(&path, 30);
+        let log = read(&path).unwrap();
+        let summary = log.summary();
+        assert_eq!(summary.messages, 30);
+        assert_eq!(summary.end, "complete");
+        assert_eq!(summary.topics[0].messages, 30);
+        assert!((summary.topics[0].rate_hz - 100.0).abs() < 1e-6);
+        assert!((summary.duration_s - 0.29).abs() < 1e-9);
+        assert!(summary.to_string().contains("/vehicle0/state"));
+        let mut csv = Vec::new();
+        log.table("/vehicle0/state")
+            .unwrap()
+            .write_csv(&mut csv)
+            .unwrap();
+        let text = String::from_utf8(csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 31);
+        assert_eq!(
+            lines[0],
+            "log_time,mode,n,ok,points[0][0],points[0][1],points[1][0],points[1][1],pwm.m1,pwm.m2,t,x"
+        );
+        let row: Vec<&str> = lines[3].split(',').collect();
+        assert_eq!(row[1], "Flying");
+        assert_eq!(row[2], "2");
+        assert_eq!(row[9], "", "null is an empty field");
+        assert_eq!(row[11].parse::<f64>().unwrap(), 0.1 * 2.0 + 1e-17);
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn what_is_not_a_log_is_a_typed_error() {
+        let path = Path::new("not-a-log.mcap");
+        assert!(matches!(
+            read_bytes(path, b"hello"),
+            Err(LogReadError::NotMcap { .. })
+        ));
+        assert!(matches!(
+            read_bytes(path, b"PK\x03\x04 a zip file, not an mcap"),
+            Err(LogReadError::NotMcap { .. })
+        ));
+        assert!(matches!(
+            read(Path::new("/nonexistent/x.mcap")),
+            Err(LogReadError::Io { .. })
+        ));
+    }
+}
