@@ -24,6 +24,7 @@ const PYTHON_PACKAGES: &[&str] = &[
     "pytest",
     "mcap",
     "pymavlink>=2.4",
+    "matplotlib",
 ];
 
 #[derive(Parser)]

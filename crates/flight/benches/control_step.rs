@@ -76,6 +76,54 @@ fn control_step_times(samples: usize) -> (Vec<f64>, [f64; 3]) {
     (times, mean)
 }
 
+/// A `flight sil` flight of `seconds`: per vehicle the loggers' CPU time against the flight's
+/// length and against all of the vehicle's tasks, and the log's size; a markdown table.
+fn sil_logging_cost(seconds: f64) -> String {
+    let dir = std::env::temp_dir().join(format!("flight-bench-sil-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flight"))
+        .current_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."))
+        .args([
+            "sil",
+            "--json",
+            "--duration",
+            &seconds.to_string(),
+            "--report-dir",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("flight sil runs");
+    let outcome: serde_json::Value =
+        serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    let reports = outcome["reports"].as_array().cloned().unwrap_or_default();
+    let mut rows = String::new();
+    for vehicle in 0..3u64 {
+        let cpu = |task: &str| -> f64 {
+            reports
+                .iter()
+                .filter(|r| r["vehicle"] == vehicle && (task.is_empty() || r["task"] == task))
+                .map(|r| r["cpu_time_ns"].as_f64().unwrap_or(0.0) * 1e-9)
+                .sum()
+        };
+        let (logger, all) = (cpu("logger"), cpu(""));
+        let bytes = std::fs::metadata(dir.join(format!("v{vehicle}.mcap"))).map_or(0, |m| m.len());
+        rows += &format!(
+            "| v{vehicle} | {logger:.3} s | {:.2} % | {:.1} % | {:.2} MB ({:.0} kB/s) |\n",
+            100.0 * logger / seconds,
+            100.0 * logger / all.max(1e-9),
+            bytes as f64 * 1e-6,
+            bytes as f64 * 1e-3 / seconds,
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    format!(
+        "`flight sil`, {seconds:.0} s (wall time is real time: +0 % by construction); the \
+         loggers' cost:\n\n\
+         | vehicle | logger CPU | of one core | of the vehicle's tasks' CPU | log |\n\
+         |---|---|---|---|---|\n{rows}"
+    )
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
@@ -157,13 +205,17 @@ fn main() {
             simulated / plain,
         );
     }
+    // In SIL the log is written by a logger process per vehicle beside the real-time tasks: the
+    // flight's wall time is real time whatever the log costs, so the cost is the loggers' CPU.
+    let sil = sil_logging_cost(20.0);
     let table = format!(
         "| measurement | median | p99 | max | Newton steps (mean): position, attitude, altitude |\n|---|---|---|---|---|\n\
          | full control step, sim profile (µs, {} closed-loop steps) | {median:.2} | {p99:.2} | {max:.2} | {:.2}, {:.2}, {:.2} |\n\n\
          Scenario wall time without and with its MCAP log (medians of runs interleaved: 7 pairs for \
          hover, 5 for the others):\n\n\
          | scenario | simulated | wall, no log | wall, with log | logging adds | × real time (no log) |\n|---|---|---|---|---|---|\n\
-         {scenarios}",
+         {scenarios}\n\
+         {sil}",
         times.len(),
         newton_steps[0],
         newton_steps[1],

@@ -74,6 +74,14 @@ pub fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// CPU time the calling thread has used \[ns\] (`CLOCK_THREAD_CPUTIME_ID`; 0 should the clock
+/// fail): a task's cost, whether it runs as a process or as a thread.
+pub fn thread_cpu_ns() -> u64 {
+    clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map(timespec_to_ns)
+        .unwrap_or(0)
+}
+
 fn timespec_to_ns(t: TimeSpec) -> u64 {
     let s = u64::try_from(t.tv_sec()).unwrap_or(0);
     let n = u64::try_from(t.tv_nsec()).unwrap_or(0);

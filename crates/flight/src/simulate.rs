@@ -140,3 +140,71 @@ pub fn run_scenario(
         log_path,
     })
 }
+
+/// Re-runs the simulation a log of [`run_scenario`] was written from (its `run` metadata: the
+/// scenario file's text, the overrides, the controller profile's text), with `scenario_sets`
+/// added to the overrides and `parameter_sets` (PARAM names, [`crate::parameters`]) applied to
+/// every vehicle's controller (not to the simulated vehicle), and writes the new log to `out`.
+pub fn rerun_log(
+    run: &std::collections::BTreeMap<String, String>,
+    scenario_sets: &[(String, String)],
+    parameter_sets: &[(String, f64)],
+    out: &Path,
+) -> Result<SimOutcome, SimulateError> {
+    let missing = |key: &str| SimError::Invalid {
+        origin: "log metadata `run`".to_owned(),
+        field: key.to_owned(),
+        message: "missing: not a log of `flight sim`".to_owned(),
+    };
+    let scenario_text = run.get("scenario").ok_or_else(|| missing("scenario"))?;
+    let profile_text = run
+        .get("controller_profile")
+        .ok_or_else(|| missing("controller_profile"))?;
+    let mut overrides: Vec<(String, String)> = run
+        .get("overrides")
+        .map(|text| {
+            text.lines()
+                .filter_map(|l| l.split_once('='))
+                .map(|(k, v)| (k.to_owned(), v.to_owned()))
+                .collect()
+        })
+        .unwrap_or_default();
+    overrides.extend(scenario_sets.iter().cloned());
+    let pairs: Vec<(&str, &str)> = overrides
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    let scenario = Scenario::from_toml_str_with_overrides(scenario_text, &pairs)?;
+    let mut config =
+        crate::config::parse_profile(profile_text, Path::new("run.controller_profile"))?;
+    config.rate_hz = scenario.controller_rate_hz;
+    let mut agents = Vec::with_capacity(scenario.vehicles.len());
+    for (vehicle, spec) in scenario.vehicles.iter().enumerate() {
+        let mut table = crate::parameters::ParameterTable::new(spec.params, config);
+        for (name, value) in parameter_sets {
+            table.set(name, *value).map_err(|e| SimError::Invalid {
+                origin: "--set".to_owned(),
+                field: name.clone(),
+                message: format!("{value}: {e}"),
+            })?;
+        }
+        agents.push(
+            Agent::new(*table.params(), *table.config())
+                .map_err(|source| SimulateError::Agent { vehicle, source })?,
+        );
+    }
+    let result = sim::run(&scenario, &mut agents, &mut |_| {})?;
+    let mut metadata: Vec<(&str, String)> = run
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.clone()))
+        .filter(|(k, _)| *k != "overrides")
+        .collect();
+    let overrides_text: Vec<String> = overrides.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    metadata.push(("overrides", overrides_text.join("\n")));
+    let log_path = write_run(out, &result, &scenario.coordination, &metadata)?;
+    Ok(SimOutcome {
+        run: result,
+        scenario,
+        log_path: Some(log_path),
+    })
+}

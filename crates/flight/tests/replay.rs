@@ -158,3 +158,49 @@ fn a_sixty_second_flight_replays_bit_for_bit_and_a_changed_parameter_diverges() 
 
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A `flight sim` log has no journal: its replay is the deterministic simulation re-run from
+/// the log's metadata, every message compared; a changed controller parameter or scenario key
+/// diverges and says where.
+#[test]
+fn a_simulation_log_replays_by_rerunning_its_scenario() {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("quadswarm-replay-sim-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let log = dir.join("x_step.mcap");
+    let log_text = log.to_string_lossy().into_owned();
+    let (ok, _, stderr) = flight(&[
+        "sim",
+        "x_step",
+        "--set",
+        "duration=3",
+        "--quiet",
+        "--log",
+        &log_text,
+    ]);
+    assert!(ok, "{stderr}");
+    let (ok, same) = json(&["replay", "--json", &log_text]);
+    assert!(ok, "{same}");
+    assert_eq!(same["first_difference"], Value::Null, "{same}");
+    assert!(same["compared"].as_u64().unwrap() > 700, "{same}");
+    assert_eq!(same["identical"], same["compared"]);
+    assert!(
+        !log.with_extension("replay.mcap").exists(),
+        "no new log without a change"
+    );
+
+    let (ok, changed) = json(&["replay", "--json", "--set", "POS_Q0=3", &log_text]);
+    assert!(ok, "{changed}");
+    let first = &changed["first_difference"];
+    assert!(first["t"].as_f64().unwrap() > 0.0, "{changed}");
+    assert_ne!(first["logged"], first["replayed"], "{changed}");
+    assert!(log.with_extension("replay.mcap").exists());
+
+    // Not a log at all: a typed error naming the file.
+    let not_a_log = dir.join("notes.mcap");
+    std::fs::write(&not_a_log, "just text").unwrap();
+    let (ok, _, stderr) = flight(&["replay", &not_a_log.to_string_lossy()]);
+    assert!(!ok);
+    assert!(stderr.contains("not an MCAP file"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

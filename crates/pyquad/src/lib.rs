@@ -4,6 +4,7 @@
 //! finiteness here, at the boundary; errors are `ValueError`s naming the argument.
 
 mod estimation;
+mod log;
 mod planning;
 mod simulation;
 mod solver;
@@ -575,5 +576,7 @@ fn _pyquad(m: &Bound<'_, PyModule>) -> PyResult<()> {
     sim.add_function(wrap_pyfunction!(simulation::run, &sim)?)?;
     sim.add_function(wrap_pyfunction!(simulation::scenarios, &sim)?)?;
     m.add_submodule(&sim)?;
+
+    m.add_submodule(&log::module(py)?)?;
     Ok(())
 }

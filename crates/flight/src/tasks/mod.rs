@@ -453,6 +453,9 @@ pub struct TaskReport {
     pub estimate_latency_ns: Option<[u64; 3]>,
     /// Named counters (messages, drops by reason, fallbacks …).
     pub counters: Vec<(String, u64)>,
+    /// CPU time the task's thread used \[ns\] (what logging costs: the logger's).
+    #[serde(default)]
+    pub cpu_time_ns: u64,
 }
 
 impl TaskReport {
@@ -558,7 +561,8 @@ pub fn run_task(kind: TaskKind, plan: &Plan, vehicle: usize) -> Result<TaskRepor
             plan.comm_addresses.len()
         )));
     }
-    let report = match kind {
+    let cpu_start = crate::rt::thread_cpu_ns();
+    let mut report = match kind {
         TaskKind::Sensor => sensor::run(plan, vehicle)?,
         TaskKind::Control => control::run(plan, vehicle)?,
         TaskKind::Comm => comm::run(plan, vehicle)?,
@@ -570,6 +574,7 @@ pub fn run_task(kind: TaskKind, plan: &Plan, vehicle: usize) -> Result<TaskRepor
             hardware::run(plan, vehicle, settings)?
         }
     };
+    report.cpu_time_ns = crate::rt::thread_cpu_ns().saturating_sub(cpu_start);
     report.save(&plan.report_dir)?;
     Ok(report)
 }

@@ -189,9 +189,11 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
         .get("run")
         .ok_or_else(|| not_replayable("no `run` metadata: not a vehicle's flight log"))?;
     if !log.channels.contains_key(service::CONTROL_STEP) {
+        if run.contains_key("controller_profile") && run.contains_key("scenario") {
+            return replay_simulation(options, &log);
+        }
         return Err(not_replayable(
-            "no control_step channel: a simulation log (rerun it with `flight sim`) or a log \
-             from before the control journal",
+            "no control_step channel: a log from before the control journal",
         ));
     }
     let mut plan: Plan = run
@@ -374,6 +376,98 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
     }
     if let Some(out_log) = out_log {
         outcome.out = Some(out_log.finish()?);
+    }
+    Ok(outcome)
+}
+
+/// A log of `flight sim`: the simulation re-run from its metadata (the simulator is
+/// deterministic), every message compared with the logged one in order.
+fn replay_simulation(options: &ReplayOptions, log: &LogFile) -> Result<ReplayOutcome, ReplayError> {
+    let run = &log.metadata["run"];
+    let probe = crate::parameters::ParameterTable::new(
+        model::Params::default(),
+        crate::config::parse_profile(
+            &run["controller_profile"],
+            Path::new("run.controller_profile"),
+        )
+        .map_err(|e| ReplayError::NotReplayable {
+            path: options.log.clone(),
+            reason: e.to_string(),
+        })?,
+    );
+    let (mut parameter_sets, mut scenario_sets) = (Vec::new(), Vec::new());
+    for (key, value) in &options.set {
+        if probe.index_of(&key.to_uppercase()).is_some() {
+            let v: f64 = value
+                .parse()
+                .map_err(|_| ReplayError::Set(format!("{key}={value}: not a number")))?;
+            parameter_sets.push((key.to_uppercase(), v));
+        } else {
+            scenario_sets.push((key.clone(), value.clone()));
+        }
+    }
+    let keep = options.out.is_some() || !options.set.is_empty();
+    let out = options
+        .out
+        .clone()
+        .unwrap_or_else(|| options.log.with_extension("replay.mcap"));
+    let rerun = crate::simulate::rerun_log(run, &scenario_sets, &parameter_sets, &out)
+        .map_err(|e| ReplayError::Set(e.to_string()))?;
+    let replayed = crate::log_reader::read(&out)?;
+    let mut outcome = ReplayOutcome {
+        log: options.log.clone(),
+        set: options.set.clone(),
+        incarnations: 1,
+        steps: rerun.run.t.len() as u64,
+        out: keep.then(|| out.clone()),
+        ..ReplayOutcome::default()
+    };
+    let dt = rerun.run.t.get(1).copied().unwrap_or(1.0);
+    for (logged, new) in log.messages.iter().zip(&replayed.messages) {
+        outcome.compared += 1;
+        if logged.topic == new.topic
+            && logged.log_time_ns == new.log_time_ns
+            && logged.data == new.data
+        {
+            outcome.identical += 1;
+            continue;
+        }
+        outcome.differences += 1;
+        if outcome.first_difference.is_none() {
+            let t = logged.log_time_ns as f64 * 1e-9;
+            let (field, a, b) = if logged.topic != new.topic {
+                (
+                    "topic".to_owned(),
+                    Value::from(logged.topic.clone()),
+                    Value::from(new.topic.clone()),
+                )
+            } else {
+                first_difference("", &logged.data, &new.data).unwrap_or_default()
+            };
+            outcome.first_difference = Some(Difference {
+                step: (t / dt).round() as u64,
+                t,
+                topic: logged.topic.clone(),
+                field,
+                logged: a,
+                replayed: b,
+            });
+        }
+    }
+    let extra = log.messages.len().abs_diff(replayed.messages.len()) as u64;
+    if extra > 0 {
+        outcome.differences += extra;
+        outcome.first_difference.get_or_insert_with(|| Difference {
+            step: outcome.steps,
+            t: rerun.run.t.last().copied().unwrap_or(0.0),
+            topic: "(messages)".to_owned(),
+            field: "count".to_owned(),
+            logged: log.messages.len().into(),
+            replayed: replayed.messages.len().into(),
+        });
+    }
+    if !keep {
+        let _ = std::fs::remove_file(&out);
     }
     Ok(outcome)
 }

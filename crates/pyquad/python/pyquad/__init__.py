@@ -8,6 +8,10 @@ Submodules:
     payload  -- hanging-payload statics: tensions, inverse kinematics (thesis 3.1.2)
     planner  -- formation, collision avoidance, reference ramp (thesis 3.3)
     sim      -- scenarios flown by the flight software, with metrics and MCAP logs (thesis 4.1)
+    log      -- flight logs (MCAP, also ones cut short by a crash) read as numpy arrays
+    plots    -- matplotlib figures of a log, a SIL flight or a scenario result (needs matplotlib:
+                ``pip install pyquad[plots]``, imported when a figure is drawn)
+    report   -- ``python -m pyquad.report <log or results dir>``: every figure as PNG, with an index
     ground   -- a ground station for the vehicles' MAVLink 2 ground link (needs pymavlink:
                 ``pip install pyquad[ground]``; imported on first use, ``from pyquad import ground``)
 Top level:
@@ -16,6 +20,9 @@ Top level:
     Fmpc     -- the fast MPC solver (thesis 2.1.2), sizes chosen at run time
     Madgwick, quat_to_euler, PositionKf, Ekf, multilaterate, identify_inertia -- estimation (3.4-3.6)
 """
+
+import sys as _sys
+from typing import TYPE_CHECKING as _TYPE_CHECKING
 
 from ._pyquad import (
     Ekf,
@@ -29,15 +36,27 @@ from ._pyquad import (
     multilaterate,
     quat_to_euler,
 )
-from . import model, payload, planner, sim
+from . import _pyquad
+
+# The native submodules as importable modules (`import pyquad._pyquad._log`), as the type
+# stubs in _pyquad/ describe them.
+for _name in ("_log", "_model", "_payload", "_planner", "_sim"):
+    _sys.modules.setdefault(f"{__name__}._pyquad.{_name}", getattr(_pyquad, _name))
+del _name
+
+from . import log, model, payload, planner, plots, sim  # noqa: E402
+
+if _TYPE_CHECKING:  # imported on first use at run time (__getattr__ below)
+    from . import ground, report
 
 
-def __getattr__(name: str):
-    # `ground` needs pymavlink, an optional dependency: imported on first use only.
-    if name == "ground":
+def __getattr__(name: str) -> object:
+    # `ground` needs pymavlink, an optional dependency, and `report` is a command: imported on
+    # first use only.
+    if name in ("ground", "report"):
         import importlib
 
-        return importlib.import_module(".ground", __name__)
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -50,11 +69,14 @@ __all__ = [
     "dare",
     "ground",
     "identify_inertia",
+    "log",
     "model",
     "multilaterate",
     "payload",
     "planner",
+    "plots",
     "quat_to_euler",
+    "report",
     "sim",
     "__version__",
 ]

@@ -1,0 +1,18 @@
+"""Scenarios of the simulator (``pyquad.sim`` wraps these)."""
+
+from typing import Any, Optional, Sequence
+
+__all__ = ["run", "scenarios"]
+
+def run(
+    scenario: str,
+    overrides: Sequence[tuple[str, str]] = ...,
+    profile: Optional[str] = None,
+    log_path: Optional[str] = None,
+    no_log: bool = False,
+) -> dict[str, Any]:
+    """Runs a scenario; arrays t (K,), x (V, K, 12), pwm, refs, disturbance, payload_* and
+    tensions (or None), metrics (JSON text), log_path, scenario, description."""
+
+def scenarios() -> list[tuple[str, str, str]]:
+    """The shipped scenarios as (name, description, path)."""
