@@ -8,6 +8,7 @@
 
 mod cross;
 mod payload;
+mod reliability;
 mod thesis;
 
 use clap::{Parser, Subcommand};
@@ -57,6 +58,16 @@ enum Task {
     },
     /// Run the tethered-payload scenarios and write results/payload.md (+ figures).
     Payload,
+    /// Fuzz every input parser (cargo fuzz: link datagrams, scenario and parameter files, MCAP
+    /// logs) and run the property tests; writes results/reliability.md.
+    Reliability {
+        /// Inputs per fuzz target.
+        #[arg(long, default_value_t = 1_000_000)]
+        runs: u64,
+        /// At most this long per fuzz target [s] (the report says how many inputs ran).
+        #[arg(long)]
+        max_seconds: Option<u64>,
+    },
     /// Cross-build the flight binary for the Raspberry Pi (aarch64-unknown-linux-gnu) into
     /// target/cross.
     Cross {
@@ -81,6 +92,7 @@ fn main() -> ExitCode {
         Task::Thesis { jobs } => run_thesis(jobs),
         Task::Payload => run_payload(),
         Task::Cross { release, qemu } => cross::cross(release, qemu),
+        Task::Reliability { runs, max_seconds } => reliability::reliability(runs, max_seconds),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -127,8 +127,12 @@ pub fn read_bytes(path: &Path, bytes: &[u8]) -> Result<LogFile, LogReadError> {
             },
         });
     }
+    // Only the records whose length fields hold: mcap's parser reserves what a length field
+    // says before it checks it against the record (a 4 GB allocation from 20 corrupt bytes,
+    // found by the `mcap_log` fuzz target).
+    let (valid, damaged) = framing::valid_prefix(bytes);
     let records = mcap::read::ChunkFlattener::new_with_options(
-        bytes,
+        &bytes[..valid],
         mcap::read::Options::IgnoreEndMagic.into(),
     )
     .map_err(|e| LogReadError::NotMcap {
@@ -205,7 +209,221 @@ pub fn read_bytes(path: &Path, bytes: &[u8]) -> Result<LogFile, LogReadError> {
             _ => {}
         }
     }
+    if let Some(reason) = damaged
+        && matches!(log.end, LogEnd::Truncated { .. })
+    {
+        log.end = LogEnd::Truncated { reason };
+    }
     Ok(log)
+}
+
+/// The MCAP record framing checked before mcap's parser sees it: every length field (record,
+/// string, byte array, map) inside its record, chunk contents inside their chunk, record by
+/// record.
+mod framing {
+    /// The fields of a record body, in order (MCAP specification, records section).
+    #[derive(Clone, Copy)]
+    enum Field {
+        /// `n` fixed bytes.
+        Fixed(usize),
+        /// u32 length + UTF-8.
+        Str,
+        /// u32 length + bytes.
+        Bytes32,
+        /// u64 length + bytes.
+        Bytes64,
+        /// u32 byte length + string → string pairs.
+        StrMap,
+        /// u32 byte length + fixed-size entries.
+        Array32,
+        /// Everything up to the end of the record.
+        Rest,
+    }
+    use Field::*;
+
+    fn layout(op: u8) -> Option<&'static [Field]> {
+        Some(match op {
+            0x01 => &[Str, Str],                                     // header
+            0x02 => &[Fixed(20)],                                    // footer
+            0x03 => &[Fixed(2), Str, Str, Bytes32],                  // schema
+            0x04 => &[Fixed(4), Str, Str, StrMap],                   // channel
+            0x05 => &[Fixed(22), Rest],                              // message
+            0x06 => &[Fixed(28), Str, Bytes64],                      // chunk
+            0x07 => &[Fixed(2), Array32],                            // message index
+            0x08 => &[Fixed(32), Array32, Fixed(8), Str, Fixed(16)], // chunk index
+            0x09 => &[Fixed(16), Str, Str, Bytes64, Fixed(4)],       // attachment
+            0x0A => &[Fixed(40), Str, Str],                          // attachment index
+            0x0B => &[Fixed(42), Array32],                           // statistics
+            0x0C => &[Str, StrMap],                                  // metadata
+            0x0D => &[Fixed(16), Str],                               // metadata index
+            0x0E => &[Fixed(17)],                                    // summary offset
+            0x0F => &[Fixed(4)],                                     // data end
+            _ => return None,
+        })
+    }
+
+    fn u32_at(b: &[u8], at: usize) -> Option<usize> {
+        Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?) as usize)
+    }
+
+    fn u64_at(b: &[u8], at: usize) -> Option<usize> {
+        usize::try_from(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?)).ok()
+    }
+
+    /// `len` bytes at `at` inside `body`: the end.
+    fn span(body: &[u8], at: usize, len: usize) -> Option<usize> {
+        let end = at.checked_add(len)?;
+        (end <= body.len()).then_some(end)
+    }
+
+    /// Whether record `op`'s body holds together; a chunk's records are checked too.
+    fn body_ok(op: u8, body: &[u8]) -> bool {
+        let Some(fields) = layout(op) else {
+            return true; // unknown records are skipped by the reader
+        };
+        let mut at = 0;
+        let mut compression_empty = false;
+        for (i, field) in fields.iter().enumerate() {
+            let next = match field {
+                Fixed(n) => span(body, at, *n),
+                Str | Bytes32 => u32_at(body, at).and_then(|n| span(body, at + 4, n)),
+                Bytes64 => u64_at(body, at).and_then(|n| span(body, at + 8, n)),
+                StrMap => u32_at(body, at).and_then(|n| {
+                    let end = span(body, at + 4, n)?;
+                    let mut p = at + 4;
+                    while p < end {
+                        p = span(&body[..end], p + 4, u32_at(body, p)?)?;
+                    }
+                    (p == end).then_some(end)
+                }),
+                Array32 => u32_at(body, at).and_then(|n| span(body, at + 4, n)),
+                Rest => Some(body.len()),
+            };
+            let Some(next) = next else { return false };
+            if op == 0x06 && i == 1 {
+                compression_empty = next == at + 4;
+            }
+            if op == 0x06 && i == 2 {
+                // Uncompressed chunks: the declared size is the records' size, and the records
+                // frame as the file's do.
+                let records = &body[at + 8..next];
+                let declared = u64_at(body, 16).unwrap_or(usize::MAX);
+                if compression_empty && (declared != records.len() || !records_ok(records)) {
+                    return false;
+                }
+                if declared > (1 << 30) {
+                    return false;
+                }
+            }
+            at = next;
+        }
+        true
+    }
+
+    /// Whether the complete records at the start of a cut chunk's body hold together.
+    fn cut_chunk_ok(body: &[u8]) -> bool {
+        let Some(compression) = u32_at(body, 28) else {
+            return true; // not even its header: nothing of it is read
+        };
+        let start = 32 + compression + 8;
+        let (Some(declared), Some(records)) = (u64_at(body, start - 8), body.get(start..)) else {
+            return true;
+        };
+        let mut at = 0;
+        while at < records.len() {
+            let Some(len) = u64_at(records, at + 1) else {
+                return true;
+            };
+            // Past the chunk's declared records: damaged (mcap's count of what is left in the
+            // chunk underflows); past the file's end: the cut, not parsed.
+            if (at + 9).checked_add(len).is_none_or(|end| end > declared) {
+                return false;
+            }
+            let Some(end) = span(records, at + 9, len) else {
+                return true;
+            };
+            if !body_ok(records[at], &records[at + 9..end]) {
+                return false;
+            }
+            at = end;
+        }
+        true
+    }
+
+    /// Whether every record of `b` (opcode, u64 length, body) holds together.
+    fn records_ok(b: &[u8]) -> bool {
+        let mut at = 0;
+        while at < b.len() {
+            let Some(len) = u64_at(b, at + 1) else {
+                return false;
+            };
+            let Some(end) = span(b, at + 9, len) else {
+                return false;
+            };
+            if !body_ok(b[at], &b[at + 9..end]) {
+                return false;
+            }
+            at = end;
+        }
+        true
+    }
+
+    /// The length of the file's prefix mcap may parse (magic included) and, when that is not
+    /// all of it, why: the first record whose length fields do not hold, or a record cut by the
+    /// file's end (a cut chunk whose complete records hold is passed whole: mcap reads them).
+    pub(super) fn valid_prefix(bytes: &[u8]) -> (usize, Option<String>) {
+        const MAGIC: usize = 8;
+        let mut at = MAGIC;
+        while at < bytes.len() {
+            let op = bytes[at];
+            let Some(len) = u64_at(bytes, at + 1) else {
+                return (
+                    at,
+                    Some(format!("the file ends inside the record at byte {at}")),
+                );
+            };
+            let Some(end) = span(bytes, at + 9, len) else {
+                // mcap streams a chunk's records as they come (a chunk cut by a crash still
+                // gives its complete records): a cut chunk goes to it whole if the records it
+                // has hold; any other record past the end is left out (mcap would add its
+                // length to the offset unchecked).
+                let plausible = (at + 9).checked_add(len).is_some();
+                if op == 0x06 && plausible {
+                    if cut_chunk_ok(&bytes[(at + 9).min(bytes.len())..]) {
+                        return (bytes.len(), None);
+                    }
+                    return (
+                        at,
+                        Some(format!(
+                            "chunk at byte {at}: a length field of a record in it points \
+                             outside the record"
+                        )),
+                    );
+                }
+                return (
+                    at,
+                    Some(format!(
+                        "the file ends inside the record at byte {at} (opcode {op:#04x}, {len} \
+                         bytes long)"
+                    )),
+                );
+            };
+            if !body_ok(op, &bytes[at + 9..end]) {
+                return (
+                    at,
+                    Some(format!(
+                        "record at byte {at} (opcode {op:#04x}): a length field points outside it"
+                    )),
+                );
+            }
+            at = end;
+            if op == 0x02 {
+                // The footer, then the closing magic.
+                return (bytes.len(), None);
+            }
+        }
+        (bytes.len(), None)
+    }
 }
 
 impl LogFile {
@@ -794,6 +1012,58 @@ mod tests {
         assert_eq!(row[9], "", "null is an empty field");
         assert_eq!(row[11].parse::<f64>().unwrap(), 0.1 * 2.0 + 1e-17);
         std::fs::remove_file(&path).ok();
+    }
+
+    /// The `mcap_log` fuzz target's find: a record whose length field claims ~4 GB made mcap's
+    /// parser reserve it (out of memory). Now the records before it read and the log says
+    /// where it stopped.
+    #[test]
+    fn a_length_field_pointing_outside_its_record_stops_the_reading_there() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/data/mcap_oversized_length.mcap"
+        ));
+        let log = read(path).unwrap();
+        match &log.end {
+            LogEnd::Truncated { reason } => {
+                assert!(reason.contains("length field"), "{reason}")
+            }
+            LogEnd::Complete => panic!("a damaged file read as complete"),
+        }
+        // The second find: a record in a cut chunk longer than the chunk (mcap's count of what
+        // is left underflowed: a panic with overflow checks, garbage without).
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/data/mcap_record_past_its_chunk.mcap"
+        ));
+        let log = read(path).unwrap();
+        assert!(
+            matches!(&log.end, LogEnd::Truncated { reason } if reason.contains("length field")),
+            "{:?}",
+            log.end
+        );
+        // The third: a record 2⁶⁴ − 2 bytes long at the end (mcap's offset overflowed).
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/data/mcap_record_longer_than_memory.mcap"
+        ));
+        let log = read(path).unwrap();
+        assert!(
+            matches!(&log.end, LogEnd::Truncated { reason } if reason.contains("ends inside the record")),
+            "{:?}",
+            log.end
+        );
+        assert!(!log.messages.is_empty());
+        // A well-framed log of our own passes the check whole.
+        let ours =
+            std::env::temp_dir().join(format!("log-reader-frame-{}.mcap", std::process::id()));
+        write_log(&ours, 3000);
+        let bytes = std::fs::read(&ours).unwrap();
+        assert_eq!(framing::valid_prefix(&bytes), (bytes.len(), None));
+        // A string length pushed past its record in a channel record: caught.
+        let log = read_bytes(&ours, &bytes).unwrap();
+        assert_eq!(log.end, LogEnd::Complete);
+        std::fs::remove_file(&ours).ok();
     }
 
     #[test]
