@@ -235,17 +235,8 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
         ))
     };
     let (_, probe) = build(&plan)?;
-    let mut parameter_sets = Vec::new();
-    for (key, value) in &options.set {
-        if probe.index_of(&key.to_uppercase()).is_some() {
-            let v: f64 = value
-                .parse()
-                .map_err(|_| ReplayError::Set(format!("{key}={value}: not a number")))?;
-            parameter_sets.push((key.to_uppercase(), v));
-        } else {
-            plan.overrides.push((key.clone(), value.clone()));
-        }
-    }
+    let (parameter_sets, scenario_sets) = split_sets(&options.set, &probe)?;
+    plan.overrides.extend(scenario_sets);
     let (scenario, mut table) = build(&plan)?;
     for (name, value) in &parameter_sets {
         table
@@ -380,6 +371,29 @@ pub fn replay(options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
     Ok(outcome)
 }
 
+/// `--set` pairs split into PARAM names of `table` (upper-cased, with their numbers) and
+/// scenario keys.
+type Sets = (Vec<(String, f64)>, Vec<(String, String)>);
+
+fn split_sets(
+    set: &[(String, String)],
+    table: &crate::parameters::ParameterTable,
+) -> Result<Sets, ReplayError> {
+    let (mut parameters, mut scenario) = (Vec::new(), Vec::new());
+    for (key, value) in set {
+        let name = key.to_uppercase();
+        if table.index_of(&name).is_some() {
+            let v: f64 = value
+                .parse()
+                .map_err(|_| ReplayError::Set(format!("{key}={value}: not a number")))?;
+            parameters.push((name, v));
+        } else {
+            scenario.push((key.clone(), value.clone()));
+        }
+    }
+    Ok((parameters, scenario))
+}
+
 /// A log of `flight sim`: the simulation re-run from its metadata (the simulator is
 /// deterministic), every message compared with the logged one in order.
 fn replay_simulation(options: &ReplayOptions, log: &LogFile) -> Result<ReplayOutcome, ReplayError> {
@@ -395,17 +409,7 @@ fn replay_simulation(options: &ReplayOptions, log: &LogFile) -> Result<ReplayOut
             reason: e.to_string(),
         })?,
     );
-    let (mut parameter_sets, mut scenario_sets) = (Vec::new(), Vec::new());
-    for (key, value) in &options.set {
-        if probe.index_of(&key.to_uppercase()).is_some() {
-            let v: f64 = value
-                .parse()
-                .map_err(|_| ReplayError::Set(format!("{key}={value}: not a number")))?;
-            parameter_sets.push((key.to_uppercase(), v));
-        } else {
-            scenario_sets.push((key.clone(), value.clone()));
-        }
-    }
+    let (parameter_sets, scenario_sets) = split_sets(&options.set, &probe)?;
     let keep = options.out.is_some() || !options.set.is_empty();
     let out = options
         .out
