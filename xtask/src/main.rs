@@ -67,6 +67,15 @@ enum Task {
         /// At most this long per fuzz target [s] (the report says how many inputs ran).
         #[arg(long)]
         max_seconds: Option<u64>,
+        /// Length of the SIL soak on the task processes, in real time [min] (0: skip).
+        #[arg(long, default_value_t = 10.0)]
+        soak_minutes: f64,
+        /// Length of the in-process soak [min of flight time] (0: skip).
+        #[arg(long, default_value_t = 60.0)]
+        long_minutes: f64,
+        /// Skip the fuzz targets (fault trials, soaks and property tests only).
+        #[arg(long)]
+        no_fuzz: bool,
     },
     /// Cross-build the flight binary for the Raspberry Pi (aarch64-unknown-linux-gnu) into
     /// target/cross.
@@ -92,7 +101,19 @@ fn main() -> ExitCode {
         Task::Thesis { jobs } => run_thesis(jobs),
         Task::Payload => run_payload(),
         Task::Cross { release, qemu } => cross::cross(release, qemu),
-        Task::Reliability { runs, max_seconds } => reliability::reliability(runs, max_seconds),
+        Task::Reliability {
+            runs,
+            max_seconds,
+            soak_minutes,
+            long_minutes,
+            no_fuzz,
+        } => reliability::reliability(&reliability::Options {
+            runs,
+            max_seconds,
+            soak_minutes,
+            long_minutes,
+            fuzz: !no_fuzz,
+        }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,7 +1,8 @@
 //! `cargo xtask reliability`: the fuzz targets of `fuzz/` (cargo fuzz, libFuzzer with
 //! AddressSanitizer on nightly) from seeds made of the project's own files and frames, each for
-//! a fixed number of inputs, and the property-test suites; writes what was tried and what broke
-//! to `results/reliability.md`.
+//! a fixed number of inputs, the property-test suites, the fault trials (`flight faults`), the
+//! in-process soak of an hour and the SIL soak of ten minutes (`flight soak`); writes what was
+//! tried and what broke to `results/reliability.md`.
 //!
 //! Installs what it needs: the nightly toolchain (minimal profile) and `cargo-fuzz`.
 
@@ -214,15 +215,52 @@ fn fuzz_target(
     })
 }
 
+/// What `cargo xtask reliability` runs.
+pub struct Options {
+    /// Inputs per fuzz target.
+    pub runs: u64,
+    /// At most this long per fuzz target \[s\].
+    pub max_seconds: Option<u64>,
+    /// SIL soak \[min\], 0: none.
+    pub soak_minutes: f64,
+    /// In-process soak \[min\], 0: none.
+    pub long_minutes: f64,
+    /// Run the fuzz targets.
+    pub fuzz: bool,
+}
+
+/// A `flight` command's markdown output and whether it passed.
+fn flight_report(what: &str, args: &[&str]) -> (String, bool) {
+    eprintln!("\n== {what}: flight {}", args.join(" "));
+    let out = cargo()
+        .args(["run", "-q", "-p", "flight", "--"])
+        .args(args)
+        .output();
+    match out {
+        Ok(out) => (
+            String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .filter(|l| !l.starts_with("report: "))
+                .collect::<Vec<_>>()
+                .join("\n"),
+            out.status.success(),
+        ),
+        Err(e) => (format!("could not run flight: {e}"), false),
+    }
+}
+
 /// Runs the suite; `runs` inputs per fuzz target, or fewer if `max_seconds` per target pass
 /// first (the table says how many ran).
-pub fn reliability(runs: u64, max_seconds: Option<u64>) -> Result<(), String> {
-    ensure_fuzz_tools()?;
-    let corpus = root().join("fuzz").join("corpus");
-    seed(&corpus)?;
+pub fn reliability(options: &Options) -> Result<(), String> {
+    let (runs, max_seconds) = (options.runs, options.max_seconds);
     let mut fuzz = Vec::new();
-    for target in TARGETS {
-        fuzz.push(fuzz_target(target, runs, max_seconds, &corpus)?);
+    if options.fuzz {
+        ensure_fuzz_tools()?;
+        let corpus = root().join("fuzz").join("corpus");
+        seed(&corpus)?;
+        for target in TARGETS {
+            fuzz.push(fuzz_target(target, runs, max_seconds, &corpus)?);
+        }
     }
     let mut properties = Vec::new();
     for (krate, test, what) in PROPERTY_SUITES {
@@ -243,6 +281,9 @@ pub fn reliability(runs: u64, max_seconds: Option<u64>) -> Result<(), String> {
          report or a failed assertion of the target (e.g. a non-finite value accepted) is a crash.\n\n\
          | target | feeds | inputs run | coverage (edges) | corpus | time | crashes |\n|---|---|---|---|---|---|---|\n",
     );
+    if fuzz.is_empty() {
+        md += "| (not run this time: `--no-fuzz`) | | | | | | |\n";
+    }
     for f in &fuzz {
         md += &format!(
             "| `{}` | {} | {} | {} | {} | {:.0} s | {} |\n",
@@ -264,9 +305,46 @@ pub fn reliability(runs: u64, max_seconds: Option<u64>) -> Result<(), String> {
             if *ok { "passed" } else { "**failed**" }
         );
     }
-    md += "\n## Not covered yet\n\nFault injection declared in scenario files, the 10-minute SIL \
-           soak and the 1-hour in-process run of issue 11 are not built yet; `flight sil --fault` \
-           covers kill-control, restart-control, fix-loss and silence (tests/sil.rs).\n";
+    let (trials, trials_ok) = flight_report("fault trials", &["faults"]);
+    md += &format!(
+        "\n## Fault trials (`flight faults`)\n\n`sil_formation` on its simulated IMU and UWB, flown \
+         in process once without faults and once per fault on vehicle 1 from t = 10 s (30 s each). \
+         The task kill is tried on the processes (`tests/sil.rs`: a SIGKILLed control process is \
+         noticed within 100 ms, the vehicle lands on the sensor task's fallback, a restarted one \
+         rejoins); the scenario faults on the processes too (`scenario_faults_act_on_the_task_processes`).\n\n{trials}\n"
+    );
+    let mut soaks_ok = true;
+    let mut soak = |title: &str, args: Vec<String>| {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (text, ok) = flight_report(title, &args);
+        soaks_ok &= ok;
+        format!("\n## {title}\n\n{text}\n")
+    };
+    if options.long_minutes > 0.0 {
+        md += &soak(
+            "In-process soak (`flight soak --in-process`)",
+            vec![
+                "soak".into(),
+                "--in-process".into(),
+                "--minutes".into(),
+                options.long_minutes.to_string(),
+            ],
+        );
+    }
+    if options.soak_minutes > 0.0 {
+        md += &soak(
+            "SIL soak (`flight soak`)",
+            vec![
+                "soak".into(),
+                "--minutes".into(),
+                options.soak_minutes.to_string(),
+            ],
+        );
+    }
+    md += "\nIn CI (`cargo xtask test`): the fault trials (`crates/flight/tests/faults.rs`), each \
+           fault kind's effect (`crates/sim/tests/faults.rs`), the scenario faults and the unsigned, \
+           replayed and malformed frames on the task processes (`crates/flight/tests/sil.rs`), the \
+           property tests and the seeded link fuzz loop; this report is the long version.\n";
     let path: PathBuf = root().join("results").join("reliability.md");
     std::fs::create_dir_all(path.parent().unwrap_or(Path::new("."))).map_err(|e| e.to_string())?;
     std::fs::write(&path, &md).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -277,11 +355,12 @@ pub fn reliability(runs: u64, max_seconds: Option<u64>) -> Result<(), String> {
         .map(|f| f.target.name)
         .collect();
     let failed = properties.iter().filter(|p| !p.3).count();
-    if crashed.is_empty() && failed == 0 {
+    if crashed.is_empty() && failed == 0 && trials_ok && soaks_ok {
         Ok(())
     } else {
         Err(format!(
-            "fuzz targets that crashed: {crashed:?}; property suites failed: {failed} (see {})",
+            "fuzz targets that crashed: {crashed:?}; property suites failed: {failed}; fault \
+             trials as expected: {trials_ok}; soaks passed: {soaks_ok} (see {})",
             path.display()
         ))
     }

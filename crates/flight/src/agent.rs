@@ -203,6 +203,12 @@ impl Agent {
     pub fn observer(&self) -> Option<&Observer> {
         self.observer.as_ref()
     }
+
+    /// The observer, to tell it what the failsafe knows ([`Observer::set_on_ground`],
+    /// [`Observer::set_expect_contact`]).
+    pub fn observer_mut(&mut self) -> Option<&mut Observer> {
+        self.observer.as_mut()
+    }
 }
 
 fn us(t: f64) -> u64 {

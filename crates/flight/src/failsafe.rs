@@ -27,7 +27,7 @@
 use nalgebra::Vector3;
 
 /// Flight mode of the failsafe state machine (wire code in parentheses).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[repr(u8)]
 pub enum Mode {
     /// 0: motors off, arming refused until the checks pass.
@@ -68,7 +68,7 @@ impl TryFrom<u8> for Mode {
 }
 
 /// What caused a mode change (wire code in parentheses).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[repr(u8)]
 pub enum Trigger {
     /// 0: a normal transition (operator command or mission sequence).
@@ -102,7 +102,7 @@ impl TryFrom<u8> for Trigger {
 }
 
 /// The reaction the failsafe chose (wire code in parentheses).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, PartialOrd, Ord, serde::Serialize)]
 #[repr(u8)]
 pub enum Reaction {
     /// 0: none (a normal transition).
@@ -190,6 +190,19 @@ pub struct FailsafeSettings {
     /// How long the landed condition must hold before the motors stop \[s\]: one low, slow
     /// estimate (a glitch of the estimator) must not switch the motors off in the air.
     pub landed_time: f64,
+    /// Landing below [`FailsafeSettings::landed_thrust_altitude`] with the commanded thrust at
+    /// most this fraction of the hover thrust (for `landed_time`) is also landed: the vehicle
+    /// stands on the ground, since the controller cannot make it sink. A touchdown stops the
+    /// vehicle with a force the IMU-driven estimate does not see, so after one the estimated
+    /// vertical speed may stay at the descent rate for seconds (fault trials).
+    pub landed_thrust: f64,
+    /// Estimated altitude below which [`FailsafeSettings::landed_thrust`] applies \[m\].
+    pub landed_thrust_altitude: f64,
+    /// Below this altitude a descent sinks at [`FailsafeSettings::final_descent_rate`] \[m\].
+    pub final_descent_altitude: f64,
+    /// Sink rate of the last part of a descent \[m/s\]: at the full rate the altitude loop's
+    /// tracking error (±0.15 m/s) made touchdowns up to 0.56 m/s (fault trials).
+    pub final_descent_rate: f64,
 }
 
 impl Default for FailsafeSettings {
@@ -205,6 +218,10 @@ impl Default for FailsafeSettings {
             descent_rate: 0.3,
             climb_rate: 0.5,
             landed_time: 0.5,
+            landed_thrust: 0.75,
+            landed_thrust_altitude: 0.3,
+            final_descent_altitude: 0.5,
+            final_descent_rate: 0.15,
         }
     }
 }
@@ -264,6 +281,8 @@ pub struct Failsafe {
     /// Since when the landed condition holds, while landing.
     landed_since: Option<f64>,
     misses: u32,
+    /// The newest command's thrust as a fraction of the hover thrust.
+    thrust_fraction: Option<f64>,
 }
 
 impl Failsafe {
@@ -284,6 +303,7 @@ impl Failsafe {
             last_tick: 0.0,
             landed_since: None,
             misses: 0,
+            thrust_fraction: None,
         }
     }
 
@@ -426,6 +446,12 @@ impl Failsafe {
         self.misses = miss_streak;
     }
 
+    /// The thrust of the newest command, as a fraction of the hover thrust (for the landing
+    /// detector, [`FailsafeSettings::landed_thrust`]).
+    pub fn thrust(&mut self, hover_fraction: f64) {
+        self.thrust_fraction = hover_fraction.is_finite().then_some(hover_fraction);
+    }
+
     /// iceoryx2 reported the control task's node dead.
     pub fn control_dead(&mut self) {
         self.last_command = None;
@@ -538,8 +564,9 @@ impl Failsafe {
             ));
         }
         let low_and_slow = self.mode == Mode::Landing
-            && position.z <= s.landed_altitude
-            && vz.abs() <= s.landed_speed;
+            && ((position.z <= s.landed_altitude && vz.abs() <= s.landed_speed)
+                || (position.z <= s.landed_thrust_altitude
+                    && self.thrust_fraction.is_some_and(|f| f <= s.landed_thrust)));
         self.landed_since = low_and_slow.then(|| self.landed_since.unwrap_or(t));
         if self
             .landed_since
@@ -595,8 +622,17 @@ pub fn setpoint(
         (Mode::Flying, Reaction::None) => Setpoint::Mission,
         (Mode::Flying, _) => Setpoint::Position(*anchor),
         (Mode::Landing, _) => {
-            // Sink at the descent rate; aim below the ground at the end so the vehicle settles.
-            let z = (anchor.z - settings.descent_rate * elapsed).max(-0.2);
+            // Sink at the descent rate, the last `final_descent_altitude` at the final rate
+            // (the altitude loop's tracking error is then a smaller share of the touchdown
+            // speed); aim below the ground at the end so the vehicle settles.
+            let slow_from = anchor.z.min(settings.final_descent_altitude);
+            let fast_time = (anchor.z - slow_from) / settings.descent_rate.max(1e-3);
+            let z = if elapsed <= fast_time {
+                anchor.z - settings.descent_rate * elapsed
+            } else {
+                slow_from - settings.final_descent_rate * (elapsed - fast_time)
+            };
+            let z = z.max(-0.2);
             Setpoint::Position(Vector3::new(anchor.x, anchor.y, z))
         }
     }

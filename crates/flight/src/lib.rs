@@ -22,6 +22,7 @@
 pub mod agent;
 pub mod config;
 pub mod failsafe;
+pub mod fault_trials;
 #[cfg(feature = "runtime")]
 pub mod ipc;
 #[cfg(feature = "runtime")]
@@ -31,7 +32,9 @@ pub mod log_reader;
 pub mod observer;
 pub mod parameters;
 pub mod rt;
+pub mod sim_vehicle;
 pub mod simulate;
+pub mod soak;
 #[cfg(feature = "runtime")]
 pub mod tasks;
 #[cfg(feature = "runtime")]
@@ -39,4 +42,5 @@ pub mod topics;
 
 pub use agent::{Agent, AgentTelemetry};
 pub use observer::{Observer, ObserverSettings, ObserverStats};
+pub use sim_vehicle::SimVehicle;
 pub use simulate::{FLAGSHIP_SCENARIO, SimOptions, SimOutcome, SimulateError, run_scenario};

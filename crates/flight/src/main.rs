@@ -45,6 +45,54 @@ enum Command {
     },
     /// List the scenarios.
     Scenarios,
+    /// The soak (issue 11): `sil_formation` for minutes on the task processes in real time
+    /// (or, with --in-process, as long as asked in process) with random faults at a fixed
+    /// seed; checks no crash, PWM in [0, 100] %, no collision, no hard touchdown, every vehicle
+    /// landed or holding at the end, and (on the processes) memory flat and logs complete.
+    /// Writes `<report-dir>/soak.md` and `soak.json`; exits non-zero when a check fails.
+    Soak {
+        /// Flight time [min].
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Seed of the fault schedule.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Fly in process (deterministic, faster than real time) instead of on the processes.
+        #[arg(long)]
+        in_process: bool,
+        /// Scenario name or path (default sil_formation).
+        #[arg(long, default_value = "sil_formation")]
+        scenario: String,
+        /// Where the plan, reports, logs and the soak report go (default results/soak/<mode>).
+        #[arg(long)]
+        report_dir: Option<PathBuf>,
+    },
+    /// Fault trials (issue 11): fly a scenario in process once without faults, then once per
+    /// standard fault (IMU NaN burst and dropouts, accelerometer saturation, UWB outliers, 3 s
+    /// fix loss, delay spike to 30 steps, packet loss, reordering, a peer vanishing, a motor at
+    /// 70 %, a deadline-miss streak) on one vehicle, and judge each: recovered, or the
+    /// failsafe's reaction; PWM in [0, 100] %, no collision, no hard touchdown. Exits non-zero
+    /// when a trial is not as expected.
+    Faults {
+        /// Scenario name in scenarios/ or path (it should simulate the sensors).
+        #[arg(default_value = "sil_formation")]
+        scenario: String,
+        /// Override a scenario key, as for `sim` (default duration: 30 s).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Controller profile name or path (default: the scenario's).
+        #[arg(long)]
+        profile: Option<String>,
+        /// The vehicle the faults hit.
+        #[arg(long, default_value_t = 1)]
+        vehicle: usize,
+        /// When the faults start [s].
+        #[arg(long, default_value_t = 10.0)]
+        at: f64,
+        /// Print the outcomes as JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Software in the loop: fly a scenario in real time with the vehicles' task processes
     /// (sensor, control, comm per vehicle) over iceoryx2, the simulator standing in for the
     /// IMU, motors and positioning system.
@@ -222,6 +270,138 @@ fn parse_overrides(items: Vec<String>) -> Result<Vec<(String, String)>, String> 
         .collect()
 }
 
+/// `flight soak` (see [`Command::Soak`]).
+fn soak(
+    minutes: f64,
+    seed: u64,
+    in_process: bool,
+    scenario: &str,
+    report_dir: Option<PathBuf>,
+) -> ExitCode {
+    let fail = |e: String| {
+        eprintln!("error: {e}");
+        ExitCode::from(2)
+    };
+    if !(minutes.is_finite() && minutes > 0.0 && minutes <= 24.0 * 60.0) {
+        return fail(format!("--minutes must be in (0, 1440] (is {minutes})"));
+    }
+    let duration = minutes * 60.0;
+    let dir = report_dir.unwrap_or_else(|| {
+        PathBuf::from("results/soak").join(if in_process { "in_process" } else { "sil" })
+    });
+    let path = flight::simulate::scenario_path(scenario);
+    let report = if in_process {
+        let base = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) => return fail(format!("{}: {e}", path.display())),
+        };
+        let profile = match sim::Scenario::from_toml_str(&base) {
+            Ok(s) => s.controller_profile,
+            Err(e) => return fail(e.to_string()),
+        };
+        let config = match flight::config::load_profile(&profile) {
+            Ok((c, _)) => c,
+            Err(e) => return fail(e.to_string()),
+        };
+        let bar = ProgressBar::new(1000);
+        let r = flight::soak::in_process(&base, duration, seed, config, &mut |f| {
+            bar.set_position((f * 1000.0) as u64)
+        });
+        bar.finish_and_clear();
+        r.map_err(|e| e.to_string())
+    } else {
+        flight::tasks::install_stop_handler();
+        eprintln!(
+            "SIL soak: {minutes} min in real time, reports in {}",
+            dir.display()
+        );
+        flight::soak::sil(&path, duration, seed, &dir).map_err(|e| e.to_string())
+    };
+    let report = match report {
+        Ok(r) => r,
+        Err(e) => return fail(e),
+    };
+    let md = report.markdown();
+    let written = std::fs::create_dir_all(&dir)
+        .and_then(|()| std::fs::write(dir.join("soak.md"), &md))
+        .and_then(|()| {
+            std::fs::write(
+                dir.join("soak.json"),
+                serde_json::to_string_pretty(&report).unwrap_or_default(),
+            )
+        });
+    if let Err(e) = written {
+        return fail(format!("{}: {e}", dir.display()));
+    }
+    print!("{md}");
+    println!("report: {}", dir.join("soak.md").display());
+    if report.problems.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
+/// `flight faults` (see [`Command::Faults`]).
+fn fault_trials(
+    scenario: &str,
+    overrides: Vec<String>,
+    profile: Option<String>,
+    vehicle: usize,
+    at: f64,
+    json: bool,
+) -> ExitCode {
+    use flight::fault_trials::{markdown, run_trials, standard_trials};
+    let fail = |e: String| {
+        eprintln!("error: {e}");
+        ExitCode::from(2)
+    };
+    let mut pairs = vec![("duration".to_string(), "30".to_string())];
+    match parse_overrides(overrides) {
+        Ok(o) => pairs.extend(o),
+        Err(e) => return fail(e),
+    }
+    let path = flight::simulate::scenario_path(scenario);
+    let base = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) => return fail(format!("{}: {e}", path.display())),
+    };
+    let scenario_profile = match flight::simulate::load_scenario(scenario, &pairs) {
+        Ok((s, _)) => s.controller_profile,
+        Err(e) => return fail(e.to_string()),
+    };
+    if !(at.is_finite() && at >= 0.0) {
+        return fail(format!("--at must be a time ≥ 0 s (is {at})"));
+    }
+    let config = match flight::config::load_profile(profile.as_deref().unwrap_or(&scenario_profile))
+    {
+        Ok((c, _)) => c,
+        Err(e) => return fail(e.to_string()),
+    };
+    let trials = standard_trials(vehicle, at);
+    let bar = ProgressBar::new(trials.len() as u64 + 1);
+    let outcomes = match run_trials(&base, &pairs, config, &trials, &mut |done, _| {
+        bar.set_position(done as u64)
+    }) {
+        Ok(o) => o,
+        Err(e) => return fail(e.to_string()),
+    };
+    bar.finish_and_clear();
+    if json {
+        match serde_json::to_string_pretty(&outcomes) {
+            Ok(text) => println!("{text}"),
+            Err(e) => return fail(e.to_string()),
+        }
+    } else {
+        print!("{}", markdown(&outcomes));
+    }
+    if outcomes.iter().all(|o| o.as_expected) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let command = cli.command.unwrap_or(Command::Sim {
@@ -234,6 +414,21 @@ fn main() -> ExitCode {
         quiet: false,
     });
     match command {
+        Command::Soak {
+            minutes,
+            seed,
+            in_process,
+            scenario,
+            report_dir,
+        } => soak(minutes, seed, in_process, &scenario, report_dir),
+        Command::Faults {
+            scenario,
+            overrides,
+            profile,
+            vehicle,
+            at,
+            json,
+        } => fault_trials(&scenario, overrides, profile, vehicle, at, json),
         Command::Task {
             kind,
             plan,

@@ -90,6 +90,17 @@ pub fn hover_output(
     }
 }
 
+/// The longest gap in the IMU samples bridged on the model \[s\]; after a longer one the
+/// sample is fused as the next (the estimate is then the fixes' to correct).
+pub const MAX_IMU_GAP: f64 = 2.0;
+
+/// Upward specific force beyond the thrust's that marks a touchdown while landing \[m/s²\]
+/// (half a g: a 5 cm/s stop within a 10 ms sample).
+pub const TOUCHDOWN_ACCEL: f64 = 5.0;
+
+/// χ²₁(0.999): a single range whose normalised innovation exceeds it is an outlier.
+const RANGE_GATE: f64 = 10.83;
+
 /// The EKF in the loop: the 15-state filter (3.69)–(3.71) or the decoupled 6 + 9 (3.72)–(3.75).
 #[derive(Clone, Debug)]
 enum Filter {
@@ -155,6 +166,25 @@ impl Filter {
         }
     }
 
+    /// The ground (z = 0, flat: `docs/deviations.md` S3) bounds the estimate: an altitude
+    /// below it is set to it, and a sinking speed there to zero (a projection of the mean onto
+    /// the feasible set). Returns whether it acted.
+    fn constrain_above_ground(&mut self) -> bool {
+        let (z, vz) = match self {
+            Filter::Full(f) => (&mut f.x[2], 5),
+            Filter::Decoupled(f) => (&mut f.x_pos[2], 5),
+        };
+        if !(*z < 0.0) {
+            return false;
+        }
+        *z = 0.0;
+        match self {
+            Filter::Full(f) => f.x[vz] = f.x[vz].max(0.0),
+            Filter::Decoupled(f) => f.x_pos[vz] = f.x_pos[vz].max(0.0),
+        }
+        true
+    }
+
     /// Roll and pitch estimates lowered by `(d_roll, d_pitch)`, d̃_x,y raised by `(dx, dy)`.
     fn shift_tilt(&mut self, d_roll: f64, d_pitch: f64, dx: f64, dy: f64) {
         match self {
@@ -170,6 +200,25 @@ impl Filter {
                 f.x_pos[6] += dx;
                 f.x_pos[7] += dy;
             }
+        }
+    }
+
+    /// The velocity variances raised to at least `v_var` (after a gap the model bridged), the
+    /// velocity's cross-covariances dropped, so that the next fixes correct the velocity.
+    fn inflate_velocity(&mut self, v_var: f64) {
+        fn inflate<const N: usize>(cov: &mut nalgebra::SMatrix<f64, N, N>, v0: usize, v_var: f64) {
+            for i in v0..v0 + 3 {
+                let old = cov[(i, i)];
+                for j in 0..N {
+                    cov[(i, j)] = 0.0;
+                    cov[(j, i)] = 0.0;
+                }
+                cov[(i, i)] = old.max(v_var);
+            }
+        }
+        match self {
+            Filter::Full(f) => inflate(&mut f.p, 3, v_var),
+            Filter::Decoupled(f) => inflate(&mut f.p_pos, 3, v_var),
         }
     }
 
@@ -284,6 +333,14 @@ pub struct ObserverSettings {
     pub recover_after: f64,
     /// Velocity variance after a lock-out recovery \[(m/s)²\].
     pub recovery_velocity_variance: f64,
+    /// A lock-out recovery re-initialises only at a fix whose RMS range residual is at most
+    /// this \[m\] (1.5 σ of the ranges: four ranges of pure noise leave about σ/2).
+    pub recovery_max_rms: f64,
+    /// Per-step process noise of the vertical velocity while a landing nears the ground
+    /// ([`Observer::set_expect_contact`]) \[(m/s)²\]: the touchdown stops the vehicle with a
+    /// force no model predicts (and a ±2 g accelerometer clips), so the fixes must be able to
+    /// take the vertical velocity over.
+    pub contact_velocity_noise: f64,
     /// Tilt-error feedback gain \[1/s\]. The decoupled filter's d̃_x,y absorbs the tilt error of
     /// the attitude estimate (gyro-bias residual, O1) together with a real horizontal force;
     /// the accelerometer shows only the real force (its disturbance is insensitive to the tilt
@@ -372,8 +429,13 @@ impl Default for ObserverSettings {
             range_std: 0.1,
             max_rms_residual: 0.25,
             fix_gate: 16.27,
-            recover_after: 1.0,
+            // Half the failsafe's fix timeout (1 s): a filter locked out by its own drift
+            // re-initialises before the vehicle counts its position as lost (the soak: a 0.2 s
+            // IMU gap after 10 min of hover, P tiny, the fixes gated, a descent at 1 s).
+            recover_after: 0.5,
             recovery_velocity_variance: 0.04,
+            recovery_max_rms: 0.15,
+            contact_velocity_noise: 1e-4,
             tilt_gain: 0.3,
             tilt_bias_gain: 0.01,
             tilt_time_constant: 1.0,
@@ -399,6 +461,15 @@ pub struct ObserverStats {
     pub fixes_rejected_residual: u32,
     /// Fixes refused by the innovation gate ([`ObserverSettings::fix_gate`]).
     pub fixes_gated: u32,
+    /// Fixes the gate refused that passed it without one range the prediction showed to be
+    /// an outlier (that range dropped: [`Observer::ranges`]).
+    pub ranges_isolated: u32,
+    /// Gaps in the IMU samples (longer than 1.5 periods) bridged on the model.
+    pub imu_gaps: u32,
+    /// EKF steps that ended below the ground and were set onto it.
+    pub below_ground: u32,
+    /// Touchdowns the accelerometer showed during a landing ([`Observer::set_expect_contact`]).
+    pub touchdowns: u32,
     /// Lock-out recoveries: the gate had refused every fix for longer than
     /// [`ObserverSettings::recover_after`] and the position filter was re-initialised at a fix.
     pub recoveries: u32,
@@ -459,6 +530,11 @@ pub struct Observer {
     feedforward_disturbance: Option<Vector3<f64>>,
     /// The vehicle rests on the ground ([`Observer::set_on_ground`]).
     on_ground: bool,
+    /// A landing nears the ground ([`Observer::set_expect_contact`]).
+    expect_contact: bool,
+    /// While [`Observer::set_expect_contact`]: the accelerometer showed the touchdown; the
+    /// vehicle is treated as resting on the ground from then on.
+    touched_down: bool,
     /// Roll and pitch corrections applied by the tilt loop so far \[rad\].
     tilt_corrected: Vector3<f64>,
     /// Innovation `fix − p̂` and its normalised square of the newest fix tested by the gate.
@@ -515,6 +591,8 @@ impl Observer {
             accel_disturbance_lp: None,
             feedforward_disturbance: None,
             on_ground: false,
+            expect_contact: false,
+            touched_down: false,
             tilt_corrected: Vector3::zeros(),
             last_innovation: Vector3::zeros(),
             last_nis: 0.0,
@@ -576,6 +654,34 @@ impl Observer {
         self.on_ground = on_ground;
     }
 
+    /// Whether a landing nears the ground (the failsafe knows: mode Landing, low): the
+    /// vertical velocity's process noise is then
+    /// [`ObserverSettings::contact_velocity_noise`], so that the fixes correct the estimate
+    /// after a touchdown, and an upward push of the accelerometer that the thrust does not
+    /// explain (more than [`TOUCHDOWN_ACCEL`], or an axis saturated upwards) is the touchdown
+    /// itself: from then on the vehicle rests on the ground ([`Observer::set_on_ground`]'s
+    /// zero-velocity update), so the controller does not brake a descent that already ended
+    /// (which lifted the vehicle off again). Without it the estimate sank on through the
+    /// ground at the descent rate while the vehicle stood, the fixes were gated out, and the
+    /// landing detector stopped the motors with the vehicle in the air (fault trials).
+    pub fn set_expect_contact(&mut self, expect: bool) {
+        if expect == self.expect_contact {
+            return;
+        }
+        self.expect_contact = expect;
+        self.touched_down = false;
+        let q = if expect {
+            self.settings.contact_velocity_noise
+        } else {
+            self.settings.ekf.process_noise[5]
+        };
+        match &mut self.ekf {
+            Some(Filter::Full(f)) => f.settings.process_noise[5] = q,
+            Some(Filter::Decoupled(f)) => f.settings.process_noise[5] = q,
+            None => {}
+        }
+    }
+
     /// Feeds one sensor measurement.
     pub fn sense(&mut self, measurement: &sim::Measurement) {
         match measurement {
@@ -594,9 +700,43 @@ impl Observer {
             return;
         }
         let dt = self.settings.ekf.dt;
-        let t_prev = self.first_t.map_or(sample.t - dt, |_| self.last_t);
+        let mut t_prev = self.first_t.map_or(sample.t - dt, |_| self.last_t);
         self.first_t.get_or_insert(sample.t);
         self.last_t = sample.t;
+        // A gap in the samples (a dropout): the EKF runs on the model through it, one period
+        // at a time on the commanded inputs, so that this sample is not fused as if no time
+        // had passed (the estimate then lagged the vehicle by the gap and drifted off).
+        let gap = sample.t - t_prev;
+        if gap > 1.5 * dt
+            && gap <= MAX_IMU_GAP
+            && let Some(mut ekf) = self.ekf.take()
+        {
+            let steps = ((gap / dt).round() as usize).saturating_sub(1);
+            // The attitude and rates are held at their last values: the model's open-loop
+            // attitude over the gap was four times further off than holding (a 0.5 s dropout:
+            // 0.16 rad against the 0.04 the vehicle turned), and the attitude controller then
+            // flew the vehicle off correcting it.
+            let x = ekf.output().state;
+            let held = Measurement {
+                position: None,
+                attitude: Some(Vector3::new(x[6], x[7], x[8])),
+                rates: Some(Vector3::new(x[9], x[10], x[11])),
+            };
+            for _ in 0..steps {
+                let (u, acting) = self.actuator_over(t_prev, t_prev + dt);
+                self.actuator = acting;
+                if !ekf.step(&u, &held) {
+                    self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1);
+                }
+                t_prev += dt;
+            }
+            self.last_gyro = None;
+            // Over the gap the velocity drifted by what the model missed (the held attitude's
+            // error times g): as uncertain as after a lock-out.
+            ekf.inflate_velocity(self.settings.recovery_velocity_variance * (gap / 0.5).min(1.0));
+            self.ekf = Some(ekf);
+            self.stats.imu_gaps = self.stats.imu_gaps.saturating_add(1);
+        }
         // The input over (t_prev, t] and at t, through the motor lag; a command change inside
         // the interval splits it.
         let (u, acting) = self.actuator_over(t_prev, sample.t);
@@ -633,6 +773,13 @@ impl Observer {
             }
         }
         let saturated = sample.accel_saturated.iter().any(|s| *s);
+        if self.expect_contact && !self.touched_down {
+            let push = sample.accel.z - thrust_now / self.params.mass;
+            if push > TOUCHDOWN_ACCEL || (sample.accel_saturated[2] && sample.accel.z > 0.0) {
+                self.touched_down = true;
+                self.stats.touchdowns = self.stats.touchdowns.saturating_add(1);
+            }
+        }
         let accel = if saturated {
             self.stats.accel_saturated = self.stats.accel_saturated.saturating_add(1);
             Vector3::zeros() // skips the gravity correction
@@ -720,7 +867,10 @@ impl Observer {
                     ekf.shift_tilt(cr, cpit, cp * a - sp * b, sp * a + cp * b);
                     self.tilt_corrected += Vector3::new(cr, cpit, 0.0);
                 }
-                if self.on_ground {
+                if ekf.constrain_above_ground() {
+                    self.stats.below_ground = self.stats.below_ground.saturating_add(1);
+                }
+                if self.on_ground || self.touched_down {
                     // Resting on the ground (a zero-velocity update): it pushes back whatever
                     // the thrust does not carry. Without this, a landing left the EKF with the
                     // flight's d̃ while the thrust stopped: the estimate fell 1-2 m through the
@@ -730,12 +880,12 @@ impl Observer {
                     let tilt = x[6].cos() * x[7].cos();
                     ekf.rest(self.params.gravity - thrust_now / self.params.mass * tilt);
                 }
-                let d = if self.on_ground {
+                let d = if self.on_ground || self.touched_down {
                     Vector3::zeros() // the ground's push is no disturbance to fly against
                 } else {
                     ekf.output().disturbance
                 };
-                if self.on_ground {
+                if self.on_ground || self.touched_down {
                     self.feedforward_disturbance = Some(d);
                 } else if d.iter().all(|v| v.is_finite()) {
                     let lp = self.feedforward_disturbance.get_or_insert(d);
@@ -827,6 +977,13 @@ impl Observer {
     }
 
     /// One UWB sample: a position fix by weighted least squares, kept for the next EKF step.
+    ///
+    /// Once the EKF runs, a fix the innovation gate refuses is tried again without its one
+    /// range that disagrees with the prediction (normalised range innovation above χ²₁(0.999),
+    /// every other range within): with four anchors one outlier range biases the whole
+    /// least-squares fix (there is a single redundant range, so the residual hardly shows it),
+    /// while the prediction singles it out. The three others then give the fix (Norrdine's two
+    /// roots, the one nearer the prediction).
     pub fn ranges(&mut self, sample: &RangeSample) {
         let n = sample.count.min(MAX_ANCHORS);
         let (anchors, ranges) = (&sample.anchors[..n], &sample.ranges[..n]);
@@ -839,75 +996,192 @@ impl Observer {
         }
         let w = 1.0 / (self.settings.range_std * self.settings.range_std);
         let weights = [w; MAX_ANCHORS];
-        match multilaterate(anchors, ranges, Some(&weights[..n])) {
-            Ok(fix) if fix.rms_residual <= self.settings.max_rms_residual => {
-                // Fix covariance σ² (JᵀJ)⁻¹ from the anchor geometry (J: unit vectors to the
-                // anchors); its diagonal is the EKF's position noise for this fix.
-                let mut jtj = nalgebra::Matrix3::zeros();
-                for a in anchors {
-                    let d = fix.position - a;
-                    let r = d.norm();
-                    if r > 0.0 {
-                        let u = d / r;
-                        jtj += u * u.transpose();
-                    }
+        let solved = multilaterate(anchors, ranges, Some(&weights[..n]))
+            .ok()
+            .filter(|fix| fix.rms_residual <= self.settings.max_rms_residual);
+        let residual = solved.map_or(f64::INFINITY, |fix| fix.rms_residual);
+        let full = solved
+            .and_then(|fix| Some((fix.position, self.fix_covariance(anchors, &fix.position)?)));
+        let passes = |this: &Self, fix: &(Vector3<f64>, Vector3<f64>)| {
+            this.ekf
+                .as_ref()
+                .is_none_or(|_| this.nis(&fix.0, &fix.1) <= this.settings.fix_gate)
+        };
+        let (position, r) = match full {
+            Some(fix) if passes(self, &fix) => {
+                if self.ekf.is_some() {
+                    self.note_innovation(&fix.0, &fix.1);
                 }
-                let var = self.settings.range_std * self.settings.range_std;
-                let Some(cov) = jtj.try_inverse().map(|m| m * var) else {
-                    self.stats.fixes_rejected_residual =
-                        self.stats.fixes_rejected_residual.saturating_add(1);
-                    return;
-                };
-                let r = cov.diagonal().map(|v| v.max(1e-6));
-                if !r.iter().all(|v| v.is_finite()) {
-                    self.stats.fixes_rejected_residual =
-                        self.stats.fixes_rejected_residual.saturating_add(1);
-                    return;
-                }
-                if let Some(ekf) = &mut self.ekf {
-                    let d2: f64 = (0..3)
-                        .map(|i| {
-                            (fix.position[i] - ekf.output().state[i]).powi(2)
-                                / (ekf.position_variance(i) + r[i])
-                        })
-                        .sum();
-                    self.last_innovation = fix.position - ekf.output().state.fixed_rows::<3>(0);
-                    self.last_nis = d2;
-                    if !(d2 <= self.settings.fix_gate) {
-                        if !(sample.t - self.last_accepted_fix_t > self.settings.recover_after) {
-                            self.stats.fixes_gated = self.stats.fixes_gated.saturating_add(1);
-                            return;
-                        }
-                        // Locked out for longer than `recover_after`: the estimate, not the
-                        // fixes, is wrong. Re-initialise at this fix.
-                        ekf.reinitialise_position(
-                            &fix.position,
-                            &r,
-                            self.settings.recovery_velocity_variance,
-                        );
-                        self.stats.recoveries = self.stats.recoveries.saturating_add(1);
-                    }
-                }
-                self.last_accepted_fix_t = sample.t;
-                self.fix_variance = r;
-                if let Some(ekf) = &mut self.ekf {
-                    ekf.set_r_position(r);
-                }
-                if self.pending_fix.replace(fix.position).is_some() {
-                    self.stats.fixes_overwritten = self.stats.fixes_overwritten.saturating_add(1);
-                }
-                self.last_fix = Some(fix.position);
-                if self.ekf.is_none() {
-                    self.fix_sum += fix.position - self.dr_s;
-                    self.fix_count += 1;
-                }
-                self.stats.fixes = self.stats.fixes.saturating_add(1);
+                fix
             }
             _ => {
-                self.stats.fixes_rejected_residual =
-                    self.stats.fixes_rejected_residual.saturating_add(1);
+                if let Some(fix) = self
+                    .isolated_fix(anchors, ranges)
+                    .filter(|fix| passes(self, fix))
+                {
+                    self.note_innovation(&fix.0, &fix.1);
+                    self.stats.ranges_isolated = self.stats.ranges_isolated.saturating_add(1);
+                    fix
+                } else if let Some(fix) = full {
+                    // Gated (an EKF runs, or `passes` had held).
+                    self.note_innovation(&fix.0, &fix.1);
+                    // Locked out for longer than `recover_after`: the estimate, not the fixes,
+                    // is wrong — when the fix's ranges agree with each other. One with a
+                    // residual over `recovery_max_rms` may hide an outlier range (which the
+                    // drifted prediction could not single out): re-initialising there moved
+                    // the estimate 2.5 m up, and the vehicle dived into the ground (soak).
+                    if !(sample.t - self.last_accepted_fix_t > self.settings.recover_after)
+                        || residual > self.settings.recovery_max_rms
+                    {
+                        self.stats.fixes_gated = self.stats.fixes_gated.saturating_add(1);
+                        return;
+                    }
+                    if let Some(ekf) = &mut self.ekf {
+                        ekf.reinitialise_position(
+                            &fix.0,
+                            &fix.1,
+                            self.settings.recovery_velocity_variance,
+                        );
+                    }
+                    self.stats.recoveries = self.stats.recoveries.saturating_add(1);
+                    fix
+                } else {
+                    self.stats.fixes_rejected_residual =
+                        self.stats.fixes_rejected_residual.saturating_add(1);
+                    return;
+                }
+            }
+        };
+        self.last_accepted_fix_t = sample.t;
+        self.fix_variance = r;
+        if let Some(ekf) = &mut self.ekf {
+            ekf.set_r_position(r);
+        }
+        if self.pending_fix.replace(position).is_some() {
+            self.stats.fixes_overwritten = self.stats.fixes_overwritten.saturating_add(1);
+        }
+        self.last_fix = Some(position);
+        if self.ekf.is_none() {
+            self.fix_sum += position - self.dr_s;
+            self.fix_count += 1;
+        }
+        self.stats.fixes = self.stats.fixes.saturating_add(1);
+    }
+
+    /// The variances of a fix at `position` from `anchors`: the diagonal of σ² (JᵀJ)⁻¹ (J: unit
+    /// vectors to the anchors), the EKF's position noise for this fix; None for a degenerate
+    /// geometry.
+    fn fix_covariance(
+        &self,
+        anchors: &[Vector3<f64>],
+        position: &Vector3<f64>,
+    ) -> Option<Vector3<f64>> {
+        let mut jtj = nalgebra::Matrix3::zeros();
+        for a in anchors {
+            let d = position - a;
+            let r = d.norm();
+            if r > 0.0 {
+                let u = d / r;
+                jtj += u * u.transpose();
             }
         }
+        let var = self.settings.range_std * self.settings.range_std;
+        let r = jtj.try_inverse()?.diagonal().map(|v| (v * var).max(1e-6));
+        r.iter().all(|v| v.is_finite()).then_some(r)
+    }
+
+    /// The normalised innovation square `Σᵢ (p_fix − p̂)ᵢ² / (Pᵢᵢ + Rᵢᵢ)` of a fix (∞ without
+    /// an EKF).
+    fn nis(&self, position: &Vector3<f64>, r: &Vector3<f64>) -> f64 {
+        let Some(ekf) = &self.ekf else {
+            return f64::INFINITY;
+        };
+        let d2: f64 = (0..3)
+            .map(|i| {
+                (position[i] - ekf.output().state[i]).powi(2) / (ekf.position_variance(i) + r[i])
+            })
+            .sum();
+        if d2.is_nan() { f64::INFINITY } else { d2 }
+    }
+
+    /// Keeps the innovation of the newest fix tested by the gate (diagnostics).
+    fn note_innovation(&mut self, position: &Vector3<f64>, r: &Vector3<f64>) {
+        if let Some(ekf) = &self.ekf {
+            self.last_innovation = position - ekf.output().state.fixed_rows::<3>(0);
+            self.last_nis = self.nis(position, r);
+        }
+    }
+
+    /// A fix without the one range that is an outlier against the prediction ([`Self::ranges`]),
+    /// with its variances; None when no single range explains the disagreement.
+    fn isolated_fix(
+        &self,
+        anchors: &[Vector3<f64>],
+        ranges: &[f64],
+    ) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let ekf = self.ekf.as_ref()?;
+        let x = ekf.output().state;
+        let predicted = Vector3::new(x[0], x[1], x[2]);
+        let variance = Vector3::new(
+            ekf.position_variance(0),
+            ekf.position_variance(1),
+            ekf.position_variance(2),
+        );
+        let sigma2 = self.settings.range_std * self.settings.range_std;
+        let mut worst = (0, 0.0);
+        let mut outliers = 0;
+        for (k, (a, r)) in anchors.iter().zip(ranges).enumerate() {
+            let d = predicted - a;
+            let distance = d.norm();
+            if !(distance > 0.0) {
+                return None;
+            }
+            let u = d / distance;
+            let nis = (r - distance).powi(2) / (sigma2 + u.component_mul(&u).dot(&variance));
+            if !nis.is_finite() {
+                return None;
+            }
+            if nis > RANGE_GATE {
+                outliers += 1;
+            }
+            if nis > worst.1 {
+                worst = (k, nis);
+            }
+        }
+        if outliers != 1 {
+            return None;
+        }
+        let mut kept_anchors = [Vector3::zeros(); MAX_ANCHORS];
+        let mut kept_ranges = [0.0; MAX_ANCHORS];
+        let mut m = 0;
+        for k in (0..anchors.len()).filter(|k| *k != worst.0) {
+            kept_anchors[m] = anchors[k];
+            kept_ranges[m] = ranges[k];
+            m += 1;
+        }
+        let position = if m >= 4 {
+            let weights = [1.0 / sigma2; MAX_ANCHORS];
+            let fix = multilaterate(&kept_anchors[..m], &kept_ranges[..m], Some(&weights[..m]))
+                .ok()
+                .filter(|fix| fix.rms_residual <= self.settings.max_rms_residual)?;
+            fix.position
+        } else if m == 3 {
+            let roots = estimator::multilateration::trilaterate3(
+                &[kept_anchors[0], kept_anchors[1], kept_anchors[2]],
+                &[kept_ranges[0], kept_ranges[1], kept_ranges[2]],
+            )
+            .ok()?;
+            let [a, b] = roots;
+            if (a - predicted).norm() <= (b - predicted).norm() {
+                a
+            } else {
+                b
+            }
+        } else {
+            return None;
+        };
+        let r = self.fix_covariance(&kept_anchors[..m], &position)?;
+        Some((position, r))
     }
 
     /// Whether the EKF runs (calibrated and a first fix arrived).

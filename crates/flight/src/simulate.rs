@@ -1,8 +1,10 @@
 //! Software-in-the-loop from a scenario file: load the scenario and its controller profile, fly
 //! every vehicle with an [`Agent`], and write the MCAP log.
 
+use crate::SimVehicle;
 use crate::agent::{Agent, AgentTelemetry};
 use crate::config::{ConfigError, load_profile};
+use crate::failsafe::FailsafeSettings;
 use crate::log::{LogError, write_run};
 use sim::{RunResult, Scenario, SimError};
 use std::path::{Path, PathBuf};
@@ -53,6 +55,27 @@ pub struct SimOutcome {
     pub scenario: Scenario,
     /// The MCAP log, unless disabled.
     pub log_path: Option<PathBuf>,
+    /// Each vehicle's failsafe transitions ([`crate::SimVehicle`]), in time order: none
+    /// without faults.
+    pub transitions: Vec<Vec<crate::failsafe::Transition>>,
+}
+
+/// Each vehicle of `scenario` as the flight stack flies it: its agent under its failsafe.
+fn vehicles(
+    scenario: &Scenario,
+    configs: impl Fn(usize, &sim::VehicleSpec) -> Result<Agent, SimulateError>,
+) -> Result<Vec<SimVehicle>, SimulateError> {
+    scenario
+        .vehicles
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| {
+            Ok(SimVehicle::new(
+                configs(i, spec)?,
+                FailsafeSettings::default(),
+            ))
+        })
+        .collect()
 }
 
 /// The file of scenario `name_or_path`: a path to a `.toml` file, or a name in `scenarios/`.
@@ -79,6 +102,29 @@ pub fn load_scenario(
     Ok((Scenario::load_with_overrides(&path, &pairs)?, path))
 }
 
+/// Flies a loaded `scenario` in process with controller `config` (its rate set to the
+/// scenario's): every vehicle as [`SimVehicle`]. Returns the run and each vehicle's failsafe
+/// transitions.
+pub fn fly(
+    scenario: &Scenario,
+    mut config: fmpc::cascade::CascadeConfig,
+    progress: &mut dyn FnMut(f64),
+) -> Result<
+    (
+        RunResult<AgentTelemetry>,
+        Vec<Vec<crate::failsafe::Transition>>,
+    ),
+    SimulateError,
+> {
+    config.rate_hz = scenario.controller_rate_hz;
+    let mut agents = vehicles(scenario, |vehicle, spec| {
+        Agent::new(spec.params, config).map_err(|source| SimulateError::Agent { vehicle, source })
+    })?;
+    let run = sim::run(scenario, &mut agents, progress)?;
+    let transitions = agents.iter().map(|a| a.transitions().to_vec()).collect();
+    Ok((run, transitions))
+}
+
 /// Runs scenario `name_or_path` with `options`; `progress` receives the fraction done.
 pub fn run_scenario(
     name_or_path: &str,
@@ -91,19 +137,9 @@ pub fn run_scenario(
         .profile
         .clone()
         .unwrap_or_else(|| scenario.controller_profile.clone());
-    let (mut config, profile_text) = load_profile(&profile)?;
+    let (config, profile_text) = load_profile(&profile)?;
     // The scenario's controller rate wins: the runner calls the autopilot at that rate.
-    config.rate_hz = scenario.controller_rate_hz;
-    let mut agents = scenario
-        .vehicles
-        .iter()
-        .enumerate()
-        .map(|(vehicle, spec)| {
-            Agent::new(spec.params, config)
-                .map_err(|source| SimulateError::Agent { vehicle, source })
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let run = sim::run(&scenario, &mut agents, progress)?;
+    let (run, transitions) = fly(&scenario, config, progress)?;
     let log_path = if options.no_log {
         None
     } else {
@@ -138,6 +174,7 @@ pub fn run_scenario(
         run,
         scenario,
         log_path,
+        transitions,
     })
 }
 
@@ -178,8 +215,7 @@ pub fn rerun_log(
     let mut config =
         crate::config::parse_profile(profile_text, Path::new("run.controller_profile"))?;
     config.rate_hz = scenario.controller_rate_hz;
-    let mut agents = Vec::with_capacity(scenario.vehicles.len());
-    for (vehicle, spec) in scenario.vehicles.iter().enumerate() {
+    let mut agents = vehicles(&scenario, |vehicle, spec| {
         let mut table = crate::parameters::ParameterTable::new(spec.params, config);
         for (name, value) in parameter_sets {
             table.set(name, *value).map_err(|e| SimError::Invalid {
@@ -188,12 +224,11 @@ pub fn rerun_log(
                 message: format!("{value}: {e}"),
             })?;
         }
-        agents.push(
-            Agent::new(*table.params(), *table.config())
-                .map_err(|source| SimulateError::Agent { vehicle, source })?,
-        );
-    }
+        Agent::new(*table.params(), *table.config())
+            .map_err(|source| SimulateError::Agent { vehicle, source })
+    })?;
     let result = sim::run(&scenario, &mut agents, &mut |_| {})?;
+    let transitions = agents.iter().map(|a| a.transitions().to_vec()).collect();
     let mut metadata: Vec<(&str, String)> = run
         .iter()
         .map(|(k, v)| (k.as_str(), v.clone()))
@@ -206,5 +241,6 @@ pub fn rerun_log(
         run: result,
         scenario,
         log_path: Some(log_path),
+        transitions,
     })
 }

@@ -292,7 +292,7 @@ fn long_x_step_on_estimates_ends_on_target() {
 #[test]
 fn a_locked_out_filter_recovers() {
     // The estimate is pushed 1 m away from the vehicle: every fix fails the gate; after
-    // `recover_after` (1 s) the position filter is re-initialised at a fix (counted).
+    // `recover_after` (0.5 s) the position filter is re-initialised at a fix (counted).
     let params = Params::default();
     let p = Vector3::new(0.3, -0.2, 2.0);
     let mut obs = Observer::new(params, ObserverSettings::default(), 0.0).unwrap();
@@ -306,7 +306,7 @@ fn a_locked_out_filter_recovers() {
     feed_rest(&mut obs, &params, &moved, 100, 215);
     let stats = obs.stats();
     assert_eq!(stats.recoveries, 1, "{stats:?}");
-    assert_eq!(stats.fixes_gated, 10, "{stats:?}");
+    assert_eq!(stats.fixes_gated, 5, "{stats:?}");
     let x = obs.state().unwrap();
     assert!((x.fixed_rows::<3>(0) - moved).norm() < 0.02, "{x}");
 }
@@ -389,12 +389,23 @@ fn observer_calibrates_initialises_and_refuses_bad_samples() {
     assert_eq!(stats.ranges_rejected, 1);
     assert_eq!(stats.inputs_rejected, 1);
     assert_eq!(obs.state().unwrap(), before);
-    // An outlier range (2 m on one anchor) moves the fix by ~2 m but hardly shows in the
-    // residual (one redundant range): refused by the innovation gate.
+    // An outlier range (2 m on one anchor) moves the least-squares fix by ~2 m but hardly shows
+    // in the residual (one redundant range): the gate refuses that fix, the prediction singles
+    // out the range, and the other three give the fix.
     let mut r = ranges_to(1.009, &p);
     r.ranges[1] += 2.0;
     obs.sense(&sim::Measurement::Ranges(r));
+    assert_eq!(obs.stats().fixes_gated, 0);
+    assert_eq!(obs.stats().ranges_isolated, 1);
+    let fix = obs.last_fix().unwrap();
+    assert!((fix - p).norm() < 0.01, "{fix} vs {p}");
+    // Two outlier ranges: no single range explains it, so the fix is gated.
+    let mut r = ranges_to(1.0095, &p);
+    r.ranges[0] += 2.0;
+    r.ranges[2] -= 1.5;
+    obs.sense(&sim::Measurement::Ranges(r));
     assert_eq!(obs.stats().fixes_gated, 1);
+    assert_eq!(obs.stats().ranges_isolated, 1);
     feed_rest(&mut obs, &params, &p, 100, 200);
     let x = obs.state().unwrap();
     assert!(x.iter().all(|v| v.is_finite()));

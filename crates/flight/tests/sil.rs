@@ -15,11 +15,16 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn fly(name: &str, duration: f64, faults: &[&str]) -> Value {
+    fly_scenario(name, "sil_formation", duration, faults)
+}
+
+fn fly_scenario(name: &str, scenario: &str, duration: f64, faults: &[&str]) -> Value {
     let dir: PathBuf =
         std::env::temp_dir().join(format!("quadswarm-sil-test-{name}-{}", std::process::id()));
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_flight"));
     cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."))
-        .args(["sil", "--duration", &duration.to_string(), "--report-dir"])
+        .args(["sil", "--scenario", scenario])
+        .args(["--duration", &duration.to_string(), "--report-dir"])
         .arg(&dir)
         .arg("--json");
     for f in faults {
@@ -80,6 +85,7 @@ const LANDING: u64 = 4;
 const TRIGGER_COMMAND: u64 = 0;
 const POSITION_LOST: u64 = 1;
 const PEER_LOST: u64 = 2;
+const DEADLINE_MISSES: u64 = 3;
 const TASK_GONE: u64 = 4;
 const HOLD: u64 = 1;
 const DESCEND: u64 = 2;
@@ -202,10 +208,116 @@ fn lost_fixes_descend_and_a_lost_peer_holds() {
     assert!(!seen.iter().any(|t| t.0 == 2), "{seen:?}");
 }
 
+/// The scenario's `[[faults]]` act on the task processes as in process: vehicle 0's UWB fixes
+/// carry a 2 m outlier range for 2 s (its observer drops that range: no failsafe), vehicle 1's
+/// control steps overrun for 0.5 s (the sensor task sees the miss streak: it lands), vehicle
+/// 2 flies on with one motor at 70 % and loses half its packets for 3 s (nobody loses it).
+#[test]
+fn scenario_faults_act_on_the_task_processes() {
+    let _flight = one_at_a_time();
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/sil_formation.toml"),
+    )
+    .unwrap();
+    let path =
+        std::env::temp_dir().join(format!("quadswarm-sil-faults-{}.toml", std::process::id()));
+    let faults = r#"
+[[faults]]
+kind = "uwb_outliers"
+vehicle = 0
+start = 2.0
+duration = 2.0
+magnitude = 2.0
+[[faults]]
+kind = "deadline_misses"
+vehicle = 1
+start = 3.0
+duration = 0.5
+[[faults]]
+kind = "motor_loss"
+vehicle = 2
+start = 2.0
+motor = 1
+[[faults]]
+kind = "packet_loss"
+vehicle = 2
+start = 2.0
+duration = 3.0
+probability = 0.5
+"#;
+    std::fs::write(
+        &path,
+        format!(
+            "{base}
+{faults}"
+        ),
+    )
+    .unwrap();
+    let outcome = fly_scenario("scenario-faults", path.to_str().unwrap(), 7.0, &[]);
+    let _ = std::fs::remove_file(&path);
+    let seen = transitions(&outcome);
+    let land = seen
+        .iter()
+        .find(|t| t.0 == 1 && t.3 == DEADLINE_MISSES)
+        .unwrap_or_else(|| panic!("vehicle 1 did not land: {seen:?}"));
+    assert_eq!((land.2, land.4), (LANDING, LAND), "{land:?}");
+    // Five overrunning 25 ms steps after 3 s, and the next fusion tick.
+    assert!(land.1 > 3.1 && land.1 < 3.4, "{land:?}");
+    assert!(
+        seen.iter().all(|t| t.0 == 1),
+        "only vehicle 1 reacts: {seen:?}"
+    );
+    let control = reports(&outcome, "control", 1);
+    assert!(
+        counter(control[0], "deadline_misses_injected") >= 5,
+        "{}",
+        control[0]
+    );
+    let comm = reports(&outcome, "comm", 2);
+    let lost = counter(comm[0], "peer_packets_lost_by_fault");
+    assert!(
+        (30..=90).contains(&lost),
+        "half of 3 s at 40 Hz: {lost} ({})",
+        comm[0]
+    );
+    // Vehicle 2 flies on with the weak motor, airborne and clear of the others. It is pushed
+    // off its place while the attitude integrator takes up the lost torque: 2.9 m at 7 s here,
+    // 0.5 m in process (issue 11's note: a faster integrator is the next step).
+    let last = outcome["positions"][2]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
+    let z = last[2].as_f64().unwrap();
+    assert!((z - 2.0).abs() < 0.4, "{last:?}");
+    let closest = outcome["metrics"]["min_inter_vehicle_distance"]
+        .as_f64()
+        .unwrap();
+    assert!(closest > 0.5, "vehicles {closest} m apart");
+}
+
+/// The counter name of a drop reason (`link::DropCounters::by_reason`).
+fn drop_name(reason: &link::DropReason) -> &'static str {
+    use link::DropReason::*;
+    match reason {
+        Truncated => "truncated",
+        Malformed => "malformed",
+        Version1 => "version1",
+        UnknownMessage(_) => "unknown_message",
+        BadCrc => "bad_crc",
+        Unsigned => "unsigned",
+        BadSignature => "bad_signature",
+        Replayed => "replayed",
+        Stale => "stale",
+        InvalidValue(_) => "invalid_value",
+    }
+}
+
 /// An attacker without the key on the vehicles' network: during a flight, vehicle 0's comm
 /// port receives unsigned `QUAD_PEER_STATE` frames that claim to be vehicle 2 sitting on top of
-/// vehicle 0, and one validly signed frame (an insider's, or one captured on the air) followed
-/// by copies of it. Only the original passes the link; every other frame is dropped and
+/// vehicle 0, one validly signed frame (an insider's, or one captured on the air) followed by
+/// copies of it, and malformed datagrams (truncated, corrupted, noise). Only the original passes the link; every other frame is dropped and
 /// counted, so none reaches the control task: vehicle 0's comm task hands on exactly what its
 /// peers sent plus that one frame.
 #[test]
@@ -216,6 +328,7 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
 
     const FORGED: u64 = 300;
     const COPIES: u64 = 300;
+    const MALFORMED: u64 = 150;
     let dir: PathBuf =
         std::env::temp_dir().join(format!("quadswarm-sil-test-attack-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -263,12 +376,37 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
         std::thread::sleep(Duration::from_millis(5));
     }
     // A signed frame on a stream of its own (link id 9), then its copies.
-    let mut insider = link::Link::new(link::LinkConfig::new(key, 3, 1, 9));
+    let mut insider = link::Link::new(link::LinkConfig::new(key.clone(), 3, 1, 9));
     let msg = fake(flight::rt::now_ns() / 1000).to_message().unwrap();
     let original = insider.encode(&msg);
     for _ in 0..=COPIES {
         socket.send_to(original.as_bytes(), &target).unwrap();
         std::thread::sleep(Duration::from_millis(5));
+    }
+    // Malformed datagrams: cut short, a payload byte flipped, noise. The reason each is
+    // dropped for is what a link with the key says of it.
+    let mut judge = link::Link::new(link::LinkConfig::new(key, 1, 1, 1));
+    let mut expected_malformed: std::collections::BTreeMap<String, u64> = Default::default();
+    for k in 0..MALFORMED {
+        let frame = insider.encode(&fake(flight::rt::now_ns() / 1000).to_message().unwrap());
+        let bytes = frame.as_bytes();
+        let datagram: Vec<u8> = match k % 3 {
+            0 => bytes[..bytes.len() / 2].to_vec(),
+            1 => {
+                let mut b = bytes.to_vec();
+                b[12] ^= 0x5A;
+                b
+            }
+            _ => (0..40).map(|i| (i * 37 + k as usize * 11) as u8).collect(),
+        };
+        let reason = judge
+            .decode(&datagram)
+            .expect_err("a malformed datagram is refused");
+        *expected_malformed
+            .entry(format!("link_drop_{}", drop_name(&reason)))
+            .or_default() += 1;
+        socket.send_to(&datagram, &target).unwrap();
+        std::thread::sleep(Duration::from_millis(3));
     }
     let status = child.wait().expect("flight sil ends");
     assert!(status.success(), "flight sil failed");
@@ -280,7 +418,15 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
     let c = comm[0];
     assert_eq!(counter(c, "link_drop_unsigned"), FORGED, "{c}");
     assert_eq!(counter(c, "link_drop_replayed"), COPIES, "{c}");
-    assert_eq!(counter(c, "link_dropped_total"), FORGED + COPIES, "{c}");
+    for (name, n) in &expected_malformed {
+        assert_eq!(counter(c, name), *n, "{name}: {c}");
+    }
+    assert!(expected_malformed.len() >= 2, "{expected_malformed:?}");
+    assert_eq!(
+        counter(c, "link_dropped_total"),
+        FORGED + COPIES + MALFORMED,
+        "{c}"
+    );
     let sent_by_peers: u64 = [1, 2]
         .iter()
         .map(|&v| counter(reports(&outcome, "comm", v)[0], "peer_packets_sent"))

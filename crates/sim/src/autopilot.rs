@@ -56,6 +56,9 @@ pub trait Autopilot {
     fn formation_reference(&self) -> Option<[f64; 2]> {
         None
     }
+    /// The command of the step at `t` missed its deadline (a `deadline_misses` fault): the
+    /// motors keep the previous one. The default ignores it.
+    fn missed_deadline(&mut self, _t: f64) {}
 }
 
 impl<A: Autopilot + ?Sized> Autopilot for Box<A> {
@@ -71,5 +74,8 @@ impl<A: Autopilot + ?Sized> Autopilot for Box<A> {
     }
     fn formation_reference(&self) -> Option<[f64; 2]> {
         (**self).formation_reference()
+    }
+    fn missed_deadline(&mut self, t: f64) {
+        (**self).missed_deadline(t)
     }
 }

@@ -100,6 +100,7 @@
 //! a vehicle with at least one feed-forward window sees `Some(force)` (zero outside the windows).
 
 pub mod autopilot;
+pub mod faults;
 pub mod metrics;
 pub mod network;
 pub mod payload;
@@ -110,6 +111,7 @@ pub mod sensors;
 pub mod world;
 
 pub use autopilot::{Autopilot, Observation, Reference};
+pub use faults::{Fault, FaultKind};
 pub use metrics::{AxisMetrics, Metrics, PayloadMetrics, VehicleMetrics};
 pub use network::{
     Advance, Coordination, Network, NetworkConfig, PREDICTION_CAPACITY, Packet, PlannerConfig,

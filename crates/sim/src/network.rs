@@ -290,6 +290,10 @@ pub struct Network {
     lost: usize,
     /// Packets delivered so far.
     delivered: usize,
+    /// The scenario's network faults ([`crate::faults`]).
+    faults: Vec<crate::Fault>,
+    /// Packets a vanished vehicle did not send.
+    withheld: usize,
 }
 
 impl Network {
@@ -304,7 +308,27 @@ impl Network {
             latest: vec![vec![None; n]; n],
             lost: 0,
             delivered: 0,
+            faults: Vec::new(),
+            withheld: 0,
         }
+    }
+
+    /// The same links with the network faults of `faults` (`delay_spike`, `packet_loss`,
+    /// `reordering`, `peer_vanish`; the others are ignored here), judged at each packet's send
+    /// time.
+    pub fn with_faults(mut self, faults: &[crate::Fault]) -> Self {
+        use crate::FaultKind::*;
+        self.faults = faults
+            .iter()
+            .filter(|f| {
+                matches!(
+                    f.kind,
+                    DelaySpike { .. } | PacketLoss { .. } | Reordering { .. } | PeerVanish
+                )
+            })
+            .copied()
+            .collect();
+        self
     }
 
     /// Sends `packet` (sent after step `packet.step`) to every other vehicle.
@@ -313,6 +337,23 @@ impl Network {
             self.config.strategy,
             Strategy::Decentralized | Strategy::Distributed
         ) {
+            return;
+        }
+        // The sender's faults at the send time: (vanished, extra loss, delay override, spread).
+        let (mut vanished, mut loss, mut spike, mut spread) = (false, 0.0f64, None, 0u32);
+        for kind in crate::faults::active(&self.faults, packet.sender, packet.t) {
+            match *kind {
+                crate::FaultKind::PeerVanish => vanished = true,
+                crate::FaultKind::PacketLoss { probability } => loss = loss.max(probability),
+                crate::FaultKind::DelaySpike { steps } => {
+                    spike = Some(spike.map_or(steps, |s: u32| s.max(steps)))
+                }
+                crate::FaultKind::Reordering { steps } => spread = spread.max(steps),
+                _ => {}
+            }
+        }
+        if vanished {
+            self.withheld += 1;
             return;
         }
         for receiver in 0..self.n {
@@ -325,13 +366,23 @@ impl Network {
                 self.lost += 1;
                 continue;
             }
+            if loss > 0.0 && self.rng.random::<f64>() < loss {
+                self.lost += 1;
+                continue;
+            }
             let jitter = if self.config.jitter_steps > 0 {
                 let j = self.config.jitter_steps as i64;
                 self.rng.random_range(-j..=j)
             } else {
                 0
             };
-            let delay = (self.config.delay_steps as i64 + jitter).max(1) as u64;
+            let base = spike.unwrap_or(self.config.delay_steps) as i64;
+            let extra = if spread > 0 {
+                self.rng.random_range(0..=spread as i64)
+            } else {
+                0
+            };
+            let delay = (base + jitter + extra).max(1) as u64;
             self.in_flight.push((packet.step + delay, receiver, packet));
         }
     }
@@ -367,6 +418,11 @@ impl Network {
     /// Packets delivered so far (all links).
     pub fn delivered(&self) -> usize {
         self.delivered
+    }
+
+    /// Packets not sent because their sender had vanished (`peer_vanish`).
+    pub fn withheld(&self) -> usize {
+        self.withheld
     }
 }
 

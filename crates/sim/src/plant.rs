@@ -49,6 +49,9 @@ pub struct Plant {
     on_ground: bool,
     steps: u64,
     out_of_range_commands: usize,
+    /// √ of each motor's thrust factor (1 = healthy; a `motor_loss` fault lowers it): thrust
+    /// and torque go with PWM², so the PWM is scaled by the root.
+    motor_health: Pwm,
 }
 
 impl Plant {
@@ -75,6 +78,20 @@ impl Plant {
             on_ground: initial[2] <= 0.0,
             steps: 0,
             out_of_range_commands: 0,
+            motor_health: Pwm::repeat(1.0),
+        }
+    }
+
+    /// Each motor's fraction of its nominal thrust (and drag torque), in (0, 1] (a
+    /// `motor_loss` fault). Values outside are clamped; the default is all 1.
+    pub fn set_thrust_factors(&mut self, factors: [f64; 4]) {
+        for (health, f) in self.motor_health.iter_mut().zip(factors) {
+            let f = if f.is_finite() {
+                f.clamp(1e-6, 1.0)
+            } else {
+                1.0
+            };
+            *health = f.sqrt();
         }
     }
 
@@ -178,8 +195,16 @@ impl Plant {
         self.command + (self.motors - self.command) * decay
     }
 
+    /// Thrust and torques the motors produce now (with their thrust factors).
+    pub fn input(&self) -> Input {
+        let effective = self.motors.component_mul(&self.motor_health);
+        model::mixer::thrust_torque(&self.params, &effective)
+    }
+
     fn input_at(&self, s: f64) -> Input {
-        model::mixer::thrust_torque(&self.params, &self.motors_at(s))
+        // × 1.0 on healthy motors is exact: fault-free runs are unchanged bit for bit.
+        let effective = self.motors_at(s).component_mul(&self.motor_health);
+        model::mixer::thrust_torque(&self.params, &effective)
     }
 
     /// Advances one step of `dt` under external force `d` \[N, world frame\] (constant over the

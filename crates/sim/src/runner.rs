@@ -153,6 +153,18 @@ pub fn run<A: Autopilot>(
             autopilots: autopilots.len(),
         });
     }
+    if let Some(i) = scenario
+        .faults
+        .iter()
+        .position(|f| matches!(f.kind, crate::FaultKind::TaskKill { .. }))
+    {
+        return Err(SimError::Invalid {
+            origin: format!("`{}`", scenario.name),
+            field: format!("faults[{i}].kind"),
+            message: "`task_kill` kills a flight process: fly this scenario with `flight sil`"
+                .to_string(),
+        });
+    }
     let sub = scenario.plant_steps_per_control();
     let steps = scenario.control_steps();
     let rate = scenario.controller_rate_hz;
@@ -168,7 +180,10 @@ pub fn run<A: Autopilot>(
     let report_every = steps.div_ceil(100).max(1);
     let coordination = &scenario.coordination;
     let strategy = coordination.network.strategy;
-    let mut network = Network::new(coordination.network, n, scenario.seed);
+    let mut network =
+        Network::new(coordination.network, n, scenario.seed).with_faults(&scenario.faults);
+    // The last command each autopilot returned: held through a missed deadline.
+    let mut previous_commands: Vec<Option<Pwm>> = vec![None; n];
     let mut last_packets: Vec<Option<Packet>> = vec![None; n];
     let mut current: Vec<Packet> = Vec::with_capacity(n);
     let mut peers: Vec<Packet> = Vec::with_capacity(n);
@@ -258,7 +273,19 @@ pub fn run<A: Autopilot>(
                 coordination,
             };
             let motors = plant.motor_pwm();
-            let (command, telemetry) = autopilot.step(&observation);
+            let (mut command, telemetry) = autopilot.step(&observation);
+            // A missed deadline: this step's command comes too late, the motors keep the
+            // previous one (and the autopilot is told, as the flight's loop measures it).
+            let missed = crate::faults::active(&scenario.faults, i, t)
+                .any(|kind| *kind == crate::FaultKind::DeadlineMisses);
+            let fresh = command;
+            if missed {
+                autopilot.missed_deadline(t);
+                if let Some(previous) = previous_commands[i] {
+                    command = previous;
+                }
+            }
+            previous_commands[i] = Some(fresh);
             if strategy != Strategy::None {
                 // The runner's stamp is authoritative: vehicle i after step k.
                 let mut packet = autopilot

@@ -126,6 +126,8 @@ pub struct Scenario {
     pub coordination: Coordination,
     /// The hanging payload, if any.
     pub payload: Option<PayloadSpec>,
+    /// Injected faults (`[[faults]]`, [`crate::faults`]), in file order.
+    pub faults: Vec<crate::faults::Fault>,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -174,6 +176,8 @@ struct RawScenario {
     obstacles: Vec<RawObstacle>,
     #[serde(default)]
     payload: Option<RawPayload>,
+    #[serde(default)]
+    faults: Vec<crate::faults::RawFault>,
 }
 
 fn default_payload_mass() -> f64 {
@@ -330,6 +334,7 @@ enum Kind {
     Schedule,
     Payload,
     PayloadReference,
+    Fault,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -359,7 +364,9 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("schedule", Table(Kind::Schedule)),
             ("obstacles", Array(Kind::Obstacle)),
             ("payload", Table(Kind::Payload)),
+            ("faults", Array(Kind::Fault)),
         ],
+        Kind::Fault => crate::faults::RAW_KEYS.iter().map(|k| (*k, Leaf)).collect(),
         Kind::Payload => vec![
             ("mass", Leaf),
             ("attachments", Leaf),
@@ -899,6 +906,12 @@ impl Scenario {
                 obstacles: raw.obstacles.iter().map(|o| o.position).collect(),
             },
             payload,
+            faults: raw
+                .faults
+                .iter()
+                .enumerate()
+                .map(|(i, f)| f.validate(i, n_vehicles))
+                .collect::<Result<_, _>>()?,
         })
     }
 

@@ -41,6 +41,9 @@ pub struct World<'a> {
     agent_positions: Vec<Vector3<f64>>,
     imu_every: Option<usize>,
     uwb_every: Option<usize>,
+    /// Per vehicle, the vertical speed a touchdown stopped since the last IMU sample \[m/s\]:
+    /// the accelerometer reads the stop as the mean acceleration over its sample period.
+    touchdown_impulse: Vec<f64>,
     h: f64,
     step: usize,
 }
@@ -104,6 +107,7 @@ impl<'a> World<'a> {
             payload,
             tether_forces,
             agent_positions: vec![Vector3::zeros(); n],
+            touchdown_impulse: vec![0.0; n],
             imu_every: every(scenario.sensors.imu.as_ref().map(|c| c.rate_hz)),
             uwb_every: every(scenario.sensors.uwb.as_ref().map(|c| c.rate_hz)),
             h,
@@ -163,9 +167,24 @@ impl<'a> World<'a> {
     pub fn step(&mut self, output: &mut dyn FnMut(WorldOutput)) -> Result<(), SimError> {
         let step = self.step;
         let tp = step as f64 * self.h;
+        let faults = &self.scenario.faults;
         for (i, plant) in self.plants.iter_mut().enumerate() {
+            if !faults.is_empty() {
+                let mut factors = [1.0; 4];
+                for kind in crate::faults::active(faults, i, tp) {
+                    if let crate::FaultKind::MotorLoss {
+                        motor,
+                        thrust_factor,
+                    } = *kind
+                    {
+                        factors[motor] *= thrust_factor;
+                    }
+                }
+                plant.set_thrust_factors(factors);
+            }
             let d = self.scenario.disturbance_at(i, tp) + self.tether_forces[i];
             if let Some(contact) = plant.step(&d)? {
+                self.touchdown_impulse[i] += contact.impact_speed;
                 output(WorldOutput::Contact(contact));
             }
         }
@@ -183,7 +202,7 @@ impl<'a> World<'a> {
             if self.imu_every.is_some_and(|e| self.step.is_multiple_of(e)) {
                 let state = *plant.state();
                 let params = *plant.params();
-                let input = model::mixer::thrust_torque(&params, &plant.motor_pwm());
+                let input = plant.input();
                 let d = self.scenario.disturbance_at(i, t_end) + self.tether_forces[i];
                 let derivative = model::dynamics::derivative(&params, &state, &input, &d);
                 let mut acceleration = Vector3::new(derivative[3], derivative[4], derivative[5]);
@@ -192,19 +211,84 @@ impl<'a> World<'a> {
                 if plant.on_ground() && state[2] <= 0.0 {
                     acceleration.z = acceleration.z.max(0.0);
                 }
-                if let Some(sample) =
+                // A touchdown since the last sample: the ground stopped the descent within it.
+                if let Some(every) = self.imu_every {
+                    let period = every as f64 * self.h;
+                    acceleration.z += std::mem::take(&mut self.touchdown_impulse[i]) / period;
+                }
+                // A faulty sample is still drawn, so the noise after the fault is the same as
+                // in the run without it.
+                if let Some(mut sample) =
                     self.sensors[i].imu(t_end, &state, &acceleration, params.gravity)
+                    && imu_faults(faults, i, &mut sample, &self.sensors[i], params.gravity)
                 {
                     output(WorldOutput::Measurement(i, Measurement::Imu(sample)));
                 }
             }
             if self.uwb_every.is_some_and(|e| self.step.is_multiple_of(e)) {
                 let position = plant.state().fixed_rows::<3>(0).into_owned();
-                if let Some(fix) = self.sensors[i].ranges(t_end, &position) {
+                if let Some(mut fix) = self.sensors[i].ranges(t_end, &position)
+                    && range_faults(faults, i, &mut fix, self.step)
+                {
                     output(WorldOutput::Measurement(i, Measurement::Ranges(fix)));
                 }
             }
         }
         Ok(())
     }
+}
+
+/// Applies the IMU faults of vehicle `i` at the sample's time; false: the sample is lost.
+fn imu_faults(
+    faults: &[crate::Fault],
+    i: usize,
+    sample: &mut crate::ImuSample,
+    sensors: &Sensors,
+    gravity: f64,
+) -> bool {
+    use crate::FaultKind;
+    for kind in crate::faults::active(faults, i, sample.t) {
+        match kind {
+            FaultKind::ImuDropout => return false,
+            FaultKind::ImuNan => {
+                sample.gyro.fill(f64::NAN);
+                sample.accel.fill(f64::NAN);
+            }
+            FaultKind::AccelSaturation => {
+                let range_g = sensors
+                    .config()
+                    .imu
+                    .as_ref()
+                    .map_or(2.0, |c| c.accel_range_g);
+                let limit = range_g * gravity;
+                for axis in 0..3 {
+                    sample.accel[axis] = limit.copysign(sample.accel[axis]);
+                }
+                sample.accel_saturated = [true; 3];
+            }
+            _ => {}
+        }
+    }
+    true
+}
+
+/// Applies the UWB faults of vehicle `i` at the fix's time (`step`: the plant step, which
+/// picks the corrupted anchor); false: the fix is lost.
+fn range_faults(
+    faults: &[crate::Fault],
+    i: usize,
+    fix: &mut crate::RangeSample,
+    step: usize,
+) -> bool {
+    use crate::FaultKind;
+    for kind in crate::faults::active(faults, i, fix.t) {
+        match *kind {
+            FaultKind::FixLoss => return false,
+            FaultKind::UwbOutliers { magnitude } if fix.count > 0 => {
+                fix.ranges[step % fix.count] += magnitude;
+            }
+            _ => {}
+        }
+    }
+    true
 }

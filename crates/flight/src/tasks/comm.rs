@@ -62,15 +62,30 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         _ => None,
     });
 
+    // The scenario's network faults on this vehicle's packets ([`sim::faults`]): judged at the
+    // send time, drawn from a generator seeded like the simulator's.
+    let mut network_faults = NetworkFaults::new(&scenario, vehicle, control_dt);
     let mut seq_peer = 0u64;
     let mut seq_fix = 0u64;
     let mut step = 0u32;
     while !plan.finished() {
         predictions.wait(Duration::from_millis(2))?;
+        // Packets held back by a delay spike or reordering, due now.
+        while let Some(msg) = network_faults.due(now_ns()) {
+            udp.send(&msg).map_err(|source| TaskError::Io {
+                what: "sending to the peers".into(),
+                source,
+            })?;
+            report.count("peer_packets_sent", 1);
+        }
         if let Some(p) = predictions.latest()? {
             let t = plan.flight_time(p.stamp.t_ns);
-            if silence_at.is_some_and(|s| t >= s) {
+            let fate = network_faults.fate(t);
+            if silence_at.is_some_and(|s| t >= s) || fate == Fate::Withheld {
                 report.count("silenced", 1);
+            } else if fate == Fate::Lost {
+                report.count("peer_packets_lost_by_fault", 1);
+                step = step.wrapping_add(1);
             } else {
                 let mut out = link::PeerState {
                     sender: Plan::system_id(vehicle),
@@ -86,11 +101,16 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 }
                 match out.to_message() {
                     Ok(msg) => {
-                        udp.send(&msg).map_err(|source| TaskError::Io {
-                            what: "sending to the peers".into(),
-                            source,
-                        })?;
-                        report.count("peer_packets_sent", 1);
+                        if let Fate::Delayed(by) = fate {
+                            network_faults.hold(now_ns() + by, msg);
+                            report.count("peer_packets_delayed_by_fault", 1);
+                        } else {
+                            udp.send(&msg).map_err(|source| TaskError::Io {
+                                what: "sending to the peers".into(),
+                                source,
+                            })?;
+                            report.count("peer_packets_sent", 1);
+                        }
                     }
                     Err(_) => report.count("peer_packets_unsendable", 1),
                 }
@@ -211,4 +231,87 @@ fn peer_state(
     };
     crate::topics::Topic::validate(&m)?;
     Ok(m)
+}
+
+/// What a network fault does to one outgoing packet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fate {
+    /// Sent now.
+    Sent,
+    /// Not sent: the vehicle vanished (`peer_vanish`).
+    Withheld,
+    /// Lost (`packet_loss`).
+    Lost,
+    /// Sent this many ns later (`delay_spike`, `reordering`).
+    Delayed(u64),
+}
+
+/// The `delay_spike`, `packet_loss`, `reordering` and `peer_vanish` faults of one vehicle's
+/// comm task, with the packets they hold back.
+struct NetworkFaults {
+    faults: Vec<sim::Fault>,
+    vehicle: usize,
+    control_dt_ns: u64,
+    rng: rand::rngs::SmallRng,
+    held: Vec<(u64, link::MavMessage)>,
+}
+
+impl NetworkFaults {
+    fn new(scenario: &sim::Scenario, vehicle: usize, control_dt: f64) -> Self {
+        use rand::SeedableRng;
+        Self {
+            faults: scenario.faults.clone(),
+            vehicle,
+            control_dt_ns: (control_dt * 1e9).round() as u64,
+            rng: rand::rngs::SmallRng::seed_from_u64(
+                scenario.seed ^ (0x636F_6D6D_0000_0000 + vehicle as u64),
+            ),
+            held: Vec::new(),
+        }
+    }
+
+    /// The fate of a packet sent at flight time `t`. A link already takes about one control
+    /// step, so a spike to `steps` holds the packet `steps - 1` more.
+    fn fate(&mut self, t: f64) -> Fate {
+        use rand::Rng;
+        use sim::FaultKind;
+        let mut fate = Fate::Sent;
+        for kind in sim::faults::active(&self.faults, self.vehicle, t) {
+            match *kind {
+                FaultKind::PeerVanish => return Fate::Withheld,
+                FaultKind::PacketLoss { probability } if self.rng.random::<f64>() < probability => {
+                    return Fate::Lost;
+                }
+                FaultKind::DelaySpike { steps } => {
+                    fate = Fate::Delayed(u64::from(steps.saturating_sub(1)) * self.control_dt_ns)
+                }
+                FaultKind::Reordering { steps } => {
+                    let extra = self.rng.random_range(0..=u64::from(steps));
+                    fate = Fate::Delayed(extra * self.control_dt_ns)
+                }
+                _ => {}
+            }
+        }
+        fate
+    }
+
+    /// Holds `msg` until `release_ns`.
+    fn hold(&mut self, release_ns: u64, msg: link::MavMessage) {
+        // At most a second of packets: the oldest go first when a fault holds more.
+        if self.held.len() >= 64 {
+            self.held.remove(0);
+        }
+        self.held.push((release_ns, msg));
+    }
+
+    /// A held packet due at `now_ns`, the earliest first.
+    fn due(&mut self, now_ns: u64) -> Option<link::MavMessage> {
+        let (index, _) = self
+            .held
+            .iter()
+            .enumerate()
+            .filter(|(_, (release, _))| *release <= now_ns)
+            .min_by_key(|(_, (release, _))| *release)?;
+        Some(self.held.remove(index).1)
+    }
 }

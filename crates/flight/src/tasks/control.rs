@@ -139,11 +139,15 @@ impl ControlLoop {
         &self.parameters
     }
 
-    /// A peer's packet.
+    /// A peer's packet: kept when it is newer (by the sender's clock) than the one held, so
+    /// a packet the network reordered does not replace a newer one.
     pub fn peer(&mut self, p: &PeerState) {
         let i = p.sender as usize;
         if i < MAX_PEERS && i != self.vehicle {
-            self.table[i] = Some(packet(&self.plan, p));
+            let incoming = packet(&self.plan, p);
+            if self.table[i].is_none_or(|held| incoming.t > held.t) {
+                self.table[i] = Some(incoming);
+            }
         }
     }
 
@@ -396,6 +400,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut targets = node.subscriber::<TargetReference>()?;
     let mut control_targets = node.publisher::<ControlTarget>()?;
     let mut journal = node.publisher::<ControlStep>()?;
+    let faults = scenario.faults.clone();
     let mut control = ControlLoop::new(plan, vehicle, scenario, params, config)?;
     let period_ns = control.period_ns();
 
@@ -461,6 +466,13 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             continue;
         };
         commands.send(&out.command)?;
+        // A `deadline_misses` fault of the scenario: this step overruns into the next period,
+        // as a step that took too long would; the loop then counts the missed deadline.
+        let t = plan.flight_time(tick.wake_ns);
+        if sim::faults::active(&faults, vehicle, t).any(|k| *k == sim::FaultKind::DeadlineMisses) {
+            crate::rt::sleep_until_ns(tick.wake_ns + period_ns + period_ns / 2);
+            report.count("deadline_misses_injected", 1);
+        }
         if control_targets.send(&out.target).is_err() {
             report.count("control_targets_invalid", 1);
         }

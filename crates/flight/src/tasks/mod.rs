@@ -543,7 +543,7 @@ impl TaskContext {
 }
 
 /// A PWM command made safe for the motors: each entry within [0, 100] %, NaN as 0.
-fn bounded(pwm: &model::Pwm) -> model::Pwm {
+pub(crate) fn bounded(pwm: &model::Pwm) -> model::Pwm {
     pwm.map(|v| {
         if v.is_finite() {
             v.clamp(0.0, 100.0)

@@ -119,6 +119,10 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             let served = commands.serve_until(deadline, |c, received_ns| {
                 let now = plan.flight_time(received_ns);
                 failsafe.control_command(now, u32::from(c.miss_streak));
+                if let Ok(pwm) = c.to_pwm() {
+                    let thrust = model::mixer::thrust_torque(&params, &pwm)[0];
+                    failsafe.thrust(thrust / (params.mass * params.gravity));
+                }
                 control_command = Some(c);
                 report.count("control_commands", 1);
                 if pass_through && let Ok(pwm) = c.to_pwm() {
@@ -147,6 +151,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         if let Some(e) = ipc_error {
             return Err(e.into());
         }
+        // A tick that wakes after the flight's end (a late wake-up on a loaded machine) is not
+        // flown: the control task has stopped by then, and its silence is not a failure.
+        if plan.finished() {
+            break;
+        }
         ticks += 1;
         let t = plan.flight_time(tick.wake_ns);
 
@@ -157,8 +166,11 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 Ok(FixKind::Ranges) => match f.to_ranges() {
                     Ok(mut s) => {
                         s.t = plan.flight_time(f.stamp.t_ns);
+                        // A fix counts for the failsafe when the observer took it (not refused
+                        // as an outlier or by its gate).
+                        let before = observer.stats().fixes;
                         observer.sense(&Measurement::Ranges(s));
-                        true
+                        observer.stats().fixes > before
                     }
                     Err(_) => false,
                 },
@@ -190,6 +202,10 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             failsafe.mode(),
             Mode::Disarmed | Mode::Armed | Mode::Landed
         ));
+        observer.set_expect_contact(
+            failsafe.mode() == Mode::Landing
+                && last_position.z < crate::sim_vehicle::CONTACT_ALTITUDE,
+        );
         let estimate = observer.state_at(t);
         if let Some(x) = &estimate
             && x.iter().all(|v| v.is_finite())

@@ -141,6 +141,30 @@ pub struct SilOutcome {
     pub positions: Vec<Vec<[f64; 3]>>,
     /// Flight time of each recorded position \[s\].
     pub t: Vec<f64>,
+    /// Resident memory of the task processes, sampled every [`MEMORY_SAMPLE_PERIOD`] of
+    /// flight time (empty with `--threads`).
+    pub memory: Vec<MemorySample>,
+}
+
+/// Flight time between two memory samples of the task processes \[s\].
+pub const MEMORY_SAMPLE_PERIOD: f64 = 5.0;
+
+/// The resident memory of every task process at one instant.
+#[derive(Debug, Clone, Serialize)]
+pub struct MemorySample {
+    /// Flight time \[s\].
+    pub t: f64,
+    /// (task, vehicle, resident set \[kB\]) of each running task process.
+    pub processes: Vec<(String, usize, u64)>,
+}
+
+/// Resident set size of process `pid` \[kB\] (`/proc/<pid>/status`), if it runs.
+fn resident_kb(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }
 
 impl SilOutcome {
@@ -276,6 +300,26 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
             scenario.name
         )));
     }
+    // The scenario's `task_kill` faults are the supervisor's, as the command line's are.
+    let mut faults = options.faults.clone();
+    for f in &scenario.faults {
+        if let sim::FaultKind::TaskKill { restart_after } = f.kind {
+            faults.push(Fault::KillControl {
+                vehicle: f.vehicle,
+                t: f.start,
+            });
+            if let Some(after) = restart_after {
+                faults.push(Fault::RestartControl {
+                    vehicle: f.vehicle,
+                    t: f.start + after,
+                });
+            }
+        }
+    }
+    let options = &SilOptions {
+        faults,
+        ..options.clone()
+    };
     if options.threads
         && options
             .faults
@@ -512,6 +556,8 @@ fn fly_world(
     let mut sent = 0u64;
     let mut pending: Vec<Fault> = options.faults.clone();
     let mut failure: Option<TaskError> = None;
+    let mut memory = Vec::new();
+    let memory_every = ((MEMORY_SAMPLE_PERIOD / h).round() as usize).max(1);
 
     sleep_until_ns(plan.epoch_ns);
     while world.steps() < total_steps && failure.is_none() {
@@ -524,6 +570,21 @@ fn fly_world(
             sleep_until_ns(deadline);
         }
         let t = world.time();
+        if k.is_multiple_of(memory_every) {
+            let processes: Vec<(String, usize, u64)> = running
+                .iter_mut()
+                .filter_map(|(kind, v, r)| match r {
+                    Running::Process(child) => matches!(child.try_wait(), Ok(None))
+                        .then(|| resident_kb(child.id()))
+                        .flatten()
+                        .map(|kb| (kind.name().to_string(), *v, kb)),
+                    _ => None,
+                })
+                .collect();
+            if !processes.is_empty() {
+                memory.push(MemorySample { t, processes });
+            }
+        }
         // Faults due now.
         pending.retain(|f| match *f {
             Fault::KillControl { vehicle, t: at } if t >= at => {
@@ -663,5 +724,6 @@ fn fly_world(
         measurements_sent: sent,
         positions,
         t: times,
+        memory,
     })
 }

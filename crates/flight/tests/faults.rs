@@ -1,0 +1,27 @@
+//! Issue 11's fault injection, in process: the three-vehicle formation of `sil_formation`,
+//! flown on its simulated IMU and UWB, meets each standard fault of
+//! [`flight::fault_trials::standard_trials`] on vehicle 1 at t = 10 s. Every trial ends as the
+//! flight stack promises: recovered (back where the fault-free flight ends), or the failsafe's
+//! defined reaction; never a PWM outside [0, 100] %, a collision, or a hard ground contact.
+
+use flight::fault_trials::{Expected, Verdict, markdown, run_trials, standard_trials};
+
+#[test]
+fn every_standard_fault_recovers_or_meets_its_failsafe_reaction() {
+    let base = std::fs::read_to_string(sim::scenarios_dir().join("sil_formation.toml")).unwrap();
+    let (config, _) = flight::config::load_profile("flight").unwrap();
+    let overrides = vec![("duration".to_string(), "30".to_string())];
+    let trials = standard_trials(1, 10.0);
+    let outcomes = run_trials(&base, &overrides, config, &trials, &mut |_, _| {}).unwrap();
+    let table = markdown(&outcomes);
+    println!("{table}");
+    assert_eq!(outcomes.len(), 13);
+    for o in &outcomes {
+        assert!(o.as_expected, "{}: {:?}\n{table}", o.trial.name, o.verdict);
+        if o.trial.expected != Expected::SilOnly {
+            assert!(!matches!(o.verdict, Verdict::Crash { .. }), "{table}");
+            assert!(o.pwm_range[0] >= 0.0 && o.pwm_range[1] <= 100.0, "{table}");
+            assert_eq!(o.nonfinite_commands, 0, "{table}");
+        }
+    }
+}
