@@ -211,6 +211,17 @@ impl Agent {
     }
 }
 
+/// A PWM command made safe for the motors: each entry within \[0, 100\] %, NaN as 0.
+pub fn bounded(pwm: &Pwm) -> Pwm {
+    pwm.map(|v| {
+        if v.is_finite() {
+            v.clamp(0.0, 100.0)
+        } else {
+            0.0
+        }
+    })
+}
+
 fn us(t: f64) -> u64 {
     (t.max(0.0) * 1e6).round() as u64
 }

@@ -136,7 +136,7 @@ impl Autopilot for SimVehicle {
         // The sensor task sees each command's thrust (its landing detector).
         let params = self.agent.cascade().params();
         let hover = params.mass * params.gravity;
-        let thrust = model::mixer::thrust_torque(params, &crate::tasks::bounded(&pwm))[0];
+        let thrust = model::mixer::thrust_torque(params, &crate::agent::bounded(&pwm))[0];
         if let Some(failsafe) = &mut self.failsafe {
             failsafe.thrust(thrust / hover);
         }

@@ -322,6 +322,7 @@ pub fn in_process(
 
 /// Flies the soak on the task processes (`flight sil`) of the scenario file `scenario_path`
 /// for `duration` s, the plan, reports and logs in `report_dir`.
+#[cfg(feature = "runtime")]
 pub fn sil(
     scenario_path: &std::path::Path,
     duration: f64,

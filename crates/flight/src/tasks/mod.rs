@@ -542,16 +542,7 @@ impl TaskContext {
     }
 }
 
-/// A PWM command made safe for the motors: each entry within [0, 100] %, NaN as 0.
-pub(crate) fn bounded(pwm: &model::Pwm) -> model::Pwm {
-    pwm.map(|v| {
-        if v.is_finite() {
-            v.clamp(0.0, 100.0)
-        } else {
-            0.0
-        }
-    })
-}
+use crate::agent::bounded;
 
 /// Runs task `kind` of `vehicle` under `plan` until the flight ends; writes its report.
 pub fn run_task(kind: TaskKind, plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
