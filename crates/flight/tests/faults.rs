@@ -25,3 +25,46 @@ fn every_standard_fault_recovers_or_meets_its_failsafe_reaction() {
         }
     }
 }
+
+/// `flight sim` on a scenario file with a `[[faults]]` entry says which faults it flew and how
+/// the failsafe reacted.
+#[test]
+fn flight_sim_reports_the_faults_and_the_failsafe_reactions() {
+    let base = std::fs::read_to_string(sim::scenarios_dir().join("sil_formation.toml")).unwrap();
+    let path =
+        std::env::temp_dir().join(format!("quadswarm-sim-fault-{}.toml", std::process::id()));
+    std::fs::write(
+        &path,
+        format!(
+            "{base}\n[[faults]]\nkind = \"fix_loss\"\nvehicle = 2\nstart = 5.0\nduration = 3.0\n"
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flight"))
+        .args([
+            "sim",
+            path.to_str().unwrap(),
+            "--no-log",
+            "--quiet",
+            "--set",
+            "duration=8",
+        ])
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&path);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("fault: fix_loss on vehicle 2 from 5.00 s for 3.00 s"),
+        "{text}"
+    );
+    assert!(
+        text.contains("vehicle 2: PositionLost → Descend (mode Landing)"),
+        "{text}"
+    );
+    assert_eq!(text.matches("failsafe: ").count(), 1, "{text}");
+}
