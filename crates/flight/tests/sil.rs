@@ -297,23 +297,6 @@ probability = 0.5
     assert!(closest > 0.5, "vehicles {closest} m apart");
 }
 
-/// The counter name of a drop reason (`link::DropCounters::by_reason`).
-fn drop_name(reason: &link::DropReason) -> &'static str {
-    use link::DropReason::*;
-    match reason {
-        Truncated => "truncated",
-        Malformed => "malformed",
-        Version1 => "version1",
-        UnknownMessage(_) => "unknown_message",
-        BadCrc => "bad_crc",
-        Unsigned => "unsigned",
-        BadSignature => "bad_signature",
-        Replayed => "replayed",
-        Stale => "stale",
-        InvalidValue(_) => "invalid_value",
-    }
-}
-
 /// An attacker without the key on the vehicles' network: during a flight, vehicle 0's comm
 /// port receives unsigned `QUAD_PEER_STATE` frames that claim to be vehicle 2 sitting on top of
 /// vehicle 0, one validly signed frame (an insider's, or one captured on the air) followed by
@@ -403,7 +386,7 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
             .decode(&datagram)
             .expect_err("a malformed datagram is refused");
         *expected_malformed
-            .entry(format!("link_drop_{}", drop_name(&reason)))
+            .entry(format!("link_drop_{}", reason.name()))
             .or_default() += 1;
         socket.send_to(&datagram, &target).unwrap();
         std::thread::sleep(Duration::from_millis(3));

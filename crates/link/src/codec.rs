@@ -109,6 +109,24 @@ pub enum DropReason {
     InvalidValue(ValueError),
 }
 
+impl DropReason {
+    /// The reason's name, as [`DropCounters::by_reason`] names its count.
+    pub fn name(&self) -> &'static str {
+        match self {
+            DropReason::Truncated => "truncated",
+            DropReason::Malformed => "malformed",
+            DropReason::Version1 => "version1",
+            DropReason::UnknownMessage(_) => "unknown_message",
+            DropReason::BadCrc => "bad_crc",
+            DropReason::Unsigned => "unsigned",
+            DropReason::BadSignature => "bad_signature",
+            DropReason::Replayed => "replayed",
+            DropReason::Stale => "stale",
+            DropReason::InvalidValue(_) => "invalid_value",
+        }
+    }
+}
+
 /// Frames seen by a link, by outcome.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DropCounters {
