@@ -36,6 +36,9 @@ pub mod reg {
     pub const ACCEL_CONFIG: u8 = 0x1C;
     /// Accelerometer configuration 2 (29): `ACCEL_FCHOICE_B` bit 3, `A_DLPF_CFG` bits 2:0.
     pub const ACCEL_CONFIG_2: u8 = 0x1D;
+    /// INT pin / bypass enable configuration (55): `BYPASS_EN` in bit 1 (see
+    /// [`INT_PIN_CFG_BYPASS_EN`](super::INT_PIN_CFG_BYPASS_EN)).
+    pub const INT_PIN_CFG: u8 = 0x37;
     /// First of the 14 data registers (59): accel X/Y/Z, temperature, gyro X/Y/Z, each high byte
     /// first.
     pub const ACCEL_XOUT_H: u8 = 0x3B;
@@ -52,6 +55,10 @@ pub const PWR_MGMT_1_H_RESET: u8 = 0x80;
 /// `PWR_MGMT_1.CLKSEL = 1` with `SLEEP = 0`: awake, best available clock (the gyro PLL when
 /// ready, else the internal 20 MHz oscillator).
 pub const PWR_MGMT_1_CLKSEL_AUTO: u8 = 0x01;
+/// `INT_PIN_CFG.BYPASS_EN`: with the I²C master off (`USER_CTRL.I2C_MST_EN = 0`, its reset
+/// value), the auxiliary bus is connected to the host bus and the AK8963 magnetometer answers
+/// there at [`crate::ak8963::ADDRESS`].
+pub const INT_PIN_CFG_BYPASS_EN: u8 = 0x02;
 /// Wait after `H_RESET` \[ms\]: the Product Specification's maximum start-up time for register
 /// read/write (100 ms).
 pub const RESET_DELAY_MS: u32 = 100;
@@ -786,6 +793,20 @@ impl<I2C: I2c> Mpu9250<I2C> {
         let c = cal.finish()?;
         self.gyro_bias = c.gyro_bias;
         Ok(c)
+    }
+
+    /// Connects the auxiliary I²C bus to the host bus (`INT_PIN_CFG = BYPASS_EN`), so the AK8963
+    /// inside the package answers at [`crate::ak8963::ADDRESS`] and [`crate::ak8963::Ak8963`]
+    /// can talk to it directly. Call it after [`init`](Self::init): `H_RESET` clears the bit.
+    /// `USER_CTRL.I2C_MST_EN` stays at its reset value 0, as bypass needs; the other
+    /// `INT_PIN_CFG` bits (INT pin level, latch, clear) are written 0, their reset values.
+    /// The bus itself stays with this driver: share it with an `embedded-hal-bus` device (or
+    /// [`release`](Self::release) it) to hand it to the magnetometer as well.
+    pub fn enable_bypass(&mut self) -> Result<(), Error<I2C::Error>> {
+        if self.variant.is_none() {
+            return Err(Error::NotInitialised);
+        }
+        self.write_register(reg::INT_PIN_CFG, INT_PIN_CFG_BYPASS_EN)
     }
 
     /// Gives the bus back.
