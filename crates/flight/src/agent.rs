@@ -194,6 +194,12 @@ impl Agent {
         self.packet = None;
     }
 
+    /// The cascade's sink limit \[m/s²\] ([`fmpc::cascade::Cascade::set_sink_limit`]): the
+    /// failsafe's landing flies with [`crate::failsafe::FailsafeSettings::landing_sink_limit`].
+    pub fn set_sink_limit(&mut self, limit: f64) {
+        self.cascade.set_sink_limit(limit);
+    }
+
     /// The cascade.
     pub fn cascade(&self) -> &FlightCascade {
         &self.cascade

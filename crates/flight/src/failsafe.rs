@@ -194,10 +194,27 @@ pub struct FailsafeSettings {
     /// most this fraction of the hover thrust (for `landed_time`) is also landed: the vehicle
     /// stands on the ground, since the controller cannot make it sink. A touchdown stops the
     /// vehicle with a force the IMU-driven estimate does not see, so after one the estimated
-    /// vertical speed may stay at the descent rate for seconds (fault trials).
+    /// vertical speed may stay at the descent rate for seconds (fault trials). With the
+    /// landing's sink limit ([`FailsafeSettings::landing_sink_limit`]) the thrust stays above
+    /// this, and low and slow ([`FailsafeSettings::landed_slow_thrust`]) decides.
     pub landed_thrust: f64,
+    /// Low and slow counts as landed only with the commanded thrust at most this fraction of
+    /// hover as well (when the thrust is known): an estimate held at the ground while the
+    /// vehicle hovers a few centimetres up is low and slow too, and stopping the motors there
+    /// dropped it (1.1 m/s from 6 cm, fix-loss trials over seeds). 0.95: the sink limit keeps
+    /// the thrust at ≥ 0.9 of hover, where the controller, asking to sink, stands on the
+    /// ground; a vehicle still in the air sinks at 1 m/s² meanwhile.
+    pub landed_slow_thrust: f64,
     /// Estimated altitude below which [`FailsafeSettings::landed_thrust`] applies \[m\].
     pub landed_thrust_altitude: f64,
+    /// Largest sink acceleration the altitude loop may command while Landing \[m/s²\]
+    /// ([`crate::Agent::set_sink_limit`]). Near the ground the estimate may be several
+    /// centimetres low, where it is held at z = 0 while the landing reference sinks on; without
+    /// a limit the loop then cut the thrust and the vehicle fell the rest (0.8 m/s from 6 cm,
+    /// 3.6 m/s after a false touchdown: fix-loss trials over seeds). 1 m/s² keeps 0.9 of the
+    /// hover thrust: a vehicle 6 cm up at the final rate touches down at ≈ 0.4 m/s at worst.
+    /// With it the thrust criterion above rarely fires; low and slow on the ground does.
+    pub landing_sink_limit: f64,
     /// Below this altitude a descent sinks at [`FailsafeSettings::final_descent_rate`] \[m\].
     pub final_descent_altitude: f64,
     /// Sink rate of the last part of a descent \[m/s\]: at the full rate the altitude loop's
@@ -219,7 +236,9 @@ impl Default for FailsafeSettings {
             climb_rate: 0.5,
             landed_time: 0.5,
             landed_thrust: 0.75,
+            landed_slow_thrust: 0.95,
             landed_thrust_altitude: 0.3,
+            landing_sink_limit: 1.0,
             final_descent_altitude: 0.5,
             final_descent_rate: 0.15,
         }
@@ -564,7 +583,11 @@ impl Failsafe {
             ));
         }
         let low_and_slow = self.mode == Mode::Landing
-            && ((position.z <= s.landed_altitude && vz.abs() <= s.landed_speed)
+            && ((position.z <= s.landed_altitude
+                && vz.abs() <= s.landed_speed
+                && self
+                    .thrust_fraction
+                    .is_none_or(|f| f <= s.landed_slow_thrust))
                 || (position.z <= s.landed_thrust_altitude
                     && self.thrust_fraction.is_some_and(|f| f <= s.landed_thrust)));
         self.landed_since = low_and_slow.then(|| self.landed_since.unwrap_or(t));

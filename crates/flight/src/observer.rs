@@ -353,6 +353,21 @@ pub struct ObserverSettings {
     /// Time constant of the low-pass on the accelerometer's horizontal disturbance for the tilt
     /// loop \[s\].
     pub tilt_time_constant: f64,
+    /// Heading-loop gain \[1/s\] on the magnetometer's heading (samples with `mag`): the yaw
+    /// estimate moves by this times `wrap(ψ_mag − ψ̂)` per second. Heading only, unlike
+    /// Madgwick's MARG gradient (which [`estimator::Madgwick::update_marg_dt`] implements): a
+    /// field disturbed by the motors' currents or steel nearby then turns the heading but never
+    /// tilts the attitude the position loop flies on (docs/deviations.md F12; 0 disables).
+    pub heading_gain: f64,
+    /// Integral gain of the heading loop on the gyro's z bias \[1/s²\] (0 disables): it takes up
+    /// the start-up calibration's residual, so that the heading holds without a steady error.
+    pub heading_bias_gain: f64,
+    /// Heading of the Earth field's horizontal part in the world frame \[rad\] (0: world x is
+    /// magnetic north; the arena's declination otherwise).
+    pub field_heading: f64,
+    /// A magnetometer sample whose magnitude differs from the one at calibration by more than
+    /// this fraction is refused (a disturbed field; counted in [`ObserverStats::mag_rejected`]).
+    pub max_field_deviation: f64,
     /// Time constant of the low-pass between the EKF's disturbance d̃ and the controller's
     /// feed-forward ([`Observer::disturbance_force`]) \[s\]. The EKF's d̃_z follows the
     /// accelerometer within a few samples, so that the vertical prediction is the
@@ -439,6 +454,13 @@ impl Default for ObserverSettings {
             tilt_gain: 0.3,
             tilt_bias_gain: 0.01,
             tilt_time_constant: 1.0,
+            // 0.5 /s: a 0.6 µT noise on 20 µT of horizontal field (0.03 rad per sample) leaves
+            // ≈ 1.5 mrad of heading noise at 100 Hz, and a gyro-bias residual of 7e-4 rad/s
+            // (the soak) ≈ 1.4 mrad of error before the integral takes it up.
+            heading_gain: 0.5,
+            heading_bias_gain: 0.01,
+            field_heading: 0.0,
+            max_field_deviation: 0.2,
             feedforward_time_constant: FEEDFORWARD_TIME_CONSTANT,
         }
     }
@@ -453,6 +475,11 @@ pub struct ObserverStats {
     pub imu_rejected: u32,
     /// IMU samples with a saturated accelerometer axis (gyro integration only).
     pub accel_saturated: u32,
+    /// Magnetometer samples the heading loop used.
+    pub mag_samples: u32,
+    /// Magnetometer samples refused: non-finite, zero, or their magnitude off the calibrated
+    /// one by more than [`ObserverSettings::max_field_deviation`].
+    pub mag_rejected: u32,
     /// UWB fixes used.
     pub fixes: u32,
     /// UWB samples refused: a non-finite or non-positive range or anchor, or fewer than 4.
@@ -504,6 +531,11 @@ pub struct Observer {
     actuator: Input,
     fix_sum: Vector3<f64>,
     accel_sum: Vector3<f64>,
+    /// Sum and count of the magnetometer samples of the start-up calibration.
+    mag_sum: Vector3<f64>,
+    mag_count: u32,
+    /// The field magnitude at calibration \[µT\]: the reference for refusing disturbed samples.
+    field_norm: Option<f64>,
     /// Dead-reckoned velocity and displacement since the start, until initialisation.
     dr_v: Vector3<f64>,
     dr_s: Vector3<f64>,
@@ -575,6 +607,9 @@ impl Observer {
             actuator: Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
             fix_sum: Vector3::zeros(),
             accel_sum: Vector3::zeros(),
+            mag_sum: Vector3::zeros(),
+            mag_count: 0,
+            field_norm: None,
             dr_v: Vector3::zeros(),
             dr_s: Vector3::zeros(),
             hold_disturbance: Vector3::zeros(),
@@ -658,7 +693,7 @@ impl Observer {
     /// vertical velocity's process noise is then
     /// [`ObserverSettings::contact_velocity_noise`], so that the fixes correct the estimate
     /// after a touchdown, and an upward push of the accelerometer that the thrust does not
-    /// explain (more than [`TOUCHDOWN_ACCEL`], or an axis saturated upwards) is the touchdown
+    /// explain (more than [`TOUCHDOWN_ACCEL`], a clipped axis judged by its clipped value) is the touchdown
     /// itself: from then on the vehicle rests on the ground ([`Observer::set_on_ground`]'s
     /// zero-velocity update), so the controller does not brake a descent that already ended
     /// (which lifted the vehicle off again). Without it the estimate sank on through the
@@ -754,11 +789,17 @@ impl Observer {
             if changed || sample.accel_saturated.iter().any(|s| *s) {
                 self.calibrator.reset();
                 self.accel_sum = Vector3::zeros();
+                self.mag_sum = Vector3::zeros();
+                self.mag_count = 0;
                 self.stats.calibration_restarts = self.stats.calibration_restarts.saturating_add(1);
             }
             // Finite by the check above, so push cannot fail.
             let _ = self.calibrator.push(&sample.gyro, &sample.accel);
             self.accel_sum += sample.accel;
+            if let Some(m) = sample.mag.filter(|m| m.iter().all(|v| v.is_finite())) {
+                self.mag_sum += m;
+                self.mag_count += 1;
+            }
             if self.calibrator.is_complete() {
                 if self.madgwick.calibrate(&self.calibrator).is_err() {
                     self.stats.calibration_refused = true;
@@ -766,7 +807,15 @@ impl Observer {
                     let a = self.accel_sum;
                     let roll = a.y.atan2(a.z);
                     let pitch = (-a.x).atan2((a.y * a.y + a.z * a.z).sqrt());
-                    let (_, _, yaw) = self.madgwick.euler_zyx();
+                    let (_, _, mut yaw) = self.madgwick.euler_zyx();
+                    // At rest the mean field gives the heading (the launch heading otherwise).
+                    if self.mag_count > 0 {
+                        let mean = self.mag_sum / f64::from(self.mag_count);
+                        if let Some(psi) = self.magnetic_heading(&mean, roll, pitch) {
+                            yaw = psi;
+                            self.field_norm = Some(mean.norm());
+                        }
+                    }
                     self.madgwick.q = estimator::Quaternion::from_euler_zyx(roll, pitch, yaw);
                 }
                 self.calibrated = true;
@@ -774,8 +823,13 @@ impl Observer {
         }
         let saturated = sample.accel_saturated.iter().any(|s| *s);
         if self.expect_contact && !self.touched_down {
+            // An axis clipped at +2 g is judged by its clipped value, a lower bound of the push:
+            // a thrust step (the altitude loop's answer to a fix's correction) saturates it as
+            // well, and that is no ground (a false touchdown pinned the estimate while the
+            // vehicle climbed, and the landing detector stopped the motors 0.6 m up: the soak's
+            // fix loss after an hour).
             let push = sample.accel.z - thrust_now / self.params.mass;
-            if push > TOUCHDOWN_ACCEL || (sample.accel_saturated[2] && sample.accel.z > 0.0) {
+            if push > TOUCHDOWN_ACCEL {
                 self.touched_down = true;
                 self.stats.touchdowns = self.stats.touchdowns.saturating_add(1);
             }
@@ -797,6 +851,11 @@ impl Observer {
             return;
         }
         self.stats.imu_samples = self.stats.imu_samples.saturating_add(1);
+        if self.calibrated
+            && let Some(mag) = sample.mag
+        {
+            self.heading_loop(&mag, sample.t - t_prev);
+        }
         let (roll, pitch, yaw) = self.madgwick.euler_zyx();
         let attitude = Vector3::new(roll, pitch, yaw);
         let rates = sample.gyro - self.madgwick.gyro_bias;
@@ -973,6 +1032,51 @@ impl Observer {
                     Err(_) => self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1),
                 }
             }
+        }
+    }
+
+    /// The heading `ψ_mag = α − atan2(m_l,y, m_l,x)` a body-frame field `mag` shows at roll φ
+    /// and pitch θ, with `m_l = R_y(θ) R_x(φ) m_b` the field in the level (heading) frame and
+    /// α = [`ObserverSettings::field_heading`]; `None` for a field with no horizontal part.
+    fn magnetic_heading(&self, mag: &Vector3<f64>, roll: f64, pitch: f64) -> Option<f64> {
+        let level = model::rotation::zyx(roll, pitch, 0.0) * mag;
+        let horizontal = level.x.hypot(level.y);
+        (horizontal.is_finite() && horizontal > 1e-9 * mag.norm().max(1e-300))
+            .then(|| estimator::ekf::wrap_pi(self.settings.field_heading - level.y.atan2(level.x)))
+    }
+
+    /// One magnetometer sample `h` \[s\] after the previous IMU sample: the yaw estimate moves
+    /// towards the magnetic heading by [`ObserverSettings::heading_gain`], the gyro's z bias by
+    /// [`ObserverSettings::heading_bias_gain`] (roll and pitch untouched). A non-finite or zero
+    /// sample, or one whose magnitude is off the calibrated field, is refused and counted.
+    fn heading_loop(&mut self, mag: &Vector3<f64>, h: f64) {
+        let norm = mag.norm();
+        let reference = *self.field_norm.get_or_insert(norm);
+        let usable = norm.is_finite()
+            && norm > 0.0
+            && (norm - reference).abs() <= self.settings.max_field_deviation * reference;
+        let (roll, pitch, yaw) = self.madgwick.euler_zyx();
+        let Some(psi) = usable
+            .then(|| self.magnetic_heading(mag, roll, pitch))
+            .flatten()
+        else {
+            self.stats.mag_rejected = self.stats.mag_rejected.saturating_add(1);
+            return;
+        };
+        self.stats.mag_samples = self.stats.mag_samples.saturating_add(1);
+        if !(h > 0.0 && h <= 0.1) {
+            return;
+        }
+        let error = estimator::ekf::wrap_pi(psi - yaw);
+        let kp = self.settings.heading_gain * h;
+        if kp > 0.0 {
+            self.madgwick.q = estimator::Quaternion::from_euler_zyx(roll, pitch, yaw + kp * error);
+        }
+        let ki = self.settings.heading_bias_gain * h;
+        if ki > 0.0 {
+            // The estimate lags the field (error > 0): the corrected rate is too small, so the
+            // bias subtracted from the gyro is too large.
+            self.madgwick.gyro_bias.z = (self.madgwick.gyro_bias.z - ki * error).clamp(-0.05, 0.05);
         }
     }
 

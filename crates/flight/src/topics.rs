@@ -218,10 +218,11 @@ pub mod imu_saturation {
     pub const ALL: u8 = 0x3f;
 }
 
-/// One IMU sample (MPU9250 gyroscope and accelerometer), sensor task, 100 Hz.
+/// One IMU sample (MPU9250 gyroscope and accelerometer, AK8963 magnetometer), sensor task,
+/// 100 Hz.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quadswarm::ImuSample.v1")]
+#[type_name("quadswarm::ImuSample.v2")]
 pub struct ImuSample {
     /// Time of the sample and sequence number.
     pub stamp: Stamp,
@@ -229,10 +230,14 @@ pub struct ImuSample {
     pub gyro: [f64; 3],
     /// Specific force in the body frame \[m/s²\] (≈ (0, 0, g) at hover).
     pub accel: [f64; 3],
+    /// Magnetic field in the body frame \[µT\]; meaningful when `mag_fresh` is 1.
+    pub mag: [f64; 3],
     /// Axes at their range limit ([`imu_saturation`] bits).
     pub saturation: u8,
+    /// 1: `mag` is a new magnetometer sample; 0: none (no magnetometer, or no new data).
+    pub mag_fresh: u8,
     /// Zero.
-    pub reserved: [u8; 7],
+    pub reserved: [u8; 6],
 }
 
 impl Topic for ImuSample {
@@ -249,6 +254,17 @@ impl Topic for ImuSample {
                 field: "saturation",
                 value: self.saturation,
             });
+        }
+        match self.mag_fresh {
+            0 => {}
+            1 => finite("ImuSample", "mag", &self.mag)?,
+            value => {
+                return Err(TopicError::InvalidCode {
+                    topic: "ImuSample",
+                    field: "mag_fresh",
+                    value,
+                });
+            }
         }
         Ok(())
     }
@@ -274,8 +290,10 @@ impl ImuSample {
             stamp: Stamp::new(seconds_to_ns("ImuSample", s.t)?, seq),
             gyro: s.gyro.into(),
             accel: s.accel.into(),
+            mag: s.mag.map_or([0.0; 3], Into::into),
             saturation,
-            reserved: [0; 7],
+            mag_fresh: u8::from(s.mag.is_some()),
+            reserved: [0; 6],
         };
         m.validate()?;
         Ok(m)
@@ -294,6 +312,7 @@ impl ImuSample {
                 sat(imu_saturation::ACCEL_Y),
                 sat(imu_saturation::ACCEL_Z),
             ],
+            mag: (self.mag_fresh == 1).then(|| Vector3::from(self.mag)),
         })
     }
 }
@@ -1405,7 +1424,7 @@ mod tests {
     fn layouts_have_no_implicit_padding() {
         use core::mem::size_of;
         assert_eq!(size_of::<Stamp>(), 16);
-        assert_eq!(size_of::<ImuSample>(), 16 + 48 + 8);
+        assert_eq!(size_of::<ImuSample>(), 16 + 72 + 8);
         assert_eq!(size_of::<StateEstimate>(), 16 + 8 * (12 + 3 + 15) + 8);
         assert_eq!(size_of::<PwmCommand>(), 16 + 32 + 8);
         assert_eq!(size_of::<Trajectory>(), 16 + 8 * 4 * MAX_PREDICTION);

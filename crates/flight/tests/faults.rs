@@ -68,3 +68,34 @@ fn flight_sim_reports_the_faults_and_the_failsafe_reactions() {
     );
     assert_eq!(text.matches("failsafe: ").count(), 1, "{text}");
 }
+
+/// A 3 s fix loss makes a vehicle descend and land on its IMU-propagated estimate, which may be
+/// several centimetres off near the ground. Over many noise realisations (seeds) every such
+/// landing touches down below the 0.5 m/s: without the landing's sink limit and the
+/// thrust condition on "low and slow", 3 of 12 seeds touched down at 0.6–3.6 m/s (a false
+/// touchdown from a thrust step clipping the accelerometer, the motors stopped 6 cm up).
+#[test]
+fn fix_loss_landings_touch_down_gently_whatever_the_noise() {
+    let base = std::fs::read_to_string(sim::scenarios_dir().join("sil_formation.toml")).unwrap();
+    let text = format!(
+        "{base}\n[[faults]]\nkind = \"fix_loss\"\nvehicle = 2\nstart = 12.0\nduration = 3.0\n"
+    );
+    let (config, _) = flight::config::load_profile("flight").unwrap();
+    let mut worst: f64 = 0.0;
+    for seed in 0..12 {
+        let scenario = sim::Scenario::from_toml_str_with_overrides(
+            &text,
+            &[("duration", "30"), ("seed", &seed.to_string())],
+        )
+        .unwrap();
+        let (run, transitions) = flight::simulate::fly(&scenario, config, &mut |_| {}).unwrap();
+        let landed = transitions[2]
+            .last()
+            .is_some_and(|t| t.mode == flight::failsafe::Mode::Landed);
+        assert!(landed, "seed {seed}: {:?}", transitions[2]);
+        let impact = run.metrics.vehicles[2].max_impact_speed.unwrap_or(0.0);
+        assert!(impact < 0.5, "seed {seed}: touchdown at {impact:.2} m/s");
+        worst = worst.max(impact);
+    }
+    println!("fastest fix-loss touchdown over 12 seeds: {worst:.3} m/s");
+}

@@ -26,7 +26,9 @@ fn sample(i: u64) -> ImuSample {
         } else {
             0
         },
-        reserved: [0; 7],
+        mag: [22.0, -x * 1e-3, -41.0],
+        mag_fresh: u8::from(i.is_multiple_of(2)),
+        reserved: [0; 6],
     }
 }
 

@@ -317,6 +317,7 @@ fn at_rest_imu(t: f64, params: &Params) -> ImuSample {
         gyro: Vector3::new(-0.000851, 0.000795, 0.000706),
         accel: Vector3::new(0.0, 0.0, params.gravity),
         accel_saturated: [false; 3],
+        mag: None,
     }
 }
 
@@ -427,4 +428,97 @@ fn a_moving_start_falls_back_to_zero_bias() {
     assert_eq!(obs.gyro_bias(), Vector3::zeros());
     // No fix yet: not initialised.
     assert!(obs.state().is_none());
+}
+
+/// The body-frame field a vehicle at heading `yaw` (level) reads from the default Earth field
+/// (20 µT along world x, 44 µT down), scaled by `scale`.
+fn field_at(yaw: f64, scale: f64) -> Vector3<f64> {
+    let world = Vector3::new(20.0, 0.0, -44.0) * scale;
+    model::rotation::zyx(0.0, 0.0, yaw).transpose() * world
+}
+
+/// The magnetometer (AK8963) closes the heading: the observer takes its heading at calibration
+/// from the field (not the launch heading it was given), then holds it against a gyro z bias
+/// that changed after calibration (which, without the field, turns the heading estimate
+/// 0.002 rad/s), and refuses a field whose magnitude is off.
+#[test]
+fn the_magnetometer_gives_and_holds_the_heading() {
+    let params = Params::default();
+    let p = Vector3::new(0.3, -0.2, 2.0);
+    let yaw = 0.8;
+    let fly = |with_mag: bool| {
+        let mut obs = Observer::new(params, ObserverSettings::default(), 0.0).unwrap();
+        obs.set_input(
+            0.0,
+            &model::Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
+        );
+        for k in 0..60_000u32 {
+            let t = f64::from(k + 1) * 0.01;
+            let mut s = at_rest_imu(t, &params);
+            // After the 0.45 s calibration the z bias grows by 0.002 rad/s (warming up).
+            if k >= 100 {
+                s.gyro.z += 0.002;
+            }
+            s.mag = with_mag.then(|| field_at(yaw, 1.0));
+            obs.sense(&sim::Measurement::Imu(s));
+            if (k + 1) % 10 == 0 {
+                obs.sense(&sim::Measurement::Ranges(ranges_to(t, &p)));
+            }
+            if with_mag && k == 100 {
+                let (_, _, heading) = obs.madgwick_attitude();
+                assert!((heading - yaw).abs() < 0.01, "heading at start {heading}");
+            }
+        }
+        obs
+    };
+    let obs = fly(true);
+    let (_, _, heading) = obs.madgwick_attitude();
+    assert!(
+        (heading - yaw).abs() < 0.01,
+        "heading after 10 min {heading}"
+    );
+    // The integral took the bias change up.
+    assert!(
+        (obs.gyro_bias().z - (0.000706 + 0.002)).abs() < 2e-4,
+        "{}",
+        obs.gyro_bias()
+    );
+    assert_eq!(obs.stats().mag_rejected, 0);
+    assert!(obs.stats().mag_samples > 59_000);
+    // Without it the heading walks off with the bias: 0.002 rad/s for 10 min.
+    let (_, _, drifted) = fly(false).madgwick_attitude();
+    assert!((drifted - 0.0 - 0.002 * 599.0).abs() < 0.05, "{drifted}");
+
+    // A disturbed field (1.5 × the calibrated magnitude) and a non-finite one are refused.
+    let mut obs = fly_briefly(&params, &p, yaw);
+    let before = obs.stats();
+    for (k, mag) in [field_at(yaw + 1.0, 1.5), Vector3::new(f64::NAN, 0.0, 0.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let mut s = at_rest_imu(2.0 + 0.01 * (k as f64 + 1.0), &params);
+        s.mag = Some(mag);
+        obs.sense(&sim::Measurement::Imu(s));
+    }
+    let after = obs.stats();
+    assert_eq!(after.mag_rejected - before.mag_rejected, 2);
+    assert_eq!(after.imu_samples - before.imu_samples, 2);
+    let (_, _, heading) = obs.madgwick_attitude();
+    assert!((heading - yaw).abs() < 0.01, "{heading}");
+    assert!(obs.state().unwrap().iter().all(|v| v.is_finite()));
+}
+
+/// An observer at rest at heading `yaw` with the magnetometer for 2 s.
+fn fly_briefly(params: &Params, p: &Vector3<f64>, yaw: f64) -> Observer {
+    let mut obs = Observer::new(*params, ObserverSettings::default(), 0.0).unwrap();
+    for k in 0..200u32 {
+        let t = f64::from(k + 1) * 0.01;
+        let mut s = at_rest_imu(t, params);
+        s.mag = Some(field_at(yaw, 1.0));
+        obs.sense(&sim::Measurement::Imu(s));
+        if (k + 1) % 10 == 0 {
+            obs.sense(&sim::Measurement::Ranges(ranges_to(t, p)));
+        }
+    }
+    obs
 }

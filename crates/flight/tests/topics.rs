@@ -13,6 +13,7 @@ fn sim_imu() -> sim::ImuSample {
         gyro: Vector3::new(0.1, -0.2, 0.3),
         accel: Vector3::new(0.0, 0.5, 9.81),
         accel_saturated: [false, true, false],
+        mag: None,
     }
 }
 
@@ -22,7 +23,15 @@ fn imu_round_trip() {
     let m = ImuSample::from_sim(&s, 7).expect("valid");
     assert_eq!(m.stamp, Stamp::new(1_250_000_000, 7));
     assert_eq!(m.saturation, imu_saturation::ACCEL_Y);
+    assert_eq!(m.mag_fresh, 0);
     assert_eq!(m.to_sim().expect("valid"), s);
+    let marg = sim::ImuSample {
+        mag: Some(Vector3::new(20.5, -1.25, -43.0)),
+        ..s
+    };
+    let m = ImuSample::from_sim(&marg, 8).expect("valid");
+    assert_eq!((m.mag, m.mag_fresh), ([20.5, -1.25, -43.0], 1));
+    assert_eq!(m.to_sim().expect("valid"), marg);
     assert_eq!(ImuSample::SERVICE, topics::service::IMU);
 }
 
@@ -55,6 +64,23 @@ fn imu_rejects_nan_and_infinity() {
     m.gyro[0] = 0.0;
     m.saturation = 0x80;
     assert!(matches!(m.validate(), Err(TopicError::InvalidCode { .. })));
+    // A magnetometer sample is checked only when it is flagged fresh.
+    let mut m = ImuSample::from_sim(&sim_imu(), 0).expect("valid");
+    m.mag = [f64::NAN; 3];
+    assert!(m.validate().is_ok());
+    m.mag_fresh = 1;
+    assert!(matches!(
+        m.validate(),
+        Err(TopicError::NonFinite { field: "mag", .. })
+    ));
+    m.mag_fresh = 2;
+    assert!(matches!(
+        m.validate(),
+        Err(TopicError::InvalidCode {
+            field: "mag_fresh",
+            ..
+        })
+    ));
 }
 
 #[test]

@@ -396,6 +396,8 @@ pub struct Cascade<HP: Horizon, HA: Horizon, HZ: Horizon> {
     altitude_bounds: Bounds<U2, U1, HZ>,
     altitude_reference: Reference<U2, U1, HZ>,
     integral: Vector2<f64>,
+    /// Largest commanded sink acceleration \[m/s²\] ([`Cascade::set_sink_limit`]).
+    sink_limit: f64,
     last: CascadeOutput,
 }
 
@@ -518,6 +520,7 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
             ),
             altitude_reference: Reference::zero(hz, U2, U1),
             integral: Vector2::zeros(),
+            sink_limit: f64::INFINITY,
             last,
         })
     }
@@ -530,6 +533,16 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
     /// The configuration.
     pub fn config(&self) -> &CascadeConfig {
         &self.config
+    }
+
+    /// Limits the altitude input (the commanded vertical acceleration) to at least `−limit`
+    /// \[m/s²\] from the next step on, inside the bounds (3.58); `f64::INFINITY` (the
+    /// default, the thesis) lifts the limit, and a NaN or negative `limit` is taken as no limit.
+    /// A landing flies with one: its estimate may be several centimetres low near the ground,
+    /// where it is held at z = 0 while the reference sinks on, and without the limit the
+    /// altitude loop then cut the thrust and the vehicle fell the rest of the way.
+    pub fn set_sink_limit(&mut self, limit: f64) {
+        self.sink_limit = if limit >= 0.0 { limit } else { f64::INFINITY };
     }
 
     /// The last output.
@@ -648,8 +661,10 @@ impl<HP: Horizon, HA: Horizon, HZ: Horizon> Cascade<HP, HA, HZ> {
 
         // 4. Altitude MPC (3.50) with bounds (3.58) from what the torques leave.
         let (t_min, t_max) = thrust_bounds(&p, &torque, base_thrust);
-        let g_min = tilt_factor * t_min / p.mass + dz;
         let g_max = tilt_factor * t_max / p.mass + dz;
+        let g_min = (tilt_factor * t_min / p.mass + dz)
+            .max(-self.sink_limit)
+            .min(g_max);
         for stage in self.altitude_bounds.stages.as_mut() {
             stage.u_min[0] = g_min;
             stage.u_max[0] = g_max;

@@ -326,6 +326,7 @@ enum Kind {
     Disturbance,
     Sensors,
     Imu,
+    Magnetometer,
     Uwb,
     Network,
     Formation,
@@ -405,7 +406,9 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("accel_noise_std", Leaf),
             ("accel_bias", Leaf),
             ("accel_range_g", Leaf),
+            ("magnetometer", Table(Kind::Magnetometer)),
         ],
+        Kind::Magnetometer => vec![("field", Leaf), ("noise_std", Leaf), ("bias", Leaf)],
         Kind::Uwb => vec![
             ("rate_hz", Leaf),
             ("anchors", Leaf),

@@ -5,6 +5,9 @@
 //!   white noise; the accelerometer measures the specific force in the body frame,
 //!   `f_b = Rᵀ (v̇ + g e₃)`, plus bias and noise, saturated at ±`accel_range_g`·g per axis
 //!   (flagged).
+//! * Magnetometer (the MPU9250's AK8963, optional `[sensors.imu.magnetometer]`): with every IMU
+//!   sample, the Earth field `m_b = Rᵀ m_w` plus hard-iron bias and white noise, from a random
+//!   stream of its own (so adding it leaves the gyro, accelerometer and UWB noise unchanged).
 //! * UWB at `uwb.rate_hz` (default 10 Hz): the distances to every anchor plus white noise, a
 //!   whole fix dropped with `dropout_probability`, one range corrupted by `outlier_magnitude`
 //!   with `outlier_probability`.
@@ -43,6 +46,38 @@ pub struct ImuConfig {
     pub accel_bias: [f64; 3],
     /// Accelerometer range ±g·this per axis (the MPU9250's ±2 g setting).
     pub accel_range_g: f64,
+    /// The magnetometer; absent: not simulated (the thesis flew without one, 3.5.2).
+    pub magnetometer: Option<MagnetometerConfig>,
+}
+
+/// Magnetometer model settings (`[sensors.imu.magnetometer]`), in µT.
+///
+/// The thesis gives no magnetometer figures (it dropped the AK8963, 3.5.2); the defaults are a
+/// mid-European field and the AK8963's datasheet resolution (docs/deviations.md F12).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MagnetometerConfig {
+    /// The Earth field in the world frame (x, y horizontal, z up) \[µT\]. The default points its
+    /// horizontal part along world x: the arena's x axis is magnetic north, which is what the
+    /// observer assumes unless told the field's heading
+    /// (`flight::ObserverSettings::field_heading`).
+    pub field: [f64; 3],
+    /// White-noise standard deviation per axis \[µT\].
+    pub noise_std: [f64; 3],
+    /// Hard-iron bias per axis that calibration left \[µT\].
+    pub bias: [f64; 3],
+}
+
+impl Default for MagnetometerConfig {
+    fn default() -> Self {
+        Self {
+            // About 20 µT north and 44 µT down (inclination 65°, central Europe).
+            field: [20.0, 0.0, -44.0],
+            // The AK8963's 16-bit resolution is 0.15 µT/LSB; its noise a few LSB.
+            noise_std: [0.6; 3],
+            bias: [0.0; 3],
+        }
+    }
 }
 
 impl Default for ImuConfig {
@@ -55,6 +90,7 @@ impl Default for ImuConfig {
             // Table 3.7's accelerometer means are the board's tilt on the table, not a bias.
             accel_bias: [0.0; 3],
             accel_range_g: 2.0,
+            magnetometer: None,
         }
     }
 }
@@ -151,6 +187,18 @@ impl SensorConfig {
                     format!("must be > 0 (is {})", imu.accel_range_g),
                 ));
             }
+            if let Some(mag) = &imu.magnetometer {
+                finite(&mag.field, "sensors.imu.magnetometer.field")?;
+                non_negative(&mag.noise_std, "sensors.imu.magnetometer.noise_std")?;
+                finite(&mag.bias, "sensors.imu.magnetometer.bias")?;
+                let horizontal = mag.field[0].hypot(mag.field[1]);
+                if !(horizontal > 0.0) {
+                    return Err((
+                        "sensors.imu.magnetometer.field".into(),
+                        "needs a horizontal component (a vertical field gives no heading)".into(),
+                    ));
+                }
+            }
         }
         if let Some(uwb) = &self.uwb {
             rate(uwb.rate_hz, "sensors.uwb.rate_hz")?;
@@ -191,6 +239,8 @@ pub struct ImuSample {
     pub accel: Vector3<f64>,
     /// Accelerometer axes at their range limit.
     pub accel_saturated: [bool; 3],
+    /// Magnetic field in the body frame \[µT\], when the IMU has a magnetometer.
+    pub mag: Option<Vector3<f64>>,
 }
 
 /// One UWB fix: ranges to the anchors.
@@ -222,6 +272,8 @@ pub enum Measurement {
 pub struct Sensors {
     config: SensorConfig,
     rng: SmallRng,
+    /// The magnetometer's own stream: adding a magnetometer leaves the other noise unchanged.
+    mag_rng: SmallRng,
     /// IMU samples produced.
     pub imu_samples: usize,
     /// UWB fixes produced (dropped ones not counted).
@@ -239,6 +291,7 @@ impl Sensors {
         Self {
             config,
             rng: SmallRng::seed_from_u64(stream),
+            mag_rng: SmallRng::seed_from_u64(stream ^ 0x6D61_676E_6574_6F6D),
             imu_samples: 0,
             range_fixes: 0,
             dropped_fixes: 0,
@@ -251,10 +304,7 @@ impl Sensors {
     }
 
     fn gaussian(&mut self) -> f64 {
-        // Box–Muller; u1 in (0, 1] so the logarithm is finite.
-        let u1: f64 = 1.0 - self.rng.random::<f64>();
-        let u2: f64 = self.rng.random::<f64>();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
+        gaussian(&mut self.rng)
     }
 
     /// An IMU sample for a vehicle at `state` whose world acceleration is `acceleration`.
@@ -278,12 +328,19 @@ impl Sensors {
             accel_saturated[i] = a.abs() >= limit;
             accel[i] = a.clamp(-limit, limit);
         }
+        let mag = imu.magnetometer.as_ref().map(|m| {
+            let body = r.transpose() * Vector3::from(m.field);
+            Vector3::from_fn(|i, _| {
+                body[i] + m.bias[i] + m.noise_std[i] * gaussian(&mut self.mag_rng)
+            })
+        });
         self.imu_samples += 1;
         Some(ImuSample {
             t,
             gyro,
             accel,
             accel_saturated,
+            mag,
         })
     }
 
@@ -314,6 +371,14 @@ impl Sensors {
         self.range_fixes += 1;
         Some(sample)
     }
+}
+
+/// A standard normal sample by the Box–Muller transform.
+fn gaussian(rng: &mut SmallRng) -> f64 {
+    // u1 in (0, 1] so the logarithm is finite.
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
 }
 
 #[cfg(test)]
@@ -360,6 +425,57 @@ mod tests {
         }
         let az = samples.iter().map(|s| s.accel.z).sum::<f64>() / samples.len() as f64;
         assert!((az - 9.81).abs() < 1e-3);
+    }
+
+    #[test]
+    fn magnetometer_reads_the_field_in_the_body_frame_without_changing_the_other_noise() {
+        let imu = ImuConfig::default();
+        let with_mag = ImuConfig {
+            magnetometer: Some(MagnetometerConfig::default()),
+            ..imu.clone()
+        };
+        let config = |imu: ImuConfig| SensorConfig {
+            imu: Some(imu),
+            uwb: None,
+        };
+        let (mut plain, mut marg) = (
+            Sensors::new(config(imu), 4, 1),
+            Sensors::new(config(with_mag), 4, 1),
+        );
+        // Heading 90°: the field's northern (world x) part shows on the body's −y axis.
+        let mut state = model::State::zeros();
+        state[8] = core::f64::consts::FRAC_PI_2;
+        let mut mags = Vec::new();
+        for k in 0..5000 {
+            let t = k as f64 * 0.01;
+            let a = plain.imu(t, &state, &Vector3::zeros(), 9.81).unwrap();
+            let b = marg.imu(t, &state, &Vector3::zeros(), 9.81).unwrap();
+            assert_eq!((a.gyro, a.accel, a.mag), (b.gyro, b.accel, None));
+            mags.push(b.mag.unwrap());
+        }
+        let mean = mags.iter().sum::<Vector3<f64>>() / mags.len() as f64;
+        assert!(
+            (mean - Vector3::new(0.0, -20.0, -44.0)).norm() < 0.05,
+            "{mean}"
+        );
+        let x: Vec<f64> = mags.iter().map(|m| m.x).collect();
+        assert!((std_of(&x) / 0.6 - 1.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn a_vertical_magnetic_field_is_refused() {
+        let config = SensorConfig {
+            imu: Some(ImuConfig {
+                magnetometer: Some(MagnetometerConfig {
+                    field: [0.0, 0.0, -50.0],
+                    ..MagnetometerConfig::default()
+                }),
+                ..ImuConfig::default()
+            }),
+            uwb: None,
+        };
+        let (field, _) = config.check(1000.0).unwrap_err();
+        assert_eq!(field, "sensors.imu.magnetometer.field");
     }
 
     #[test]

@@ -253,6 +253,9 @@ fn imu_faults(
             FaultKind::ImuNan => {
                 sample.gyro.fill(f64::NAN);
                 sample.accel.fill(f64::NAN);
+                if let Some(mag) = &mut sample.mag {
+                    mag.fill(f64::NAN);
+                }
             }
             FaultKind::AccelSaturation => {
                 let range_g = sensors

@@ -676,8 +676,10 @@ pub fn imu_sample(stamp: Stamp, s: &mpu9250::Sample) -> Result<ImuSample, TopicE
         stamp,
         gyro: s.gyro,
         accel: s.accel,
+        mag: [0.0; 3],
         saturation,
-        reserved: [0; 7],
+        mag_fresh: 0,
+        reserved: [0; 6],
     };
     crate::topics::Topic::validate(&m)?;
     Ok(m)

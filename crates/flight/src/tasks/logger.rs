@@ -678,18 +678,21 @@ impl Logged for ImuSample {
     fn schema() -> Value {
         message_schema(
             Self::SCHEMA,
-            "an IMU sample (gyroscope, accelerometer)",
+            "an IMU sample (gyroscope, accelerometer, magnetometer)",
             json!({
                 "gyro": vector3_schema("body angular rates [rad/s]"),
                 "accel": vector3_schema("specific force, body frame [m/s²]"),
+                "mag": vector3_schema("magnetic field, body frame [µT] (when mag_fresh is 1)"),
                 "saturation": integer("axes at their range limit (topics::imu_saturation bits)"),
+                "mag_fresh": integer("1: mag is a new magnetometer sample, 0: none"),
             }),
         )
     }
     fn to_json(&self, epoch_ns: u64) -> Value {
         json!({
             "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
-            "gyro": xyz(&self.gyro), "accel": xyz(&self.accel), "saturation": self.saturation,
+            "gyro": xyz(&self.gyro), "accel": xyz(&self.accel), "mag": xyz(&self.mag),
+            "saturation": self.saturation, "mag_fresh": self.mag_fresh,
         })
     }
 }
