@@ -331,6 +331,14 @@ pub fn reliability(options: &Options) -> Result<(), String> {
             ],
         );
     }
+    if options.long_minutes <= 0.0 {
+        md += "\n## In-process soak (`flight soak --in-process`)\n\nNot run this time \
+               (`--long-minutes 0`).\n";
+    }
+    if options.soak_minutes <= 0.0 {
+        md += "\n## SIL soak (`flight soak`)\n\nNot run this time (`--soak-minutes 0`); the last \
+               one's report is `results/soak/sil/soak.md`.\n";
+    }
     if options.soak_minutes > 0.0 {
         md += &soak(
             "SIL soak (`flight soak`)",
