@@ -7,6 +7,11 @@
 //!   simulator's samples. The samples are published as read, gyro bias included: the start-up
 //!   calibration of 3.5.2 is the observer's, in the sensor task, as in SIL, so the bridge does not
 //!   run [`drivers::mpu9250::Mpu9250::calibrate`] as well.
+//! * **Magnetometer** (not in the thesis; docs/deviations.md F12): with `[hardware]
+//!   magnetometer = true` (the default) the MPU's I²C bypass is opened and the AK8963 inside
+//!   ([`drivers::ak8963`], on its own handle of the bus) is read with each IMU sample; its field
+//!   goes with the sample (`mag`, `mag_fresh`) for the observer's heading loop. A magnetometer
+//!   that keeps failing is dropped (counted), not the task.
 //! * **ESCs** (`setPWM()` of 3.7.2): every [`PwmCommand`] the sensor task writes on `hw/motors`
 //!   goes to the four ESCs through the PCA9685 ([`drivers::pca9685`]) the moment it arrives, as the
 //!   event-driven `threadPWMControl()` of Table 3.14 does; the task runs at that thread's priority
@@ -27,6 +32,7 @@
 
 use std::path::{Path, PathBuf};
 
+use drivers::ak8963::{self, Ak8963};
 use drivers::mpu9250::{self, AxisMap, Mpu9250, SignedAxis};
 use drivers::pca9685::{self, Esc, EscCommand, EscConfig, Pca9685};
 use embedded_hal::delay::DelayNs;
@@ -63,6 +69,13 @@ pub mod counter {
     pub const COMMAND_TIMEOUTS: &str = "command_timeouts";
     /// `hw/motors` commands refused before the bus (not finite or outside [0, 100] %).
     pub const COMMANDS_REFUSED: &str = "commands_refused";
+    /// Magnetometer (AK8963) samples sent with an IMU sample.
+    pub const MAG_SAMPLES: &str = "mag_samples";
+    /// Magnetometer reads that failed on the bus or overflowed (that IMU sample goes without).
+    pub const MAG_READ_ERRORS: &str = "mag_read_errors";
+    /// 1 when the magnetometer failed [`super::MAX_CONSECUTIVE_FAILURES`] times in a row and was
+    /// dropped: the flight goes on with the heading on the gyro alone.
+    pub const MAG_DROPPED: &str = "mag_dropped";
 }
 
 /// The iceoryx2 node name of the hardware task of `vehicle` (as the other tasks':
@@ -86,6 +99,9 @@ pub fn node_name(vehicle: usize) -> String {
 /// pwm_address = 0x40
 /// imu_axes = ["+x", "+y", "+z"]
 /// command_timeout_s = 0.1
+/// magnetometer = true
+/// mag_hard_iron = [0.0, 0.0, 0.0]
+/// mag_soft_iron = [1.0, 1.0, 1.0]
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -114,6 +130,16 @@ pub struct HardwareSettings {
     /// While the motors run, stop them when no `hw/motors` command came for this long \[s\]
     /// (the sensor task writes one every 10 ms); 0.02–1.
     pub command_timeout_s: f64,
+    /// Read the MPU9250's AK8963 magnetometer (through the MPU's I²C bypass, at 0x0C) with
+    /// every IMU sample: the observer's heading loop (docs/deviations.md F12). `false` for an
+    /// MPU-6500 sold as an MPU9250 (no AK8963 inside) or a vehicle whose field is too disturbed.
+    pub magnetometer: bool,
+    /// Hard-iron offset of the field in the body frame \[µT\], subtracted (from a calibration
+    /// turning the vehicle through every heading: the centre of the measured sphere).
+    pub mag_hard_iron: [f64; 3],
+    /// Soft-iron scale per body axis, applied after the offset (the sphere's radius over each
+    /// axis's half range); ones by default.
+    pub mag_soft_iron: [f64; 3],
 }
 
 impl Default for HardwareSettings {
@@ -130,6 +156,9 @@ impl Default for HardwareSettings {
             esc_first_channel: esc.first_channel,
             imu_axes: ["+x".to_owned(), "+y".to_owned(), "+z".to_owned()],
             command_timeout_s: 0.1,
+            magnetometer: true,
+            mag_hard_iron: [0.0; 3],
+            mag_soft_iron: [1.0; 3],
         }
     }
 }
@@ -166,6 +195,8 @@ pub struct HardwareConfig {
     pub imu_axes: AxisMap,
     /// [`HardwareSettings::command_timeout_s`] \[ns\].
     pub command_timeout_ns: u64,
+    /// The AK8963's configuration (the IMU's axis map, the iron calibration), when it is read.
+    pub magnetometer: Option<ak8963::Config>,
 }
 
 impl HardwareConfig {
@@ -297,6 +328,27 @@ impl HardwareSettings {
                 format!("{t} s: must lie within 0.02 s (two sensor periods) and 1 s"),
             ));
         }
+        let magnetometer = if self.magnetometer {
+            let config = ak8963::Config {
+                axes: imu_axes,
+                hard_iron: self.mag_hard_iron,
+                soft_iron: self.mag_soft_iron,
+                ..ak8963::Config::default()
+            };
+            config.validate().map_err(|e| match e {
+                ak8963::ConfigError::HardIron => refuse(
+                    "mag_hard_iron",
+                    format!("{:?}: must be finite", self.mag_hard_iron),
+                ),
+                ak8963::ConfigError::SoftIron => refuse(
+                    "mag_soft_iron",
+                    format!("{:?}: must be finite and > 0", self.mag_soft_iron),
+                ),
+            })?;
+            Some(config)
+        } else {
+            None
+        };
         Ok(HardwareConfig {
             imu_address: self.imu_address,
             pwm_address: self.pwm_address,
@@ -304,6 +356,7 @@ impl HardwareSettings {
             esc,
             imu_axes,
             command_timeout_ns: (t * 1e9).round() as u64,
+            magnetometer,
         })
     }
 }
@@ -319,6 +372,8 @@ pub enum Device {
     Imu,
     /// The PCA9685 PWM hat driving the ESCs.
     Pwm,
+    /// The AK8963 magnetometer inside the MPU9250.
+    Magnetometer,
 }
 
 impl core::fmt::Display for Device {
@@ -326,6 +381,7 @@ impl core::fmt::Display for Device {
         f.write_str(match self {
             Device::Imu => "MPU9250 IMU",
             Device::Pwm => "PCA9685 PWM hat",
+            Device::Magnetometer => "AK8963 magnetometer",
         })
     }
 }
@@ -368,6 +424,9 @@ pub enum DriverError {
     /// From [`drivers::pca9685`].
     #[error("{0}")]
     Pca9685(pca9685::Error<ErrorKind>),
+    /// From [`drivers::ak8963`].
+    #[error("{0}")]
+    Ak8963(ak8963::Error<ErrorKind>),
 }
 
 impl DriverError {
@@ -375,7 +434,8 @@ impl DriverError {
     pub fn bus_kind(&self) -> Option<ErrorKind> {
         match self {
             DriverError::Mpu9250(mpu9250::Error::I2c(k))
-            | DriverError::Pca9685(pca9685::Error::I2c(k)) => Some(*k),
+            | DriverError::Pca9685(pca9685::Error::I2c(k))
+            | DriverError::Ak8963(ak8963::Error::I2c(k)) => Some(*k),
             _ => None,
         }
     }
@@ -402,6 +462,17 @@ fn mpu_error<E: embedded_hal::i2c::Error>(e: mpu9250::Error<E>) -> DriverError {
         M::Config(c) => M::Config(c),
         M::Calibration(c) => M::Calibration(c),
         M::NotInitialised => M::NotInitialised,
+    })
+}
+
+fn mag_error<E: embedded_hal::i2c::Error>(e: ak8963::Error<E>) -> DriverError {
+    use ak8963::Error as A;
+    DriverError::Ak8963(match e {
+        A::I2c(b) => A::I2c(b.kind()),
+        A::UnknownDevice { wia } => A::UnknownDevice { wia },
+        A::Config(c) => A::Config(c),
+        A::NotInitialised => A::NotInitialised,
+        A::MagneticOverflow => A::MagneticOverflow,
     })
 }
 
@@ -487,6 +558,12 @@ impl From<HardwareError> for TaskError {
 #[derive(Debug)]
 pub struct Bridge<I: I2c, P: I2c> {
     imu: Mpu9250<I>,
+    /// The AK8963 on its own handle of the IMU's bus; `None` without one, or once dropped.
+    mag: Option<Ak8963<I>>,
+    mag_failures: u32,
+    mag_samples: u64,
+    mag_read_errors: u64,
+    mag_dropped: bool,
     pwm: Pca9685<P>,
     esc: Esc,
     imu_address: u8,
@@ -504,13 +581,19 @@ impl<I: I2c, P: I2c> Bridge<I, P> {
     ///    moment, about 1–2 s for SimonK, before they take throttle);
     /// 2. the MPU9250 ([`Mpu9250::init`]): `WHO_AM_I` checked (0x71 / 0x73), reset, the
     ///    driver's default ranges, DLPF and 100 Hz, the settings' axis map and `gravity`
-    ///    \[m/s²\] (the vehicle's `params.gravity`).
+    ///    \[m/s²\] (the vehicle's `params.gravity`);
+    /// 3. with `mag_bus` and `[hardware] magnetometer` (the default): the MPU's I²C bypass
+    ///    ([`Mpu9250::enable_bypass`]), then the AK8963 ([`Ak8963::init`]: `WIA`, reset, the
+    ///    factory sensitivity adjustment, 16 bit at 100 Hz) with the IMU's axis map and the
+    ///    settings' iron calibration. A magnetometer that does not answer is an error naming
+    ///    it (set `magnetometer = false` to fly without one).
     ///
     /// The motors come first so that they are held stopped whatever the IMU does. On an error
     /// nothing runs: a failed PCA9685 start leaves every output low (best effort), a failed
     /// MPU9250 start the motors at the minimum pulse.
     pub fn start<D: DelayNs>(
         imu_bus: I,
+        mag_bus: Option<I>,
         pwm_bus: P,
         settings: &HardwareSettings,
         gravity: f64,
@@ -537,8 +620,32 @@ impl<I: I2c, P: I2c> Bridge<I, P> {
             operation: Operation::Init,
             source: mpu_error(e),
         })?;
+        let mag = match (mag_bus, c.magnetometer) {
+            (Some(bus), Some(config)) => {
+                imu.enable_bypass().map_err(|e| HardwareError::Device {
+                    device: Device::Imu,
+                    address: c.imu_address,
+                    operation: Operation::Init,
+                    source: mpu_error(e),
+                })?;
+                let mut mag = Ak8963::new(bus, config);
+                mag.init(delay).map_err(|e| HardwareError::Device {
+                    device: Device::Magnetometer,
+                    address: ak8963::ADDRESS,
+                    operation: Operation::Init,
+                    source: mag_error(e),
+                })?;
+                Some(mag)
+            }
+            _ => None,
+        };
         Ok(Self {
             imu,
+            mag,
+            mag_failures: 0,
+            mag_samples: 0,
+            mag_read_errors: 0,
+            mag_dropped: false,
             pwm,
             esc: c.esc,
             imu_address: c.imu_address,
@@ -571,7 +678,8 @@ impl<I: I2c, P: I2c> Bridge<I, P> {
     }
 
     /// Reads one sample ([`Mpu9250::read`]: SI units, body frame, saturation flagged) stamped
-    /// with `stamp` (take it just before the call: the time of the data).
+    /// with `stamp` (take it just before the call: the time of the data), with the
+    /// magnetometer's newest field when it has one ([`Bridge::read_mag`]).
     pub fn sample(&mut self, stamp: Stamp) -> Result<ImuSample, HardwareError> {
         let s = self.imu.read().map_err(|e| HardwareError::Device {
             device: Device::Imu,
@@ -579,7 +687,38 @@ impl<I: I2c, P: I2c> Bridge<I, P> {
             operation: Operation::Read,
             source: mpu_error(e),
         })?;
-        imu_sample(stamp, &s).map_err(HardwareError::Sample)
+        let mag = self.read_mag();
+        imu_sample(stamp, &s, mag).map_err(HardwareError::Sample)
+    }
+
+    /// The magnetometer's new field \[µT, body frame\], or `None`: no magnetometer, no new data
+    /// (`ST1.DRDY` clear), or a failed or overflowed read (counted). A magnetometer failing
+    /// [`MAX_CONSECUTIVE_FAILURES`] times in a row is dropped: the IMU goes on without it (the
+    /// heading then rests on the gyro), where a failing MPU9250 ends the task.
+    pub fn read_mag(&mut self) -> Option<[f64; 3]> {
+        let mag = self.mag.as_mut()?;
+        match mag.read() {
+            Ok(sample) => {
+                self.mag_failures = 0;
+                let field = sample.map(|s| s.field);
+                self.mag_samples += u64::from(field.is_some());
+                field
+            }
+            Err(_) => {
+                self.mag_read_errors += 1;
+                self.mag_failures += 1;
+                if self.mag_failures >= MAX_CONSECUTIVE_FAILURES {
+                    self.mag = None;
+                    self.mag_dropped = true;
+                }
+                None
+            }
+        }
+    }
+
+    /// Whether a magnetometer is read (started, and not dropped after failing).
+    pub fn has_magnetometer(&self) -> bool {
+        self.mag.is_some()
     }
 
     /// Writes a `hw/motors` command to the four ESCs in one burst: validated first
@@ -658,8 +797,13 @@ impl<I: I2c, P: I2c> Drop for Bridge<I, P> {
 }
 
 /// The driver's sample as the `hw/imu` message: gyro \[rad/s\] and specific force \[m/s²\] in
-/// the body frame, each saturated axis as its [`imu_saturation`] bit; validated.
-pub fn imu_sample(stamp: Stamp, s: &mpu9250::Sample) -> Result<ImuSample, TopicError> {
+/// the body frame, each saturated axis as its [`imu_saturation`] bit, the magnetometer's field
+/// \[µT\] when there is one (`mag_fresh` 1); validated.
+pub fn imu_sample(
+    stamp: Stamp,
+    s: &mpu9250::Sample,
+    mag: Option<[f64; 3]>,
+) -> Result<ImuSample, TopicError> {
     use imu_saturation::{ACCEL_X, ACCEL_Y, ACCEL_Z, GYRO_X, GYRO_Y, GYRO_Z};
     let mut saturation = 0;
     for (flag, bit) in s
@@ -676,9 +820,9 @@ pub fn imu_sample(stamp: Stamp, s: &mpu9250::Sample) -> Result<ImuSample, TopicE
         stamp,
         gyro: s.gyro,
         accel: s.accel,
-        mag: [0.0; 3],
+        mag: mag.unwrap_or([0.0; 3]),
         saturation,
-        mag_fresh: 0,
+        mag_fresh: u8::from(mag.is_some()),
         reserved: [0; 6],
     };
     crate::topics::Topic::validate(&m)?;
@@ -829,6 +973,9 @@ pub fn serve<I: I2c, P: I2c>(
         counters.esc_write_errors += 1;
     }
     counters.add_to(report);
+    report.count(counter::MAG_SAMPLES, bridge.mag_samples);
+    report.count(counter::MAG_READ_ERRORS, bridge.mag_read_errors);
+    report.count(counter::MAG_DROPPED, u64::from(bridge.mag_dropped));
     report.main_loop = lp.stats().into();
     result?;
     off?;
@@ -925,7 +1072,8 @@ pub fn open_bus(path: &Path, device: Device) -> Result<linux_embedded_hal::I2cde
 
 /// Runs the hardware task of `vehicle` until the flight ends: asks for SCHED_FIFO at
 /// [`priority::PWM`] (Table 3.14) when the plan says so, creates the node `v{vehicle}/hardware`
-/// and its [`Ports`], opens `settings.i2c_bus` twice (one handle per chip), starts the
+/// and its [`Ports`], opens `settings.i2c_bus` once per chip (the magnetometer's only with
+/// `magnetometer = true`), starts the
 /// [`Bridge`] (the ESCs arm while the task waits for the flight epoch), and runs [`serve`] on the
 /// sensor task's grid minus [`LEAD_NS`]. g comes from the vehicle's parameters in the plan's
 /// scenario. Returns with the motors stopped, whatever happened.
@@ -953,9 +1101,15 @@ pub fn run(
     let node = TaskNode::new(&node_name(vehicle), &plan.namespace, vehicle_id)?;
     let mut ports = Ports::open(&node)?;
     let imu_bus = open_bus(&settings.i2c_bus, Device::Imu)?;
+    let mag_bus = if settings.magnetometer {
+        Some(open_bus(&settings.i2c_bus, Device::Magnetometer)?)
+    } else {
+        None
+    };
     let pwm_bus = open_bus(&settings.i2c_bus, Device::Pwm)?;
     let mut bridge = Bridge::start(
         imu_bus,
+        mag_bus,
         pwm_bus,
         settings,
         gravity,
@@ -997,6 +1151,7 @@ mod tests {
 
     const IMU: u8 = 0x68;
     const PWM: u8 = 0x40;
+    const MAG: u8 = ak8963::ADDRESS;
 
     /// Both chips as register files on one bus: a write's first byte sets the register
     /// pointer, further bytes are stored with auto-increment; reads continue from the pointer.
@@ -1014,14 +1169,33 @@ mod tests {
     struct FakeBus(Rc<RefCell<Chips>>);
 
     impl FakeBus {
-        /// The MPU9250 (WHO_AM_I 0x71) at 0x68 and the PCA9685 at 0x40.
+        /// The MPU9250 (WHO_AM_I 0x71) at 0x68 with its AK8963 at 0x0C (WIA 0x48, unit
+        /// sensitivity adjustment, a 16-bit sample ready), and the PCA9685 at 0x40.
         fn new() -> Self {
             let mut chips = Chips::default();
             let mut mpu = [0u8; 256];
             mpu[usize::from(mpu9250::reg::WHO_AM_I)] = 0x71;
             chips.registers.insert(IMU, mpu);
+            let mut ak = [0u8; 256];
+            ak[usize::from(ak8963::reg::WIA)] = ak8963::DEVICE_ID;
+            for r in [ak8963::reg::ASAX, ak8963::reg::ASAY, ak8963::reg::ASAZ] {
+                ak[usize::from(r)] = 128;
+            }
+            ak[usize::from(ak8963::reg::ST1)] = ak8963::ST1_DRDY;
+            ak[usize::from(ak8963::reg::ST2)] = ak8963::ST2_BITM;
+            chips.registers.insert(MAG, ak);
             chips.registers.insert(PWM, [0u8; 256]);
             Self(Rc::new(RefCell::new(chips)))
+        }
+
+        /// The AK8963's raw field words (little endian, its own axes).
+        fn set_mag(&self, raw: [i16; 3]) {
+            for (i, v) in raw.iter().enumerate() {
+                let [l, h] = v.to_le_bytes();
+                let r = ak8963::reg::HXL + 2 * i as u8;
+                self.set_register(MAG, r, l);
+                self.set_register(MAG, r + 1, h);
+            }
         }
 
         fn register(&self, address: u8, register: u8) -> u8 {
@@ -1116,8 +1290,15 @@ mod tests {
 
     fn started(settings: &HardwareSettings) -> (FakeBus, Bridge<FakeBus, FakeBus>) {
         let bus = FakeBus::new();
-        let bridge = Bridge::start(bus.clone(), bus.clone(), settings, 9.81, &mut NoDelay)
-            .expect("bridge starts");
+        let bridge = Bridge::start(
+            bus.clone(),
+            Some(bus.clone()),
+            bus.clone(),
+            settings,
+            9.81,
+            &mut NoDelay,
+        )
+        .expect("bridge starts");
         (bus, bridge)
     }
 
@@ -1315,6 +1496,7 @@ mod tests {
         bus.set_register(IMU, mpu9250::reg::WHO_AM_I, 0x12);
         let e = Bridge::start(
             bus.clone(),
+            Some(bus.clone()),
             bus.clone(),
             &HardwareSettings::default(),
             9.81,
@@ -1339,6 +1521,7 @@ mod tests {
         bus.set_failing(PWM, true);
         let e = Bridge::start(
             bus.clone(),
+            Some(bus.clone()),
             bus.clone(),
             &HardwareSettings::default(),
             9.81,
@@ -1363,6 +1546,7 @@ mod tests {
 
         let e = Bridge::start(
             FakeBus::new(),
+            None,
             FakeBus::new(),
             &settings_with(|s| s.pwm_address = 0x90),
             9.81,
@@ -1376,6 +1560,109 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn the_magnetometer_starts_through_the_bypass_and_comes_with_each_sample() {
+        let (bus, mut bridge) = started(&HardwareSettings::default());
+        assert!(bridge.has_magnetometer());
+        assert_eq!(
+            bus.register(IMU, mpu9250::reg::INT_PIN_CFG),
+            mpu9250::INT_PIN_CFG_BYPASS_EN
+        );
+        assert_eq!(
+            bus.register(MAG, ak8963::reg::CNTL1),
+            ak8963::CNTL1_BIT_16 | ak8963::Rate::Hz100.mode()
+        );
+        // 0.15 µT/LSB; the AK8963's (x, y, z) is the MPU's (y, x, −z).
+        bus.set_mag([1000, -2000, 400]);
+        let m = bridge.sample(Stamp::new(5, 0)).unwrap();
+        assert_eq!(m.mag_fresh, 1);
+        for (got, want) in m.mag.iter().zip([-300.0, 150.0, -60.0]) {
+            assert!((got - want).abs() < 1e-9, "{:?}", m.mag);
+        }
+        assert_eq!(m.to_sim().unwrap().mag.map(|v| v.x), Some(m.mag[0]));
+        // No new data: the IMU sample goes without.
+        bus.set_register(MAG, ak8963::reg::ST1, 0);
+        assert_eq!(bridge.sample(Stamp::new(6, 1)).unwrap().mag_fresh, 0);
+        // A magnetometer that stops answering is dropped after MAX_CONSECUTIVE_FAILURES; the IMU
+        // samples go on.
+        bus.set_register(MAG, ak8963::reg::ST1, ak8963::ST1_DRDY);
+        bus.set_failing(MAG, true);
+        for k in 0..MAX_CONSECUTIVE_FAILURES {
+            assert!(bridge.has_magnetometer(), "after {k} failures");
+            let m = bridge.sample(Stamp::new(7, u64::from(k))).unwrap();
+            assert_eq!(m.mag_fresh, 0);
+        }
+        assert!(!bridge.has_magnetometer());
+        assert_eq!(
+            (
+                bridge.mag_samples,
+                bridge.mag_read_errors,
+                bridge.mag_dropped
+            ),
+            (1, u64::from(MAX_CONSECUTIVE_FAILURES), true)
+        );
+        let before = bus.transactions();
+        bridge.sample(Stamp::new(8, 0)).unwrap();
+        assert!(
+            !bus.log()[before..].contains(&MAG),
+            "a dropped magnetometer is not read"
+        );
+    }
+
+    #[test]
+    fn without_the_magnetometer_nothing_talks_to_it_and_a_missing_one_is_named() {
+        let (bus, mut bridge) = started(&settings_with(|s| s.magnetometer = false));
+        assert!(!bridge.has_magnetometer());
+        assert_eq!(bridge.sample(Stamp::new(5, 0)).unwrap().mag_fresh, 0);
+        assert!(!bus.log().contains(&MAG));
+        assert_eq!(bus.register(IMU, mpu9250::reg::INT_PIN_CFG), 0);
+
+        // Asked for but absent (an MPU-6500 sold as an MPU9250): the error names it.
+        let bus = FakeBus::new();
+        bus.set_failing(MAG, true);
+        let e = Bridge::start(
+            bus.clone(),
+            Some(bus.clone()),
+            bus.clone(),
+            &HardwareSettings::default(),
+            9.81,
+            &mut NoDelay,
+        )
+        .expect_err("no AK8963");
+        assert!(
+            matches!(
+                e,
+                HardwareError::Device {
+                    device: Device::Magnetometer,
+                    address: MAG,
+                    operation: Operation::Init,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("AK8963 magnetometer at 0x0c"), "{e}");
+        assert_eq!(bus.motor_counts(), [1667; 4], "motors held stopped");
+
+        let e = settings_with(|s| s.mag_soft_iron = [1.0, 0.0, 1.0])
+            .validate()
+            .unwrap_err();
+        assert_eq!(e.field, "mag_soft_iron");
+        let e = settings_with(|s| s.mag_hard_iron = [f64::NAN, 0.0, 0.0])
+            .validate()
+            .unwrap_err();
+        assert_eq!(e.field, "mag_hard_iron");
+        // Off, the iron values are not looked at.
+        assert!(
+            settings_with(|s| {
+                s.magnetometer = false;
+                s.mag_soft_iron = [0.0; 3];
+            })
+            .validate()
+            .is_ok()
+        );
     }
 
     /// +1 g on sensor z and +250 °/s on sensor x (±2 g: 16384 LSB/g; ±500 °/s: 65.5 LSB/(°/s)).
@@ -1692,6 +1979,12 @@ mod tests {
         assert_eq!(report.counter(counter::IMU_READ_ERRORS), 0);
         assert_eq!(report.counter(counter::ESC_WRITE_ERRORS), 0);
         assert!(report.counter(counter::IMU_SAMPLES) >= 20, "{report:?}");
+        // The fake AK8963 always has a sample ready: one with every IMU sample.
+        assert_eq!(
+            report.counter(counter::MAG_SAMPLES),
+            report.counter(counter::IMU_SAMPLES)
+        );
+        assert_eq!(report.counter(counter::MAG_DROPPED), 0);
         assert!(report.main_loop.iterations >= 20);
         assert_eq!(report.main_loop.period_ns, 10_000_000);
         assert!(!samples.is_empty());
