@@ -1051,10 +1051,15 @@ impl Observer {
     /// sample, or one whose magnitude is off the calibrated field, is refused and counted.
     fn heading_loop(&mut self, mag: &Vector3<f64>, h: f64) {
         let norm = mag.norm();
-        let reference = *self.field_norm.get_or_insert(norm);
-        let usable = norm.is_finite()
-            && norm > 0.0
-            && (norm - reference).abs() <= self.settings.max_field_deviation * reference;
+        let valid = norm.is_finite() && norm > 0.0;
+        // Without a calibration mean the first valid sample sets the reference magnitude.
+        let reference = match self.field_norm {
+            Some(r) => r,
+            None if valid => *self.field_norm.insert(norm),
+            None => 0.0,
+        };
+        let usable =
+            valid && (norm - reference).abs() <= self.settings.max_field_deviation * reference;
         let (roll, pitch, yaw) = self.madgwick.euler_zyx();
         let Some(psi) = usable
             .then(|| self.magnetic_heading(mag, roll, pitch))
