@@ -443,13 +443,16 @@ fn write_payload(
 }
 
 /// Writes a whole simulated run: per vehicle pose, transform, state, setpoint, PWM, MPC
-/// diagnostics and a scene with the target and the predicted path; events as log lines;
-/// `metadata` entries as one `run` metadata record plus the metrics.
+/// diagnostics and a scene with the target and the predicted path; events, and `lines`
+/// (time \[s\], level, text: the faults flown and the failsafe's reactions,
+/// [`crate::simulate::reaction_lines`]), as `/log` lines; `metadata` entries as one `run`
+/// metadata record plus the metrics.
 pub fn write_run(
     path: &Path,
     run: &RunResult<AgentTelemetry>,
     coordination: &sim::Coordination,
     metadata: &[(&str, String)],
+    lines: &[(f64, u8, String)],
 ) -> Result<PathBuf, LogError> {
     let mut log = McapLog::create(path)?;
     log.metadata("run", metadata)?;
@@ -487,6 +490,7 @@ pub fn write_run(
             ),
         })
         .collect();
+    events.extend(lines.iter().cloned());
     events.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut next_event = 0;
     for (k, &t) in run.t.iter().enumerate() {

@@ -787,29 +787,12 @@ fn main() -> ExitCode {
                         "simulated {simulated:.1} s in {wall:.2} s ({:.0}x real time)",
                         simulated / wall.max(1e-9)
                     );
-                    // The faults flown and the failsafe's reactions to them.
-                    let mut reactions = String::new();
-                    for f in &outcome.scenario.faults {
-                        reactions += &format!(
-                            "fault: {} on vehicle {} from {:.2} s{}\n",
-                            f.kind.name(),
-                            f.vehicle,
-                            f.start,
-                            if f.duration.is_finite() {
-                                format!(" for {:.2} s", f.duration)
-                            } else {
-                                String::new()
-                            }
-                        );
-                    }
-                    for (vehicle, list) in outcome.transitions.iter().enumerate() {
-                        for t in list {
-                            reactions += &format!(
-                                "failsafe: {:.2} s, vehicle {vehicle}: {:?} → {:?} (mode {:?})\n",
-                                t.t, t.trigger, t.reaction, t.mode
-                            );
-                        }
-                    }
+                    // The faults flown and the failsafe's reactions to them (also on the log's /log).
+                    let reactions: String =
+                        flight::simulate::reaction_lines(&outcome.scenario, &outcome.transitions)
+                            .into_iter()
+                            .map(|(_, _, text)| text + "\n")
+                            .collect();
                     let summary = format!("{reactions}{summary}");
                     let log = outcome
                         .log_path

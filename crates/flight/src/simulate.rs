@@ -125,6 +125,44 @@ pub fn fly(
     Ok((run, transitions))
 }
 
+/// The faults a scenario flies and the failsafe's reactions to them, as `(time [s], level,
+/// text)` lines (level 3: warning), faults first, each list in time order: what `flight sim`
+/// prints and what its log carries on `/log`.
+pub fn reaction_lines(
+    scenario: &Scenario,
+    transitions: &[Vec<crate::failsafe::Transition>],
+) -> Vec<(f64, u8, String)> {
+    let mut lines: Vec<(f64, u8, String)> = scenario
+        .faults
+        .iter()
+        .map(|f| {
+            let duration = if f.duration.is_finite() {
+                format!(" for {:.2} s", f.duration)
+            } else {
+                String::new()
+            };
+            let text = format!(
+                "fault: {} on vehicle {} from {:.2} s{duration}",
+                f.kind.name(),
+                f.vehicle,
+                f.start
+            );
+            (f.start, 3, text)
+        })
+        .collect();
+    lines.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for (vehicle, list) in transitions.iter().enumerate() {
+        for t in list {
+            let text = format!(
+                "failsafe: {:.2} s, vehicle {vehicle}: {:?} → {:?} (mode {:?})",
+                t.t, t.trigger, t.reaction, t.mode
+            );
+            lines.push((t.t, 3, text));
+        }
+    }
+    lines
+}
+
 /// Runs scenario `name_or_path` with `options`; `progress` receives the fraction done.
 pub fn run_scenario(
     name_or_path: &str,
@@ -168,7 +206,14 @@ pub fn run_scenario(
                 "not applicable (simulation)".to_string(),
             ),
         ];
-        Some(write_run(&target, &run, &scenario.coordination, &metadata)?)
+        let lines = reaction_lines(&scenario, &transitions);
+        Some(write_run(
+            &target,
+            &run,
+            &scenario.coordination,
+            &metadata,
+            &lines,
+        )?)
     };
     Ok(SimOutcome {
         run,
@@ -228,7 +273,7 @@ pub fn rerun_log(
             .map_err(|source| SimulateError::Agent { vehicle, source })
     })?;
     let result = sim::run(&scenario, &mut agents, &mut |_| {})?;
-    let transitions = agents.iter().map(|a| a.transitions().to_vec()).collect();
+    let transitions: Vec<Vec<_>> = agents.iter().map(|a| a.transitions().to_vec()).collect();
     let mut metadata: Vec<(&str, String)> = run
         .iter()
         .map(|(k, v)| (k.as_str(), v.clone()))
@@ -236,7 +281,8 @@ pub fn rerun_log(
         .collect();
     let overrides_text: Vec<String> = overrides.iter().map(|(k, v)| format!("{k}={v}")).collect();
     metadata.push(("overrides", overrides_text.join("\n")));
-    let log_path = write_run(out, &result, &scenario.coordination, &metadata)?;
+    let lines = reaction_lines(&scenario, &transitions);
+    let log_path = write_run(out, &result, &scenario.coordination, &metadata, &lines)?;
     Ok(SimOutcome {
         run: result,
         scenario,

@@ -27,7 +27,7 @@ fn every_standard_fault_recovers_or_meets_its_failsafe_reaction() {
 }
 
 /// `flight sim` on a scenario file with a `[[faults]]` entry says which faults it flew and how
-/// the failsafe reacted.
+/// the failsafe reacted, and its log carries the same lines on `/log` at their times.
 #[test]
 fn flight_sim_reports_the_faults_and_the_failsafe_reactions() {
     let base = std::fs::read_to_string(sim::scenarios_dir().join("sil_formation.toml")).unwrap();
@@ -40,11 +40,13 @@ fn flight_sim_reports_the_faults_and_the_failsafe_reactions() {
         ),
     )
     .unwrap();
+    let log = path.with_extension("mcap");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_flight"))
         .args([
             "sim",
             path.to_str().unwrap(),
-            "--no-log",
+            "--log",
+            log.to_str().unwrap(),
             "--quiet",
             "--set",
             "duration=8",
@@ -52,6 +54,34 @@ fn flight_sim_reports_the_faults_and_the_failsafe_reactions() {
         .output()
         .unwrap();
     let _ = std::fs::remove_file(&path);
+    let file = flight::log_reader::read(&log).expect("the log reads");
+    let _ = std::fs::remove_file(&log);
+    let lines: Vec<(u64, String)> = file
+        .messages_of("/log")
+        .map(|m| {
+            (
+                m.log_time_ns,
+                m.data["message"].as_str().unwrap_or("").to_owned(),
+            )
+        })
+        .collect();
+    let at = |needle: &str| {
+        lines
+            .iter()
+            .find(|(_, text)| text.contains(needle))
+            .map(|l| l.0)
+    };
+    assert_eq!(
+        at("fault: fix_loss on vehicle 2 from 5.00 s for 3.00 s"),
+        Some(5_000_000_000),
+        "{lines:?}"
+    );
+    let descend = at("vehicle 2: PositionLost → Descend").expect("the reaction is logged");
+    // The fix timeout (1 s) after the last fix before 5 s.
+    assert!(
+        (5_500_000_000..6_500_000_000).contains(&descend),
+        "{lines:?}"
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),

@@ -13,7 +13,9 @@ use std::path::PathBuf;
 /// `refs (V, K, 4)` = target x, y, z, yaw, `disturbance (V, K, 3)`, plus `metrics` as JSON text,
 /// `log_path` (or None), `scenario`, `description`; with a payload also `payload_pose (K, 6)` =
 /// x, y, z, roll, pitch, yaw, `payload_reference (K, 6)` and `tensions (N, K)` (tether × sample),
-/// else None for those three.
+/// else None for those three; `faults`, the scenario's `[[faults]]` as dicts (`kind`, `vehicle`,
+/// `start`, `duration`: infinite for the rest of the run), and `failsafe`, every failsafe
+/// transition as a dict (`t`, `vehicle`, `previous`, `mode`, `trigger`, `reaction`, `detail`).
 #[pyfunction]
 #[pyo3(signature = (scenario, overrides = Vec::new(), profile = None, log_path = None, no_log = false))]
 pub fn run<'py>(
@@ -89,6 +91,31 @@ pub fn run<'py>(
         "log_path",
         outcome.log_path.map(|p| p.display().to_string()),
     )?;
+    let faults = pyo3::types::PyList::empty(py);
+    for f in &outcome.scenario.faults {
+        let d = PyDict::new(py);
+        d.set_item("kind", f.kind.name())?;
+        d.set_item("vehicle", f.vehicle)?;
+        d.set_item("start", f.start)?;
+        d.set_item("duration", f.duration)?;
+        faults.append(d)?;
+    }
+    out.set_item("faults", faults)?;
+    let failsafe = pyo3::types::PyList::empty(py);
+    for (vehicle, list) in outcome.transitions.iter().enumerate() {
+        for t in list {
+            let d = PyDict::new(py);
+            d.set_item("t", t.t)?;
+            d.set_item("vehicle", vehicle)?;
+            d.set_item("previous", format!("{:?}", t.previous))?;
+            d.set_item("mode", format!("{:?}", t.mode))?;
+            d.set_item("trigger", format!("{:?}", t.trigger))?;
+            d.set_item("reaction", format!("{:?}", t.reaction))?;
+            d.set_item("detail", t.detail)?;
+            failsafe.append(d)?;
+        }
+    }
+    out.set_item("failsafe", failsafe)?;
     out.set_item("scenario", outcome.scenario.name.clone())?;
     out.set_item("description", outcome.scenario.description.clone())?;
     Ok(out)

@@ -89,3 +89,21 @@ def test_payload_arrays_are_in_the_result():
 def test_a_payload_too_heavy_is_refused_naming_the_field():
     with pytest.raises(ValueError, match="payload.mass"):
         pyquad.sim.run("payload_hover", no_log=True, overrides={"payload.mass": 6.0})
+
+
+def test_faults_and_failsafe_reactions_are_in_the_result(tmp_path):
+    """A scenario's [[faults]] come back with the result, with the failsafe's reactions."""
+    base = next(s["path"] for s in pyquad.sim.scenarios() if s["name"] == "sil_formation")
+    path = tmp_path / "fix_loss.toml"
+    path.write_text(
+        open(base).read()
+        + '\n[[faults]]\nkind = "fix_loss"\nvehicle = 2\nstart = 5.0\nduration = 3.0\n'
+    )
+    res = pyquad.sim.run(str(path), duration=8.0, no_log=True)
+    assert res.faults == [{"kind": "fix_loss", "vehicle": 2, "start": 5.0, "duration": 3.0}]
+    assert [(f["vehicle"], f["trigger"], f["reaction"]) for f in res.failsafe] == [
+        (2, "PositionLost", "Descend")
+    ]
+    assert 5.5 < res.failsafe[0]["t"] < 6.5 and res.failsafe[0]["mode"] == "Landing"
+    # Without faults, nothing fires.
+    assert pyquad.sim.run("sil_formation", duration=3.0, no_log=True).failsafe == []

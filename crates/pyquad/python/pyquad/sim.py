@@ -4,12 +4,13 @@
     res = pyquad.sim.run("hover", overrides={"vehicles[0].initial_yaw": 0.5})
     res = pyquad.sim.run("x_step", plant__rate_hz=800)        # "__" stands for "." in keywords
     res.t, res.x, res.pwm, res.refs, res.metrics, res.log_path
+    res.faults, res.failsafe    # a scenario's [[faults]] and the failsafe's reactions
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,12 @@ class SimResult:
     payload_pose: np.ndarray | None = None
     payload_reference: np.ndarray | None = None
     tensions: np.ndarray | None = None
+    #: The scenario's ``[[faults]]``: dicts with ``kind``, ``vehicle``, ``start``, ``duration``
+    #: (s; infinite: to the end).
+    faults: list[dict] = field(default_factory=list)
+    #: The failsafe's transitions, in each vehicle's order: dicts with ``t``, ``vehicle``,
+    #: ``previous``, ``mode``, ``trigger``, ``reaction``, ``detail``.
+    failsafe: list[dict] = field(default_factory=list)
 
 
 def toml_value(value: Any) -> str:
@@ -97,6 +104,8 @@ def run(
         payload_pose=out["payload_pose"],
         payload_reference=out["payload_reference"],
         tensions=out["tensions"],
+        faults=out["faults"],
+        failsafe=out["failsafe"],
     )
 
 
