@@ -222,6 +222,18 @@ pub struct FailsafeSettings {
     pub final_descent_rate: f64,
 }
 
+impl FailsafeSettings {
+    /// The altitude loop's sink limit in `mode` \[m/s²\] ([`crate::Agent::set_sink_limit`]):
+    /// [`FailsafeSettings::landing_sink_limit`] while Landing, none otherwise.
+    pub fn sink_limit(&self, mode: Mode) -> f64 {
+        if mode == Mode::Landing {
+            self.landing_sink_limit
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
 impl Default for FailsafeSettings {
     fn default() -> Self {
         Self {

@@ -108,11 +108,8 @@ impl Autopilot for SimVehicle {
             observer.set_on_ground(matches!(mode, Mode::Disarmed | Mode::Armed | Mode::Landed));
             observer.set_expect_contact(mode == Mode::Landing && position.z < CONTACT_ALTITUDE);
         }
-        self.agent.set_sink_limit(if mode == Mode::Landing {
-            failsafe.settings().landing_sink_limit
-        } else {
-            f64::INFINITY
-        });
+        self.agent
+            .set_sink_limit(failsafe.settings().sink_limit(mode));
         let (pwm, telemetry) = match failsafe.setpoint(t) {
             Setpoint::Mission => self.agent.step(observation),
             setpoint => {

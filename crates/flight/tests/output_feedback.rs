@@ -344,9 +344,23 @@ fn ranges_to(t: f64, p: &Vector3<f64>) -> RangeSample {
 
 /// A vehicle at rest at `p`: 100 Hz IMU, 10 Hz ranges, hover input, for `seconds`.
 fn feed_rest(obs: &mut Observer, params: &Params, p: &Vector3<f64>, from: u32, to: u32) {
+    feed_rest_with(obs, params, p, from, to, |_| {});
+}
+
+/// [`feed_rest`] with each IMU sample changed by `change` first.
+fn feed_rest_with(
+    obs: &mut Observer,
+    params: &Params,
+    p: &Vector3<f64>,
+    from: u32,
+    to: u32,
+    mut change: impl FnMut(&mut ImuSample),
+) {
     for k in from..to {
         let t = f64::from(k + 1) * 0.01;
-        obs.sense(&sim::Measurement::Imu(at_rest_imu(t, params)));
+        let mut s = at_rest_imu(t, params);
+        change(&mut s);
+        obs.sense(&sim::Measurement::Imu(s));
         if (k + 1) % 10 == 0 {
             obs.sense(&sim::Measurement::Ranges(ranges_to(t, p)));
         }
@@ -452,23 +466,17 @@ fn the_magnetometer_gives_and_holds_the_heading() {
             0.0,
             &model::Input::new(params.mass * params.gravity, 0.0, 0.0, 0.0),
         );
-        for k in 0..60_000u32 {
-            let t = f64::from(k + 1) * 0.01;
-            let mut s = at_rest_imu(t, &params);
-            // After the 0.45 s calibration the z bias grows by 0.002 rad/s (warming up).
-            if k >= 100 {
-                s.gyro.z += 0.002;
-            }
-            s.mag = with_mag.then(|| field_at(yaw, 1.0));
-            obs.sense(&sim::Measurement::Imu(s));
-            if (k + 1) % 10 == 0 {
-                obs.sense(&sim::Measurement::Ranges(ranges_to(t, &p)));
-            }
-            if with_mag && k == 100 {
-                let (_, _, heading) = obs.madgwick_attitude();
-                assert!((heading - yaw).abs() < 0.01, "heading at start {heading}");
-            }
+        let mag = with_mag.then(|| field_at(yaw, 1.0));
+        feed_rest_with(&mut obs, &params, &p, 0, 100, |s| s.mag = mag);
+        if with_mag {
+            let (_, _, heading) = obs.madgwick_attitude();
+            assert!((heading - yaw).abs() < 0.01, "heading at start {heading}");
         }
+        // After the 0.45 s calibration the z bias grows by 0.002 rad/s (warming up).
+        feed_rest_with(&mut obs, &params, &p, 100, 60_000, |s| {
+            s.gyro.z += 0.002;
+            s.mag = mag;
+        });
         obs
     };
     let obs = fly(true);
@@ -490,7 +498,10 @@ fn the_magnetometer_gives_and_holds_the_heading() {
     assert!((drifted - 0.0 - 0.002 * 599.0).abs() < 0.05, "{drifted}");
 
     // A disturbed field (1.5 × the calibrated magnitude) and a non-finite one are refused.
-    let mut obs = fly_briefly(&params, &p, yaw);
+    let mut obs = Observer::new(params, ObserverSettings::default(), 0.0).unwrap();
+    feed_rest_with(&mut obs, &params, &p, 0, 200, |s| {
+        s.mag = Some(field_at(yaw, 1.0));
+    });
     let before = obs.stats();
     for (k, mag) in [field_at(yaw + 1.0, 1.5), Vector3::new(f64::NAN, 0.0, 0.0)]
         .into_iter()
@@ -506,19 +517,4 @@ fn the_magnetometer_gives_and_holds_the_heading() {
     let (_, _, heading) = obs.madgwick_attitude();
     assert!((heading - yaw).abs() < 0.01, "{heading}");
     assert!(obs.state().unwrap().iter().all(|v| v.is_finite()));
-}
-
-/// An observer at rest at heading `yaw` with the magnetometer for 2 s.
-fn fly_briefly(params: &Params, p: &Vector3<f64>, yaw: f64) -> Observer {
-    let mut obs = Observer::new(*params, ObserverSettings::default(), 0.0).unwrap();
-    for k in 0..200u32 {
-        let t = f64::from(k + 1) * 0.01;
-        let mut s = at_rest_imu(t, params);
-        s.mag = Some(field_at(yaw, 1.0));
-        obs.sense(&sim::Measurement::Imu(s));
-        if (k + 1) % 10 == 0 {
-            obs.sense(&sim::Measurement::Ranges(ranges_to(t, p)));
-        }
-    }
-    obs
 }

@@ -167,11 +167,7 @@ impl ControlLoop {
                 self.operator_target = None;
             }
             self.mode = (m, r, Vector3::from(e.anchor), since);
-            self.agent.set_sink_limit(if m == Mode::Landing {
-                self.settings.landing_sink_limit
-            } else {
-                f64::INFINITY
-            });
+            self.agent.set_sink_limit(self.settings.sink_limit(m));
         }
     }
 

@@ -1288,9 +1288,12 @@ mod tests {
         fn delay_ns(&mut self, _ns: u32) {}
     }
 
-    fn started(settings: &HardwareSettings) -> (FakeBus, Bridge<FakeBus, FakeBus>) {
-        let bus = FakeBus::new();
-        let bridge = Bridge::start(
+    /// The bridge started on `bus` for all three chips.
+    fn start_on(
+        bus: &FakeBus,
+        settings: &HardwareSettings,
+    ) -> Result<Bridge<FakeBus, FakeBus>, HardwareError> {
+        Bridge::start(
             bus.clone(),
             Some(bus.clone()),
             bus.clone(),
@@ -1298,7 +1301,11 @@ mod tests {
             9.81,
             &mut NoDelay,
         )
-        .expect("bridge starts");
+    }
+
+    fn started(settings: &HardwareSettings) -> (FakeBus, Bridge<FakeBus, FakeBus>) {
+        let bus = FakeBus::new();
+        let bridge = start_on(&bus, settings).expect("bridge starts");
         (bus, bridge)
     }
 
@@ -1494,15 +1501,7 @@ mod tests {
     fn start_names_the_chip_that_fails() {
         let bus = FakeBus::new();
         bus.set_register(IMU, mpu9250::reg::WHO_AM_I, 0x12);
-        let e = Bridge::start(
-            bus.clone(),
-            Some(bus.clone()),
-            bus.clone(),
-            &HardwareSettings::default(),
-            9.81,
-            &mut NoDelay,
-        )
-        .expect_err("not an MPU9250");
+        let e = start_on(&bus, &HardwareSettings::default()).expect_err("not an MPU9250");
         assert!(
             matches!(
                 e,
@@ -1519,15 +1518,7 @@ mod tests {
 
         let bus = FakeBus::new();
         bus.set_failing(PWM, true);
-        let e = Bridge::start(
-            bus.clone(),
-            Some(bus.clone()),
-            bus.clone(),
-            &HardwareSettings::default(),
-            9.81,
-            &mut NoDelay,
-        )
-        .expect_err("no hat");
+        let e = start_on(&bus, &HardwareSettings::default()).expect_err("no hat");
         assert!(
             matches!(
                 e,
@@ -1622,15 +1613,7 @@ mod tests {
         // Asked for but absent (an MPU-6500 sold as an MPU9250): the error names it.
         let bus = FakeBus::new();
         bus.set_failing(MAG, true);
-        let e = Bridge::start(
-            bus.clone(),
-            Some(bus.clone()),
-            bus.clone(),
-            &HardwareSettings::default(),
-            9.81,
-            &mut NoDelay,
-        )
-        .expect_err("no AK8963");
+        let e = start_on(&bus, &HardwareSettings::default()).expect_err("no AK8963");
         assert!(
             matches!(
                 e,
