@@ -21,6 +21,10 @@ const BOUNDARY_FRACTION: f64 = 0.99;
 /// no residual decrease means the residual is at its roundoff floor.
 const NEGLIGIBLE_STEP: f64 = 1e-9;
 
+/// Largest state dimension whose scalar-input Riccati recursion runs in local arrays
+/// (see [`newton_direction_scalar`]).
+const LOCAL_STATES: usize = 6;
+
 /// Fast MPC solver: problem data, settings, preallocated workspace and last solution as
 /// separate plain structs.
 #[derive(Clone, Debug)]
@@ -614,27 +618,51 @@ where
     let r2 = c.r2.as_slice()[0];
     let q2 = &c.q2.as_slice()[..n * n];
     let qf2 = &c.qf2.as_slice()[..n * n];
-    // PA scratch; Pb, h.
-    let pa = &mut sc.mnn2.as_mut_slice()[..n * n];
-    let pb = &mut sc.vn2.as_mut_slice()[..n];
-    let hv = &mut sc.vn3.as_mut_slice()[..n];
+    // The recursion's running P_{t+1}, p_{t+1} and its PA, Pb, h, K live in locals for
+    // n ≤ LOCAL_STATES (registers, for `Const` sizes): each stage reads what the stage
+    // after wrote, and through memory those loads waited for the stores to retire (stores
+    // of single entries cannot be forwarded to the wider loads that read them, a stall on
+    // the critical path). Larger n use the scratch; the arithmetic is the same.
+    let mut local_p = [0.0f64; LOCAL_STATES * LOCAL_STATES];
+    let mut local_pa = [0.0f64; LOCAL_STATES * LOCAL_STATES];
+    let mut local_v = [[0.0f64; LOCAL_STATES]; 4];
+    let [local_pv, local_pb, local_hv, local_k] = &mut local_v;
+    let (pmat, pa, pvec, pb, hv, kv) = if n <= LOCAL_STATES {
+        (
+            &mut local_p[..n * n],
+            &mut local_pa[..n * n],
+            &mut local_pv[..n],
+            &mut local_pb[..n],
+            &mut local_hv[..n],
+            &mut local_k[..n],
+        )
+    } else {
+        (
+            &mut sc.mnn.as_mut_slice()[..n * n],
+            &mut sc.mnn2.as_mut_slice()[..n * n],
+            &mut sc.vn.as_mut_slice()[..n],
+            &mut sc.vn2.as_mut_slice()[..n],
+            &mut sc.vn3.as_mut_slice()[..n],
+            // N × M is an n-vector for m = 1
+            &mut sc.mnm.as_mut_slice()[..n],
+        )
+    };
+    pmat.copy_from_slice(qf2);
+    pvec.copy_from_slice(&stages[horizon - 1].rd_x.as_slice()[..n]);
     for t in (0..horizon).rev() {
         let (head, tail) = stages.split_at_mut(t);
         let cur = &mut tail[0];
-        // P = Φ_{x_{t+1}} (+ P⁻), p = r_{d,x_{t+1}} (+ p⁻); below the last stage the
-        // stage after wrote `2Q + P⁻` and `r_{d,x} + p⁻` here directly.
-        let pmat = &mut cur.l_diag.as_mut_slice()[..n * n];
-        let pvec = &mut cur.w_x.as_mut_slice()[..n];
-        if t + 1 == horizon {
-            pmat.copy_from_slice(qf2);
-            pvec.copy_from_slice(&cur.rd_x.as_slice()[..n]);
-        }
+        // P = Φ_{x_{t+1}} (+ P⁻), p = r_{d,x_{t+1}} (+ p⁻): the stage after left `2Q + P⁻`
+        // and `r_{d,x} + p⁻` in `pmat`, `pvec` (Q_f and r_{d,x_T} at the last stage).
         if cur.x_bounded {
             for j in 0..n {
                 let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
                 pmat[j + j * n] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
             }
         }
+        // kept for the forward pass
+        cur.l_diag.as_mut_slice()[..n * n].copy_from_slice(pmat);
+        cur.w_x.as_mut_slice()[..n].copy_from_slice(pvec);
         // Φ_{u_t}, s_t = Φ_u + bᵀPb, h = p − P r_p
         let (sl, sh) = (cur.u[0] - cur.u_lo[0], cur.u_hi[0] - cur.u[0]);
         let phi_u = r2 + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
@@ -664,29 +692,26 @@ where
         if t == 0 {
             break;
         }
-        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k); P⁻ = AᵀPA − g gᵀ/s, accumulated
-        // straight into the P, p slots of stage t − 1 (on top of 2Q and r_{d,x}).
+        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k); P⁻ = AᵀPA − g gᵀ/s, on top of 2Q and
+        // r_{d,x} of stage t − 1.
         for i in 0..n {
             hv[i] += pb[i] * k;
         }
-        let prev = &mut head[t - 1];
-        let pm = &mut prev.l_diag.as_mut_slice()[..n * n];
-        let pmv = &mut prev.w_x.as_mut_slice()[..n];
-        pmv.copy_from_slice(&prev.rd_x.as_slice()[..n]);
-        let kv = &mut cur.l_dinv.as_mut_slice()[..n];
-        kv.fill(0.0);
+        let kt = &mut *kv;
+        pvec.copy_from_slice(&head[t - 1].rd_x.as_slice()[..n]);
+        kt.fill(0.0);
         for r in 0..n {
             let col = &at[r * n..(r + 1) * n];
             let (pr, hr) = (pb[r], hv[r]);
             for i in 0..n {
-                kv[i] += col[i] * pr;
-                pmv[i] += col[i] * hr;
+                kt[i] += col[i] * pr;
+                pvec[i] += col[i] * hr;
             }
         }
-        for v in kv.iter_mut() {
+        for v in kt.iter_mut() {
             *v *= -inv_s;
         }
-        // PA (column j of PA = Σ_r P[:, r] A[r, j])
+        // PA (column j of PA = Σ_r P[:, r] A[r, j]), then P is overwritten by P⁻.
         pa.fill(0.0);
         for j in 0..n {
             for r in 0..n {
@@ -696,25 +721,22 @@ where
                 }
             }
         }
-        // P⁻ = Aᵀ(PA) + g K (g K = −g gᵀ/s, symmetric); lower triangle (column j is
-        // Σ_r Aᵀ[j.., r] PA[r, j]), then mirror.
+        // P⁻ = Aᵀ(PA) + g K (g K = −g gᵀ/s, symmetric), whole columns (column j is
+        // Σ_r Aᵀ[:, r] PA[r, j]); the two triangles agree to roundoff.
         for j in 0..n {
-            let gj = -kv[j] * s;
-            for i in j..n {
-                pm[i + j * n] = q2[i + j * n] + gj * kv[i];
+            let gj = -kt[j] * s;
+            let col = &mut pmat[j * n..(j + 1) * n];
+            for i in 0..n {
+                col[i] = q2[i + j * n] + gj * kt[i];
             }
             for r in 0..n {
                 let prj = pa[r + j * n];
-                for i in j..n {
-                    pm[i + j * n] += at[i + r * n] * prj;
+                for i in 0..n {
+                    col[i] += at[i + r * n] * prj;
                 }
             }
         }
-        for j in 0..n {
-            for i in (j + 1)..n {
-                pm[j + i * n] = pm[i + j * n];
-            }
-        }
+        cur.l_dinv.as_mut_slice()[..n].copy_from_slice(kt);
     }
     // Forward: Δu_t = K_tΔx_t + k_t, Δx_{t+1} = AΔx_t + bΔu_t − r_p, Δν_t = −(PΔx + p);
     // fused with the direction residual (see [`direction_residual`]): `gd_u`, `gp` of
@@ -934,7 +956,9 @@ fn move_along<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, ds: f64) -
 where
     DefaultAllocator: Alloc<N, M>,
 {
-    let mut sum = 0.0;
+    // One accumulator per block: a single one made every stage wait for the previous
+    // stage's additions (a loop-carried chain of adds).
+    let (mut sum_u, mut sum_x, mut sum_p) = (0.0, 0.0, 0.0);
     let mut feasible = true;
     for st in stages {
         let (u, du, bar_u) = (
@@ -953,7 +977,7 @@ where
             st.gd_u.as_slice(),
             kappa,
             ds,
-            &mut sum,
+            &mut sum_u,
         );
         if st.x_bounded {
             let (x, dx, bar_x) = (
@@ -972,25 +996,25 @@ where
                 st.gd_x.as_slice(),
                 kappa,
                 ds,
-                &mut sum,
+                &mut sum_x,
             );
         } else {
             for j in 0..st.x.nrows() {
                 let r = st.rd_x[j] + ds * st.gd_x[j];
                 st.rd_x[j] = r;
                 st.x[j] += ds * st.dx[j];
-                sum += r * r;
+                sum_x += r * r;
             }
         }
         for j in 0..st.rp.nrows() {
             let r = st.rp[j] + ds * st.gp[j];
             st.rp[j] = r;
             st.nu[j] += ds * st.dnu[j];
-            sum += r * r;
+            sum_p += r * r;
         }
     }
     if feasible {
-        libm::sqrt(sum)
+        libm::sqrt(sum_u + sum_x + sum_p)
     } else {
         f64::INFINITY
     }
