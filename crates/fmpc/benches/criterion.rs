@@ -19,7 +19,7 @@ use clarabel::solver::IPSolver;
 use common::{build_qp, clarabel_solver};
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use fmpc::thesis::*;
-use fmpc::{Bounds, ConstHorizon, Fmpc, Reference, Settings, Split};
+use fmpc::{Bounds, ConstHorizon, Fmpc, Reference, Settings, Split, StageBounds};
 use nalgebra::{Const, SVector};
 
 type H = ConstHorizon<20>;
@@ -126,6 +126,42 @@ fn solves(c: &mut Criterion) {
         bch.iter_batched_ref(
             || ps.clone(),
             |s| black_box(s.solve(black_box(&x), &pb, &pr).unwrap()),
+            BatchSize::SmallInput,
+        )
+    });
+    // the position axes as the cascade solves them, formation states eliminated
+    let mut pr_axes = position_reduced::<20>().unwrap();
+    let axis_data = |k: usize, x: &SVector<f64, 6>| {
+        let idx = POSITION_AXES[k];
+        let tilt = SVector::<f64, 1>::new(pb.stages[0].u_max[k]);
+        (
+            SVector::<f64, 3>::from_fn(|i, _| x[idx[i]]),
+            Bounds::constant(ConstHorizon, StageBounds::inputs(-tilt, tilt, Const::<3>)),
+            Reference::constant(
+                ConstHorizon,
+                SVector::<f64, 3>::from_fn(|i, _| pos_ref[idx[i]]),
+                SVector::zeros(),
+            ),
+        )
+    };
+    let mut x = SVector::<f64, 6>::zeros();
+    for _ in 0..K_WARM {
+        let mut u = SVector::<f64, 2>::zeros();
+        for (k, axis) in pr_axes.iter_mut().enumerate() {
+            let (x0, b, r) = axis_data(k, &x);
+            u[k] = axis.solve(&x0, &b, &r).unwrap().u0[0];
+        }
+        x = pp.step(&x, &u);
+    }
+    let data = [axis_data(0, &x), axis_data(1, &x)];
+    c.bench_function("position 6x2/split+reduced 2x[2x1]", |bch| {
+        bch.iter_batched_ref(
+            || pr_axes.clone(),
+            |axes| {
+                for (axis, (x0, b, r)) in axes.iter_mut().zip(&data) {
+                    black_box(axis.solve(black_box(x0), b, r).unwrap());
+                }
+            },
             BatchSize::SmallInput,
         )
     });

@@ -40,8 +40,8 @@ use clarabel::solver::IPSolver;
 use common::{build_qp, clarabel_solver};
 use fmpc::linalg::Alloc;
 use fmpc::thesis::*;
-use fmpc::{Bounds, ConstHorizon, Fmpc, Horizon, Reference, Settings, Split};
-use nalgebra::{Const, DefaultAllocator, Dim, OVector, SVector};
+use fmpc::{Bounds, ConstHorizon, Fmpc, Horizon, Reduced, Reference, Settings, Split};
+use nalgebra::{Const, DefaultAllocator, Dim, OVector, SVector, U1, U2, U3, U6};
 
 /// Timed warm-started solves per row.
 const COUNT: usize = 20_000;
@@ -140,6 +140,90 @@ impl<const N: usize, const M: usize, const NS: usize, const K: usize> Loop
     }
     fn m(&self) -> usize {
         M
+    }
+}
+
+/// The position MPC as the cascade flies it: split into its two axes, each solved on
+/// `[x, v_x]` with the formation state eliminated ([`Reduced`]). The per-axis copies of
+/// the state, bounds and references are inside the timed region, as in [`Split::solve`].
+#[derive(Clone)]
+struct PositionReduced {
+    axes: [Reduced<U3, U2, U1, ConstHorizon<20>>; 2],
+    full: fmpc::Problem<U6, U2, ConstHorizon<20>>,
+    b: Bounds<U6, U2, ConstHorizon<20>>,
+    r: Reference<U6, U2, ConstHorizon<20>>,
+    axis_b: [Bounds<U3, U1, ConstHorizon<20>>; 2],
+    axis_r: [Reference<U3, U1, ConstHorizon<20>>; 2],
+}
+
+fn position_reduced_loop(s: Settings) -> PositionReduced {
+    let mut axes = position_reduced::<20>().unwrap();
+    for a in &mut axes {
+        a.inner.settings = s;
+    }
+    let one = SVector::<f64, 1>::zeros();
+    PositionReduced {
+        axes,
+        full: position_problem::<20>().unwrap(),
+        b: position_bounds(),
+        r: Reference::zero(ConstHorizon, Const::<6>, Const::<2>),
+        axis_b: core::array::from_fn(|_| {
+            Bounds::constant(ConstHorizon, fmpc::StageBounds::inputs(one, one, U3))
+        }),
+        axis_r: core::array::from_fn(|_| Reference::zero(ConstHorizon, U3, U1)),
+    }
+}
+
+impl Loop for PositionReduced {
+    fn set_reference(&mut self, x_ref: &[f64]) {
+        self.r = Reference::constant(
+            ConstHorizon,
+            SVector::from_column_slice(x_ref),
+            SVector::zeros(),
+        );
+    }
+    fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize) {
+        let x = SVector::<f64, 6>::from_column_slice(x);
+        let t0 = Instant::now();
+        let x = black_box(&x);
+        let mut steps = 0;
+        for (k, idx) in POSITION_AXES.iter().enumerate() {
+            let x0 = SVector::<f64, 3>::from_fn(|i, _| x[idx[i]]);
+            for (ab, b) in self.axis_b[k].stages.iter_mut().zip(&self.b.stages) {
+                ab.u_min[0] = b.u_min[k];
+                ab.u_max[0] = b.u_max[k];
+                for i in 0..3 {
+                    ab.x_min[i] = b.x_min[idx[i]];
+                    ab.x_max[i] = b.x_max[idx[i]];
+                }
+            }
+            for (ar, r) in self.axis_r[k].stages.iter_mut().zip(&self.r.stages) {
+                ar.u[0] = r.u[k];
+                for i in 0..3 {
+                    ar.x[i] = r.x[idx[i]];
+                }
+            }
+            let sol = black_box(
+                self.axes[k]
+                    .solve(&x0, &self.axis_b[k], &self.axis_r[k])
+                    .unwrap(),
+            );
+            u[k] = sol.u0[0];
+            steps += sol.newton_steps;
+        }
+        (t0.elapsed().as_secs_f64() * 1e6, steps)
+    }
+    fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
+        let x = SVector::<f64, 6>::from_column_slice(x);
+        let u = SVector::<f64, 2>::from_column_slice(u);
+        self.full.step(&x, &u).as_slice().to_vec()
+    }
+    fn input_box(&self) -> (Vec<f64>, Vec<f64>) {
+        let s = &self.b.stages[0];
+        (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+    }
+    fn m(&self) -> usize {
+        2
     }
 }
 
@@ -400,6 +484,13 @@ fn main() {
         "6×2, 20",
         position_splitted(s_pos),
         position_splitted(fixed(s_pos)),
+        &cp,
+    );
+    tb.problem(
+        "position (split, formation states eliminated: 2×[2×1]; the cascade's)",
+        "6×2, 20",
+        position_reduced_loop(s_pos),
+        position_reduced_loop(fixed(s_pos)),
         &cp,
     );
     tb.problem(

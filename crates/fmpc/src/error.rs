@@ -27,6 +27,8 @@ pub enum Field {
     StateBounds,
     /// Horizon length / per-stage storage length.
     Horizon,
+    /// Embedding `E` of a [`crate::Reduced`] problem.
+    Embedding,
 }
 
 impl fmt::Display for Field {
@@ -43,6 +45,7 @@ impl fmt::Display for Field {
             Field::InputBounds => "input bounds",
             Field::StateBounds => "state bounds",
             Field::Horizon => "horizon",
+            Field::Embedding => "embedding",
         };
         f.write_str(s)
     }
@@ -82,6 +85,10 @@ pub enum Error {
     /// The problem is not block diagonal with respect to the requested axis split.
     #[error("problem is not separable along the requested axes ({0} couples axes)")]
     NotSeparable(Field),
+    /// The problem cannot be solved on the requested embedding ([`crate::Reduced`]): `{0}`
+    /// is not compatible with it.
+    #[error("problem is not reducible to the requested embedding ({0} does not fit it)")]
+    NotReducible(Field),
     /// Terminal-cost computation failed.
     #[error("terminal cost: {0}")]
     Dare(#[from] DareError),

@@ -47,7 +47,9 @@
 //! [`Solution`] with a [`Status`]; [`Fmpc`] bundles them. The code is generic over the
 //! nalgebra dimensions `N`, `M` (`Const` or, with feature `alloc`, `Dyn`) and a
 //! [`Horizon`] (`[_; T]` or `Vec<_>`): one implementation for both. [`Split`] solves
-//! block-diagonal problems exactly as independent axis problems, and [`dare`] gives
+//! block-diagonal problems exactly as independent axis problems, [`Reduced`] solves a
+//! problem whose dynamics tie some states to others (the formation states) at the size of
+//! the rest, and [`dare`] gives
 //! the terminal cost (3.60). [`thesis`] holds the three thesis problems.
 //!
 //! Nothing panics on bad data: invalid input gives an [`Error`], numerical trouble a
@@ -64,6 +66,7 @@ mod horizon;
 pub mod linalg;
 mod newton;
 mod problem;
+pub mod reduce;
 mod settings;
 mod split;
 pub mod thesis;
@@ -76,6 +79,7 @@ pub use horizon::DynHorizon;
 pub use horizon::{ConstHorizon, Horizon};
 pub use newton::Fmpc;
 pub use problem::{Bounds, Problem, Reference, StageBounds, StageRef};
+pub use reduce::Reduced;
 pub use settings::{Settings, WarmStart};
 pub use split::Split;
 pub use workspace::{Solution, Stage, Status, Workspace};

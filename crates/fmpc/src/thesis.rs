@@ -5,7 +5,7 @@ use nalgebra::{Const, SMatrix, SVector, U1, U2, U3, U6};
 
 use crate::cascade::CascadeConfig;
 use crate::dare::{dare, dare_discounted};
-use crate::{Bounds, ConstHorizon, Error, Problem, Settings, Split, StageBounds};
+use crate::{Bounds, ConstHorizon, Error, Problem, Reduced, Settings, Split, StageBounds};
 use model::Params;
 use model::linear;
 
@@ -130,6 +130,25 @@ pub fn position_split<const T: usize>() -> Result<Split<U6, U2, U3, U1, ConstHor
         U3,
         U1,
     )
+}
+
+/// Embedding `[x, v_x] ↦ [x, v_x, x_f = x]` of a position axis ([`crate::reduce`]): the
+/// formation state integrates the same velocity as the position (3.64), so `x_f − x` is
+/// constant along every prediction.
+pub fn position_axis_embedding() -> SMatrix<f64, 3, 2> {
+    SMatrix::<f64, 3, 2>::new(1.0, 0.0, 0.0, 1.0, 1.0, 0.0)
+}
+
+/// The two axes of [`position_split`], each solved on `[x, v_x]` with its formation state
+/// eliminated ([`Reduced`], exact): the position MPC as the cascade flies it.
+pub fn position_reduced<const T: usize>() -> Result<[Reduced<U3, U2, U1, ConstHorizon<T>>; 2], Error>
+{
+    let split = position_split::<T>()?;
+    let [x, y] = &split.axes;
+    Ok([
+        Reduced::new(&x.problem, position_axis_embedding(), x.settings)?,
+        Reduced::new(&y.problem, position_axis_embedding(), y.settings)?,
+    ])
 }
 
 /// Attitude problem split into three exact 2-state/1-input axis problems.

@@ -157,7 +157,8 @@ fn random_problem(
     Bounds<Dyn, Dyn, DynHorizon>,
     Reference<Dyn, Dyn, DynHorizon>,
 ) {
-    let (n, m, t) = (1 + rng.below(5), 1 + rng.below(3), 3 + rng.below(15));
+    // n up to 8: the scalar-input Riccati runs in local arrays up to 6 states, beyond in scratch.
+    let (n, m, t) = (1 + rng.below(8), 1 + rng.below(3), 3 + rng.below(15));
     let h = DynHorizon(t);
     let rho = rng.uniform(0.5, 1.3); // stable and unstable
     let mut a = DMatrix::from_fn(n, n, |_, _| rng.uniform(-1.0, 1.0));
@@ -205,12 +206,13 @@ fn random_problem(
 #[test]
 fn first_input_matches_clarabel_on_random_problems() {
     let mut rng = Rng(2024);
-    let mut solved = 0;
+    let (mut solved, mut large_scalar) = (0, 0);
     while solved < 50 {
         let (p, x0, bounds, reference) = random_problem(&mut rng);
         let Some((uc, _)) = solve_clarabel(&build_qp(&p, &x0, &bounds, &reference)) else {
             continue; // infeasible with the state bounds: draw another one
         };
+        large_scalar += usize::from(p.m() == 1 && p.n() > 6);
         let mut f = Fmpc::new(p, Settings::default()).unwrap();
         let u = solve_accurate(&mut f, &x0, &bounds, &reference);
         for j in 0..u.nrows() {
@@ -222,6 +224,10 @@ fn first_input_matches_clarabel_on_random_problems() {
         }
         solved += 1;
     }
+    assert!(
+        large_scalar > 0,
+        "no scalar-input problem beyond the local arrays"
+    );
 }
 
 fn assert_closed_loop<const N: usize, const M: usize>(
@@ -564,4 +570,148 @@ fn statuses_are_named_as_they_debug_print() {
     ] {
         assert_eq!(status.name(), format!("{status:?}"));
     }
+}
+
+/// Position-axis data with everything the reduction maps: an offset `x_f − x`, a reference
+/// that moves along the horizon (position and formation components differ), the tilt box and
+/// a bound on the formation state (a box on the reduced position, shifted by the offset).
+#[allow(clippy::type_complexity)]
+fn position_axis_case() -> (
+    SVector<f64, 3>,
+    Bounds<Const<3>, U1, ConstHorizon<20>>,
+    Reference<Const<3>, U1, ConstHorizon<20>>,
+) {
+    let x0 = SVector::<f64, 3>::new(-0.6, 0.3, -0.35);
+    let tilt = SVector::<f64, 1>::new(TILT_MAX);
+    let mut bounds = Bounds::constant(H, StageBounds::inputs(-tilt, tilt, Const::<3>));
+    for stage in bounds.stages.iter_mut() {
+        stage.x_max[2] = 0.05;
+    }
+    let mut reference = Reference::zero(H, Const::<3>, U1);
+    for (t, stage) in reference.stages.iter_mut().enumerate() {
+        stage.x = SVector::<f64, 3>::new(0.5 - 0.01 * t as f64, 0.0, 0.2);
+    }
+    (x0, bounds, reference)
+}
+
+#[test]
+fn reduced_position_axes_match_clarabel_on_the_full_qp() {
+    let (x0, bounds, reference) = position_axis_case();
+    let split = position_split::<20>().unwrap();
+    let [mut reduced, _] = position_reduced::<20>().unwrap();
+    let full = &split.axes[0].problem;
+    // κ continuation as `solve_accurate`, through the reduced solver.
+    let mut kappa = 1e-1;
+    while kappa >= 1e-10 {
+        reduced.inner.settings = Settings {
+            kappa,
+            max_newton_steps: 100,
+            tolerance: 1e-10,
+            warm_start: fmpc::WarmStart::Reuse,
+            ..Settings::default()
+        };
+        reduced.solve(&x0, &bounds, &reference).unwrap();
+        kappa *= 0.1;
+    }
+    let (uc, xc) = solve_clarabel(&build_qp(full, &x0, &bounds, &reference)).unwrap();
+    let s = &reduced.solution;
+    assert!((s.u0[0] - uc[0][0]).abs() < 1e-4, "{} vs {:?}", s.u0, uc[0]);
+    assert!(s.u0[0].abs() < TILT_MAX + 1e-12);
+    for t in 0..20 {
+        // the predicted formation state keeps its offset and respects its bound
+        assert!((s.x[t][2] - s.x[t][0] - (x0[2] - x0[0])).abs() < 1e-12);
+        assert!(s.x[t][2] <= 0.05);
+        for i in 0..3 {
+            assert!(
+                (s.x[t][i] - xc[t][i]).abs() < 1e-3,
+                "t {t}: {} vs {:?}",
+                s.x[t],
+                xc[t]
+            );
+        }
+    }
+}
+
+#[test]
+fn reduced_position_axes_fly_the_full_axes_closed_loop() {
+    // As the cascade flies it: thesis settings, warm-started, x_f starting at x, the tilt box,
+    // a formation reference apart from the target. The Newton directions are the 3-state
+    // solver's; the line search and early exit measure the residual in fewer coordinates,
+    // so the inputs agree to the solver's tolerance, not bit for bit (3e-9 rad when written).
+    let (_, mut bounds, mut reference) = position_axis_case();
+    for stage in bounds.stages.iter_mut() {
+        stage.x_max[2] = f64::INFINITY;
+    }
+    for stage in reference.stages.iter_mut() {
+        stage.x = SVector::<f64, 3>::new(0.5, 0.0, 0.3);
+    }
+    let x0 = SVector::<f64, 3>::new(-0.6, 0.3, -0.6);
+    let mut split = position_split::<20>().unwrap();
+    let [mut reduced, _] = position_reduced::<20>().unwrap();
+    let full = &mut split.axes[0];
+    let (mut xa, mut xb) = (x0, x0);
+    let (mut cost_full, mut cost_reduced, mut largest) = (0.0, 0.0, 0.0f64);
+    for _ in 0..200 {
+        let ua = full.solve(&xa, &bounds, &reference).unwrap().u0;
+        let ub = reduced.solve(&xb, &bounds, &reference).unwrap().u0;
+        assert_ne!(reduced.solution.status, Status::Fallback);
+        largest = largest.max((ua - ub).abs().max());
+        cost_full += stage_cost(&full.problem, &xa, &ua, &reference);
+        cost_reduced += stage_cost(&full.problem, &xb, &ub, &reference);
+        xa = full.problem.step(&xa, &ua);
+        xb = full.problem.step(&xb, &ub);
+    }
+    assert!(largest < 1e-6, "inputs differ by {largest} rad");
+    let rel = (cost_reduced - cost_full).abs() / cost_full;
+    assert!(rel < 1e-6, "closed-loop cost {cost_reduced} vs {cost_full}");
+    assert!((xa - xb).abs().max() < 1e-6, "{xa} vs {xb}");
+}
+
+#[test]
+fn reductions_the_dynamics_do_not_keep_are_refused() {
+    use fmpc::Reduced;
+    let split = position_split::<20>().unwrap();
+    let p = &split.axes[0].problem;
+    let s = position_settings();
+    let err = |e: SMatrix<f64, 3, 2>| Reduced::new(p, e, s).err();
+    // [x, x_f] without the velocity that drives both
+    let no_velocity = SMatrix::<f64, 3, 2>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    assert_eq!(err(no_velocity), Some(Error::NotReducible(Field::A)));
+    // rank-deficient and non-finite embeddings
+    let rank_one = SMatrix::<f64, 3, 2>::new(1.0, 1.0, 0.0, 0.0, 1.0, 1.0);
+    assert_eq!(err(rank_one), Some(Error::NotReducible(Field::Embedding)));
+    let mut nan = position_axis_embedding();
+    nan[(1, 1)] = f64::NAN;
+    assert_eq!(err(nan), Some(Error::NotReducible(Field::Embedding)));
+    // an input that drives the formation state alone
+    let mut b = *p.b();
+    b[(2, 0)] = 0.1;
+    let pushed = Problem::new(*p.a(), b, *p.q(), *p.r(), *p.qf(), H).unwrap();
+    assert_eq!(
+        Reduced::new(&pushed, position_axis_embedding(), s).err(),
+        Some(Error::NotReducible(Field::B))
+    );
+
+    // Two upper bounds on the reduced position (from x and from x_f) would change the barrier.
+    let [mut reduced, _] = position_reduced::<20>().unwrap();
+    let (x0, mut bounds, reference) = position_axis_case();
+    for stage in bounds.stages.iter_mut() {
+        stage.x_max[0] = 1.0;
+    }
+    assert_eq!(
+        reduced.solve(&x0, &bounds, &reference).err(),
+        Some(Error::NotReducible(Field::StateBounds))
+    );
+    // A lower bound from x and an upper one from x_f are one box, and NaN state is typed.
+    for stage in bounds.stages.iter_mut() {
+        stage.x_max[0] = f64::INFINITY;
+        stage.x_min[0] = -2.0;
+    }
+    let u = reduced.solve(&x0, &bounds, &reference).unwrap().u0[0];
+    assert!(u.is_finite() && u.abs() <= TILT_MAX);
+    let bad = SVector::<f64, 3>::new(f64::NAN, 0.0, 0.0);
+    assert_eq!(
+        reduced.solve(&bad, &bounds, &reference).err(),
+        Some(Error::NonFinite(Field::InitialState))
+    );
 }
