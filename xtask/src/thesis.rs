@@ -445,13 +445,28 @@ pub fn thesis(root: &Path, flight: &Path, workers: usize) -> Result<PathBuf, Str
             }
         );
     }
+    // Agent 1 under gusts: does the formation (either strategy) hold it closer than its target
+    // alone (strategy `none`)?
+    let gust_var = |key: &str| {
+        (0..2)
+            .filter_map(|axis| num(&get(key)["vehicles"][0]["position_variance"][axis]))
+            .sum::<f64>()
+    };
+    let coupled = thesis_42
+        .iter()
+        .map(|(s, _)| gust_var(&format!("c_gust/{s}")))
+        .fold(f64::INFINITY, f64::min);
+    let formation_effect = if coupled < gust_var("c_gust/none") {
+        "the formation's pull even holds the agents closer than the targets alone do"
+    } else {
+        "the formation's coupling adds a little to what the targets alone leave"
+    };
     let _ = writeln!(
         md,
         "Under gusts, what the variances show depends on the tuning. With the shipped profile the \
          gusts move every agent by a few millimetres, both strategies alike (ratios near 1): its \
-         well-damped cascade leaves no chain reaction to damp, and the formation's pull even holds \
-         the agents closer than the targets alone do (strategy `none`, no formation: {} m², \
-         agent 1, x, y). With the exact Table 4.1 weights the variances are of the thesis' order \
+         well-damped cascade leaves no chain reaction to damp, and {formation_effect} \
+         (strategy `none`, no formation: {} m², agent 1, x, y). With the exact Table 4.1 weights the variances are of the thesis' order \
          (1e-3 m²) and the limit cycle dominates them, gusts or not. The thesis' damping by \
          8.8–31.8 is reproduced as the decay of the start's chain reaction with the shipped \
          profile (first table), not as the damping of a sustained one.\n",
