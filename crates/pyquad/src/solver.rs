@@ -2,7 +2,7 @@
 //! solver instantiated with nalgebra `Dyn` sizes and a `Vec` horizon).
 
 use crate::{read_array, read_array_with, read_scalar, value_error};
-use fmpc::{Bounds, DynHorizon, Fmpc, Problem, Reference, Settings, Status};
+use fmpc::{Bounds, DynHorizon, Fmpc, Problem, Reduced, Reference, Settings, Solution, Status};
 use nalgebra::{DMatrix, DVector, Dyn};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2};
@@ -92,15 +92,20 @@ fn status_name(status: Status) -> &'static str {
 }
 
 /// Fast MPC (Wang & Boyd, thesis 2.1.2) of `x⁺ = A x + B u` over horizon `T`:
-/// `Fmpc(A, B, Q, R, Qf, T, kappa, kmax, u_min, u_max, x_min=None, x_max=None)`.
+/// `Fmpc(A, B, Q, R, Qf, T, kappa, kmax, u_min, u_max, x_min=None, x_max=None,
+/// embedding=None)`.
 ///
 /// `.solve(x0, x_ref=None, u_ref=None, u_min=None, u_max=None)` returns
 /// `dict(u0, x (T, n) = x_1…x_T, u (T, m), iterations, residual, status)`. References and bounds
 /// are `(n,)`/`(m,)` for every stage or `(T, n)`/`(T, m)` per stage (stage t bounds `u_t` and
 /// `x_{t+1}`). Consecutive solves warm-start from the previous one; `.reset()` forgets it.
+///
+/// `embedding` `E` `(n, k)`: the dynamics keep `x_t = E y_t + e` (as the formation model keeps
+/// `x_f − x`), and the same problem is solved on the `k` states `y` (`fmpc::Reduced`, exact);
+/// data and results stay `n`-sized. `ValueError` when the dynamics do not keep it.
 #[pyclass(name = "Fmpc", module = "pyquad")]
 pub struct PyFmpc {
-    solver: Fmpc<Dyn, Dyn, DynHorizon>,
+    solver: Solver,
     bounds: Bounds<Dyn, Dyn, DynHorizon>,
     reference: Reference<Dyn, Dyn, DynHorizon>,
     n: usize,
@@ -108,10 +113,37 @@ pub struct PyFmpc {
     horizon: usize,
 }
 
+/// The plain solver, or the one on the embedding's states.
+enum Solver {
+    Plain(Box<Fmpc<Dyn, Dyn, DynHorizon>>),
+    Reduced(Box<Reduced<Dyn, Dyn, Dyn, DynHorizon>>),
+}
+
+impl Solver {
+    fn solve(
+        &mut self,
+        x0: &DVector<f64>,
+        bounds: &Bounds<Dyn, Dyn, DynHorizon>,
+        reference: &Reference<Dyn, Dyn, DynHorizon>,
+    ) -> Result<&Solution<Dyn, Dyn, DynHorizon>, fmpc::Error> {
+        match self {
+            Self::Plain(f) => f.solve(x0, bounds, reference),
+            Self::Reduced(r) => r.solve(x0, bounds, reference),
+        }
+    }
+
+    fn reset(&mut self) {
+        match self {
+            Self::Plain(f) => f.reset(),
+            Self::Reduced(r) => r.reset(),
+        }
+    }
+}
+
 #[pymethods]
 impl PyFmpc {
     #[new]
-    #[pyo3(signature = (a, b, q, r, qf, t, kappa, kmax, u_min, u_max, x_min = None, x_max = None))]
+    #[pyo3(signature = (a, b, q, r, qf, t, kappa, kmax, u_min, u_max, x_min = None, x_max = None, embedding = None))]
     fn new(
         a: &Bound<'_, PyAny>,
         b: &Bound<'_, PyAny>,
@@ -125,6 +157,7 @@ impl PyFmpc {
         u_max: &Bound<'_, PyAny>,
         x_min: Option<&Bound<'_, PyAny>>,
         x_max: Option<&Bound<'_, PyAny>>,
+        embedding: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let a = read_matrix(a, "A", None, None)?;
         let n = a.nrows();
@@ -139,7 +172,15 @@ impl PyFmpc {
         let kappa = read_scalar(kappa, "kappa")?;
         let horizon = DynHorizon(t);
         let problem = Problem::new(a, b, q, r, qf, horizon).map_err(value_error)?;
-        let solver = Fmpc::new(problem, Settings::new(kappa, kmax)).map_err(value_error)?;
+        let settings = Settings::new(kappa, kmax);
+        let solver = match embedding {
+            None => Solver::Plain(Box::new(Fmpc::new(problem, settings).map_err(value_error)?)),
+            Some(e) => {
+                let e = read_matrix(e, "embedding", Some(n), None)?;
+                let reduced = Reduced::new(&problem, e, settings).map_err(value_error)?;
+                Solver::Reduced(Box::new(reduced))
+            }
+        };
         let mut this = Self {
             solver,
             bounds: Bounds::inputs(horizon, DVector::zeros(m), DVector::zeros(m), Dyn(n)),

@@ -75,3 +75,36 @@ def test_bad_input_raises_value_error():
         mpc.solve([np.nan, 0.0])
     with pytest.raises(ValueError, match="`x_ref`"):
         mpc.solve([0.0, 0.0], x_ref=np.zeros((3, 2)))
+
+
+def formation_axis(dt=0.1):
+    """[x, v, x_f]: x_f integrates the same velocity as x (thesis 3.64)."""
+    a = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, dt, 1.0]])
+    b = np.array([[0.0], [dt], [0.0]])
+    return a, b
+
+
+def test_embedding_solves_the_same_problem_on_fewer_states():
+    a, b = formation_axis()
+    q, r = np.diag([10.0, 1.0, 5.0]), np.array([[0.01]])
+    qf = np.diag([100.0, 10.0, 50.0])
+    e = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    full = pyquad.Fmpc(a, b, q, r, qf, 20, 1e-4, 60, [-1.0], [1.0])
+    reduced = pyquad.Fmpc(a, b, q, r, qf, 20, 1e-4, 60, [-1.0], [1.0], embedding=e)
+    x0 = np.array([-0.5, 0.2, -0.3])  # x_f − x = 0.2, kept along the prediction
+    x_ref = [1.0, 0.0, 0.4]
+    want, got = full.solve(x0, x_ref=x_ref), reduced.solve(x0, x_ref=x_ref)
+    np.testing.assert_allclose(got["u0"], want["u0"], atol=1e-6)
+    np.testing.assert_allclose(got["x"], want["x"], atol=1e-5)
+    np.testing.assert_allclose(got["x"][:, 2] - got["x"][:, 0], 0.2, atol=1e-12)
+    assert got["x"].shape == (20, 3) and reduced.dims == (3, 1, 20)
+
+
+def test_an_embedding_the_dynamics_leave_raises_value_error():
+    a, b = formation_axis()
+    q = np.eye(3)
+    without_velocity = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    with pytest.raises(ValueError, match="A"):
+        pyquad.Fmpc(a, b, q, np.eye(1), q, 10, 1e-3, 5, [-1.0], [1.0], embedding=without_velocity)
+    with pytest.raises(ValueError, match="embedding"):
+        pyquad.Fmpc(a, b, q, np.eye(1), q, 10, 1e-3, 5, [-1.0], [1.0], embedding=np.ones((2, 2)))

@@ -93,7 +93,9 @@ class Fmpc:
         u_max: _ArrayLike,
         x_min: Optional[_ArrayLike] = None,
         x_max: Optional[_ArrayLike] = None,
-    ) -> Fmpc: ...
+        embedding: Optional[_ArrayLike] = None,
+    ) -> Fmpc:
+        """`embedding` E (n, k): solve on y where the dynamics keep x = E y + e (exact)."""
     def solve(
         self,
         x0: _ArrayLike,
