@@ -6,9 +6,10 @@
 //! changes (the uncontrollable mode of SPEC item 4). With
 //!
 //! ```text
-//! E = [1 0; 0 1; 1 0],   y = [x, v_x],   e = x_0 − E E⁺ x_0   (E⁺ = (EᵀE)⁻¹Eᵀ)
+//! E = [1 0; 0 1; 1 0],   y = E⁺x,   e = x_0 − E E⁺ x_0   (E⁺ = (EᵀE)⁻¹Eᵀ)
 //! ```
 //!
+//! (`y = [(x + x_f)/2, v_x]`, which is `[x, v_x]` when `x_f,0 = x_0`, as in the cascade)
 //! every `x_t = E y_t + e`, the 3-state problem is the 2-state problem
 //!
 //! ```text
@@ -18,7 +19,7 @@
 //! ```
 //!
 //! and a box on `x_i = c y_j + e_i` is the box `(x_min,i − e_i)/c … (x_max,i − e_i)/c` on
-//! `y_j`, with the same barrier terms (their Hessian and gradient in `y` are those of the
+//! `y_j` (its ends swapped for `c < 0`), with the same barrier terms (their Hessian and gradient in `y` are those of the
 //! full problem). Every feasible Newton direction of the full problem lies in the subspace
 //! too (`Δx_0 = 0` and the dynamics rows), so from a point on it the Newton directions are
 //! the full problem's. The residual norm of the line search and of the early exit is measured
@@ -125,7 +126,8 @@ where
     /// Errors with [`Error::NotReducible`]: [`Field::Embedding`] when `E` is not finite or
     /// not of full column rank, [`Field::A`] when `AE ≠ E A_r` (the dynamics leave
     /// `range E`) or some `x` with `E⁺x = 0` is not a fixed point of `A` (the offset `e`
-    /// would move), [`Field::B`] when `B ≠ E B_r`.
+    /// would move), [`Field::B`] when `B ≠ E B_r`, [`Field::Q`] / [`Field::Qf`] when `EᵀQE` /
+    /// `EᵀQ_fE` is numerically singular.
     pub fn new(
         problem: &Problem<N, M, H>,
         embed: OMatrix<f64, N, Nr>,
@@ -215,7 +217,9 @@ where
 
     /// Solve for the full-size `x0`, `bounds` and `reference` (as [`Fmpc::solve`]).
     ///
-    /// Beyond [`Fmpc::solve`]'s errors: [`Error::NotReducible`]`(`[`Field::StateBounds`]`)`
+    /// Errors as [`Fmpc::solve`] (size mismatches of bounds and references as
+    /// [`Error::DimensionMismatch`]`(`[`Field::Horizon`]`)`, box errors on the reduced
+    /// bounds), and [`Error::NotReducible`]`(`[`Field::StateBounds`]`)`
     /// when a finite state bound is on a state that is not one reduced state times a
     /// factor, or when two full states put a lower (or an upper) bound on the same reduced
     /// state (the barrier would then differ from the full problem's).

@@ -134,7 +134,8 @@ pub fn position_split<const T: usize>() -> Result<Split<U6, U2, U3, U1, ConstHor
 
 /// Embedding `[x, v_x] ↦ [x, v_x, x_f = x]` of a position axis ([`crate::reduce`]): the
 /// formation state integrates the same velocity as the position (3.64), so `x_f − x` is
-/// constant along every prediction.
+/// constant along every prediction (the reduced state is `[(x + x_f)/2, v_x]`, i.e. `[x, v_x]`
+/// when `x_f` starts at `x`).
 pub fn position_axis_embedding() -> SMatrix<f64, 3, 2> {
     SMatrix::<f64, 3, 2>::new(1.0, 0.0, 0.0, 1.0, 1.0, 0.0)
 }
