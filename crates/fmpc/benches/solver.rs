@@ -65,6 +65,36 @@ trait Loop: Clone {
     fn m(&self) -> usize;
 }
 
+/// Constant state reference `x_ref`, input reference 0.
+fn constant_reference<const N: usize, const M: usize, const T: usize>(
+    x_ref: &[f64],
+) -> Reference<Const<N>, Const<M>, ConstHorizon<T>> {
+    Reference::constant(
+        ConstHorizon,
+        SVector::from_column_slice(x_ref),
+        SVector::zeros(),
+    )
+}
+
+/// The linear plant `x⁺ = A x + B u` of `problem`.
+fn plant_step<const N: usize, const M: usize, const T: usize>(
+    problem: &fmpc::Problem<Const<N>, Const<M>, ConstHorizon<T>>,
+    x: &[f64],
+    u: &[f64],
+) -> Vec<f64> {
+    let x = SVector::<f64, N>::from_column_slice(x);
+    let u = SVector::<f64, M>::from_column_slice(u);
+    problem.step(&x, &u).as_slice().to_vec()
+}
+
+/// The stage-0 input box `(lo, hi)`.
+fn stage_zero_box<const N: usize, const M: usize, const T: usize>(
+    b: &Bounds<Const<N>, Const<M>, ConstHorizon<T>>,
+) -> (Vec<f64>, Vec<f64>) {
+    let s = &b.stages[0];
+    (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+}
+
 #[derive(Clone)]
 struct Coupled<const N: usize, const M: usize, const T: usize> {
     f: Fmpc<Const<N>, Const<M>, ConstHorizon<T>>,
@@ -74,11 +104,7 @@ struct Coupled<const N: usize, const M: usize, const T: usize> {
 
 impl<const N: usize, const M: usize, const T: usize> Loop for Coupled<N, M, T> {
     fn set_reference(&mut self, x_ref: &[f64]) {
-        self.r = Reference::constant(
-            ConstHorizon,
-            SVector::from_column_slice(x_ref),
-            SVector::zeros(),
-        );
+        self.r = constant_reference(x_ref);
     }
     fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize) {
         let x = SVector::<f64, N>::from_column_slice(x);
@@ -89,13 +115,10 @@ impl<const N: usize, const M: usize, const T: usize> Loop for Coupled<N, M, T> {
         (dt.as_secs_f64() * 1e6, sol.newton_steps)
     }
     fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
-        let x = SVector::<f64, N>::from_column_slice(x);
-        let u = SVector::<f64, M>::from_column_slice(u);
-        self.f.problem.step(&x, &u).as_slice().to_vec()
+        plant_step(&self.f.problem, x, u)
     }
     fn input_box(&self) -> (Vec<f64>, Vec<f64>) {
-        let s = &self.b.stages[0];
-        (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+        stage_zero_box(&self.b)
     }
     fn m(&self) -> usize {
         M
@@ -114,11 +137,7 @@ impl<const N: usize, const M: usize, const NS: usize, const K: usize> Loop
     for Splitted<N, M, NS, K>
 {
     fn set_reference(&mut self, x_ref: &[f64]) {
-        self.r = Reference::constant(
-            ConstHorizon,
-            SVector::from_column_slice(x_ref),
-            SVector::zeros(),
-        );
+        self.r = constant_reference(x_ref);
     }
     fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize) {
         let x = SVector::<f64, N>::from_column_slice(x);
@@ -130,13 +149,10 @@ impl<const N: usize, const M: usize, const NS: usize, const K: usize> Loop
         (dt.as_secs_f64() * 1e6, steps)
     }
     fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
-        let x = SVector::<f64, N>::from_column_slice(x);
-        let u = SVector::<f64, M>::from_column_slice(u);
-        self.full.step(&x, &u).as_slice().to_vec()
+        plant_step(&self.full, x, u)
     }
     fn input_box(&self) -> (Vec<f64>, Vec<f64>) {
-        let s = &self.b.stages[0];
-        (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+        stage_zero_box(&self.b)
     }
     fn m(&self) -> usize {
         M
@@ -176,11 +192,7 @@ fn position_reduced_loop(s: Settings) -> PositionReduced {
 
 impl Loop for PositionReduced {
     fn set_reference(&mut self, x_ref: &[f64]) {
-        self.r = Reference::constant(
-            ConstHorizon,
-            SVector::from_column_slice(x_ref),
-            SVector::zeros(),
-        );
+        self.r = constant_reference(x_ref);
     }
     fn solve(&mut self, x: &[f64], u: &mut [f64]) -> (f64, usize) {
         let x = SVector::<f64, 6>::from_column_slice(x);
@@ -214,13 +226,10 @@ impl Loop for PositionReduced {
         (t0.elapsed().as_secs_f64() * 1e6, steps)
     }
     fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
-        let x = SVector::<f64, 6>::from_column_slice(x);
-        let u = SVector::<f64, 2>::from_column_slice(u);
-        self.full.step(&x, &u).as_slice().to_vec()
+        plant_step(&self.full, x, u)
     }
     fn input_box(&self) -> (Vec<f64>, Vec<f64>) {
-        let s = &self.b.stages[0];
-        (s.u_min.as_slice().to_vec(), s.u_max.as_slice().to_vec())
+        stage_zero_box(&self.b)
     }
     fn m(&self) -> usize {
         2

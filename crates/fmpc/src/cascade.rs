@@ -32,8 +32,8 @@
 
 use crate::thesis::position_axis_embedding;
 use crate::{
-    Bounds, DareError, Error, Fmpc, Horizon, Problem, Reduced, Reference, Settings, Solution,
-    Split, Status, dare, dare_discounted,
+    Bounds, DareError, Error, Fmpc, Horizon, Problem, Reduced, Reference, Settings, Solver, Split,
+    Status, dare, dare_discounted,
 };
 use model::linear::{self, LinearModel};
 use model::{Input, Params, Pwm, State, mixer};
@@ -315,55 +315,6 @@ pub struct CascadeOutput {
     pub valid: bool,
 }
 
-/// A single-input axis solver of `NS` states: the plain [`Fmpc`], or a [`Reduced`] one that
-/// solves the same problem on fewer states; both take and give full-size axis data.
-trait AxisSolver<const NS: usize, H: Horizon>: Clone + core::fmt::Debug {
-    fn solve_axis(
-        &mut self,
-        x0: &SVector<f64, NS>,
-        bounds: &Bounds<Const<NS>, U1, H>,
-        reference: &Reference<Const<NS>, U1, H>,
-    ) -> Result<&Solution<Const<NS>, U1, H>, Error>;
-    fn solution(&self) -> &Solution<Const<NS>, U1, H>;
-    fn reset(&mut self);
-}
-
-impl<const NS: usize, H: Horizon> AxisSolver<NS, H> for Fmpc<Const<NS>, U1, H> {
-    fn solve_axis(
-        &mut self,
-        x0: &SVector<f64, NS>,
-        bounds: &Bounds<Const<NS>, U1, H>,
-        reference: &Reference<Const<NS>, U1, H>,
-    ) -> Result<&Solution<Const<NS>, U1, H>, Error> {
-        self.solve(x0, bounds, reference)
-    }
-    fn solution(&self) -> &Solution<Const<NS>, U1, H> {
-        &self.solution
-    }
-    fn reset(&mut self) {
-        Fmpc::reset(self);
-    }
-}
-
-impl<const NS: usize, const NR: usize, H: Horizon> AxisSolver<NS, H>
-    for Reduced<Const<NS>, Const<NR>, U1, H>
-{
-    fn solve_axis(
-        &mut self,
-        x0: &SVector<f64, NS>,
-        bounds: &Bounds<Const<NS>, U1, H>,
-        reference: &Reference<Const<NS>, U1, H>,
-    ) -> Result<&Solution<Const<NS>, U1, H>, Error> {
-        self.solve(x0, bounds, reference)
-    }
-    fn solution(&self) -> &Solution<Const<NS>, U1, H> {
-        &self.solution
-    }
-    fn reset(&mut self) {
-        Reduced::reset(self);
-    }
-}
-
 /// The `K` single-input axis solvers of one loop (state size `NS` per axis) with the per-axis
 /// input box and reference the cascade writes before each solve.
 #[derive(Clone, Debug)]
@@ -376,7 +327,7 @@ struct Axes<S, const NS: usize, H: Horizon, const K: usize> {
     u0: SVector<f64, K>,
 }
 
-impl<S: AxisSolver<NS, H>, const NS: usize, H: Horizon, const K: usize> Axes<S, NS, H, K> {
+impl<S: Solver<Const<NS>, U1, H>, const NS: usize, H: Horizon, const K: usize> Axes<S, NS, H, K> {
     /// Takes over axis solvers built from a [`Split`]'s (checked separable by [`Split::new`]).
     fn new(solvers: [S; K], horizon: H) -> Self {
         Self {
@@ -414,8 +365,7 @@ impl<S: AxisSolver<NS, H>, const NS: usize, H: Horizon, const K: usize> Axes<S, 
             for stage in self.reference[k].stages.as_mut() {
                 stage.x = x_ref[k];
             }
-            let solution =
-                self.solvers[k].solve_axis(&x0[k], &self.bounds[k], &self.reference[k])?;
+            let solution = self.solvers[k].solve(&x0[k], &self.bounds[k], &self.reference[k])?;
             self.u0[k] = solution.u0[0];
             status = status.max(solution.status);
         }

@@ -77,7 +77,7 @@ pub use error::{DareError, Error, Field};
 #[cfg(feature = "alloc")]
 pub use horizon::DynHorizon;
 pub use horizon::{ConstHorizon, Horizon};
-pub use newton::Fmpc;
+pub use newton::{Fmpc, Solver};
 pub use problem::{Bounds, Problem, Reference, StageBounds, StageRef};
 pub use reduce::Reduced;
 pub use settings::{Settings, WarmStart};

@@ -1247,6 +1247,46 @@ where
     }
 }
 
+/// A solver of the MPC problem with [`Fmpc`]'s interface: [`Fmpc`] itself, or
+/// [`crate::Reduced`], which solves the same problem on fewer states. Lets the cascade and
+/// pyquad hold either.
+pub trait Solver<N: Dim, M: Dim, H: Horizon>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    /// Solve from `x0` with per-stage `bounds` and `reference` (see [`Fmpc::solve`]).
+    fn solve(
+        &mut self,
+        x0: &OVector<f64, N>,
+        bounds: &Bounds<N, M, H>,
+        reference: &Reference<N, M, H>,
+    ) -> Result<&Solution<N, M, H>, Error>;
+    /// The last solution.
+    fn solution(&self) -> &Solution<N, M, H>;
+    /// Forget the warm start.
+    fn reset(&mut self);
+}
+
+impl<N: Dim, M: Dim, H: Horizon> Solver<N, M, H> for Fmpc<N, M, H>
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    fn solve(
+        &mut self,
+        x0: &OVector<f64, N>,
+        bounds: &Bounds<N, M, H>,
+        reference: &Reference<N, M, H>,
+    ) -> Result<&Solution<N, M, H>, Error> {
+        Fmpc::solve(self, x0, bounds, reference)
+    }
+    fn solution(&self) -> &Solution<N, M, H> {
+        &self.solution
+    }
+    fn reset(&mut self) {
+        Fmpc::reset(self);
+    }
+}
+
 impl<N: Dim, M: Dim, H: Horizon> Fmpc<N, M, H>
 where
     DefaultAllocator: Alloc<N, M>,

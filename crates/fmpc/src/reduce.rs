@@ -30,9 +30,10 @@
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use crate::linalg::{Alloc, gemv, inverse_spd};
+use crate::linalg::{Alloc, all_finite, gemv, inverse_spd};
 use crate::{
-    Bounds, Error, Field, Fmpc, Horizon, Problem, Reference, Settings, Solution, StageBounds,
+    Bounds, Error, Field, Fmpc, Horizon, Problem, Reference, Settings, Solution, Solver,
+    StageBounds,
 };
 
 /// All allocator capabilities of a reduction from `N` to `Nr` states with `M` inputs.
@@ -80,14 +81,6 @@ where
     reference: Reference<Nr, M, H>,
 }
 
-/// `max |m_ij|`.
-fn scale<R: Dim, C: Dim>(m: &OMatrix<f64, R, C>) -> f64
-where
-    DefaultAllocator: Allocator<R, C>,
-{
-    m.iter().fold(0.0f64, |a, v| a.max(v.abs()))
-}
-
 /// `true` when `a ≈ b` to `1e-9` relative to `reference` (at least 1).
 fn close<R: Dim, C: Dim>(a: &OMatrix<f64, R, C>, b: &OMatrix<f64, R, C>, reference: f64) -> bool
 where
@@ -114,7 +107,7 @@ where
         return None;
     }
     let out = inv * etw;
-    crate::linalg::all_finite(&out).then_some(out)
+    all_finite(&out).then_some(out)
 }
 
 impl<N: Dim, Nr: Dim, M: Dim, H: Horizon> Reduced<N, Nr, M, H>
@@ -138,7 +131,7 @@ where
         if embed.nrows() != n.value() {
             return Err(Error::DimensionMismatch(Field::Embedding));
         }
-        if !crate::linalg::all_finite(&embed) || nr.value() == 0 {
+        if !all_finite(&embed) || nr.value() == 0 {
             return Err(Error::NotReducible(Field::Embedding));
         }
         let identity = OMatrix::<f64, N, N>::identity_generic(n, n);
@@ -151,16 +144,16 @@ where
         let (a, b) = (&problem.a, &problem.b);
         let a_r = &project * a * &embed;
         let b_r = &project * b;
-        let a_scale = scale(a) * scale(&embed);
+        let a_scale = a.amax() * embed.amax();
         if !close(&(a * &embed), &(&embed * &a_r), a_scale) {
             return Err(Error::NotReducible(Field::A));
         }
         // The complement I − EE⁺ (where e lives) must be fixed by A.
         let complement = &identity - &embed * &project;
-        if !close(&(a * &complement), &complement, scale(a)) {
+        if !close(&(a * &complement), &complement, a.amax()) {
             return Err(Error::NotReducible(Field::A));
         }
-        if !close(b, &(&embed * &b_r), scale(b) * scale(&embed)) {
+        if !close(b, &(&embed * &b_r), b.amax() * embed.amax()) {
             return Err(Error::NotReducible(Field::B));
         }
         let stage_fit = fit(&embed, &problem.q).ok_or(Error::NotReducible(Field::Q))?;
@@ -175,7 +168,7 @@ where
             problem.horizon,
         )?;
         let inner = Fmpc::new(reduced, settings)?;
-        let row_scale = scale(&embed);
+        let row_scale = embed.amax();
         let mut bound_target = OVector::<usize, N>::from_element_generic(n, U1, NO_TARGET);
         let mut bound_scale = OVector::<f64, N>::zeros_generic(n, U1);
         for i in 0..n.value() {
@@ -264,7 +257,7 @@ where
         if rs.iter().any(|r| r.u.nrows() != m || r.x.nrows() != n) {
             return Err(Error::DimensionMismatch(Field::Horizon));
         }
-        if !x0.iter().all(|v| v.is_finite()) {
+        if !all_finite(x0) {
             return Err(Error::NonFinite(Field::InitialState));
         }
         // y0 = E⁺x0, e = x0 − E y0.
@@ -359,5 +352,25 @@ where
         solution.residual_norm = reduced.residual_norm;
         solution.status = reduced.status;
         Ok(solution)
+    }
+}
+
+impl<N: Dim, Nr: Dim, M: Dim, H: Horizon> Solver<N, M, H> for Reduced<N, Nr, M, H>
+where
+    DefaultAllocator: ReduceAlloc<N, Nr, M>,
+{
+    fn solve(
+        &mut self,
+        x0: &OVector<f64, N>,
+        bounds: &Bounds<N, M, H>,
+        reference: &Reference<N, M, H>,
+    ) -> Result<&Solution<N, M, H>, Error> {
+        Reduced::solve(self, x0, bounds, reference)
+    }
+    fn solution(&self) -> &Solution<N, M, H> {
+        &self.solution
+    }
+    fn reset(&mut self) {
+        Reduced::reset(self);
     }
 }

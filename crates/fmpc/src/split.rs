@@ -44,7 +44,7 @@ fn check_sep<R: Dim, C: Dim>(
 where
     DefaultAllocator: nalgebra::allocator::Allocator<R, C>,
 {
-    let scale = mat.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let scale = mat.amax();
     for i in 0..mat.nrows() {
         for j in 0..mat.ncols() {
             if owner(rows, i) != owner(cols, j) && mat[(i, j)].abs() > 1e-12 * scale {

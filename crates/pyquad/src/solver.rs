@@ -2,7 +2,7 @@
 //! solver instantiated with nalgebra `Dyn` sizes and a `Vec` horizon).
 
 use crate::{read_array, read_array_with, read_scalar, value_error};
-use fmpc::{Bounds, DynHorizon, Fmpc, Problem, Reduced, Reference, Settings, Solution, Status};
+use fmpc::{Bounds, DynHorizon, Fmpc, Problem, Reduced, Reference, Settings, Solver, Status};
 use nalgebra::{DMatrix, DVector, Dyn};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2};
@@ -105,39 +105,13 @@ fn status_name(status: Status) -> &'static str {
 /// data and results stay `n`-sized. `ValueError` when the dynamics do not keep it.
 #[pyclass(name = "Fmpc", module = "pyquad")]
 pub struct PyFmpc {
-    solver: Solver,
+    /// `Fmpc`, or `Reduced` with an embedding.
+    solver: Box<dyn Solver<Dyn, Dyn, DynHorizon> + Send + Sync>,
     bounds: Bounds<Dyn, Dyn, DynHorizon>,
     reference: Reference<Dyn, Dyn, DynHorizon>,
     n: usize,
     m: usize,
     horizon: usize,
-}
-
-/// The plain solver, or the one on the embedding's states.
-enum Solver {
-    Plain(Box<Fmpc<Dyn, Dyn, DynHorizon>>),
-    Reduced(Box<Reduced<Dyn, Dyn, Dyn, DynHorizon>>),
-}
-
-impl Solver {
-    fn solve(
-        &mut self,
-        x0: &DVector<f64>,
-        bounds: &Bounds<Dyn, Dyn, DynHorizon>,
-        reference: &Reference<Dyn, Dyn, DynHorizon>,
-    ) -> Result<&Solution<Dyn, Dyn, DynHorizon>, fmpc::Error> {
-        match self {
-            Self::Plain(f) => f.solve(x0, bounds, reference),
-            Self::Reduced(r) => r.solve(x0, bounds, reference),
-        }
-    }
-
-    fn reset(&mut self) {
-        match self {
-            Self::Plain(f) => f.reset(),
-            Self::Reduced(r) => r.reset(),
-        }
-    }
 }
 
 #[pymethods]
@@ -173,12 +147,11 @@ impl PyFmpc {
         let horizon = DynHorizon(t);
         let problem = Problem::new(a, b, q, r, qf, horizon).map_err(value_error)?;
         let settings = Settings::new(kappa, kmax);
-        let solver = match embedding {
-            None => Solver::Plain(Box::new(Fmpc::new(problem, settings).map_err(value_error)?)),
+        let solver: Box<dyn Solver<Dyn, Dyn, DynHorizon> + Send + Sync> = match embedding {
+            None => Box::new(Fmpc::new(problem, settings).map_err(value_error)?),
             Some(e) => {
                 let e = read_matrix(e, "embedding", Some(n), None)?;
-                let reduced = Reduced::new(&problem, e, settings).map_err(value_error)?;
-                Solver::Reduced(Box::new(reduced))
+                Box::new(Reduced::new(&problem, e, settings).map_err(value_error)?)
             }
         };
         let mut this = Self {
