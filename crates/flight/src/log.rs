@@ -667,31 +667,58 @@ impl StepRecord {
         payload: Option<&PayloadTrace>,
         k: usize,
     ) -> Self {
-        Self {
+        let mut record = Self {
             k,
             t: t[k],
-            vehicles: vehicles
-                .iter()
-                .map(|v| VehicleStep {
-                    state: v.states[k],
-                    telemetry: v.telemetry[k].clone(),
-                    pwm: v.pwm[k],
-                    commanded_pwm: v.commanded_pwm[k],
-                    saturated: v.saturated[k],
-                    disturbance: v.disturbances[k],
-                })
-                .collect(),
-            payload: payload.map(|p| PayloadStep {
-                state: p.states[k],
-                reference: p.references[k],
-                tensions: p.tensions.iter().map(|series| series[k]).collect(),
-            }),
-        }
+            vehicles: Vec::with_capacity(vehicles.len()),
+            payload: None,
+        };
+        record.fill(t, vehicles, payload, k);
+        record
     }
 
     /// The step a [`sim::StepView`] shows.
     pub fn of_view(view: &sim::StepView<'_, AgentTelemetry>) -> Self {
         Self::of(view.t, view.vehicles, view.payload, view.k)
+    }
+
+    /// Overwrites this record with step `k` ([`StepRecord::of`]), in the memory it has: a
+    /// record handed back by the log writer is refilled without allocating.
+    pub fn fill(
+        &mut self,
+        t: &[f64],
+        vehicles: &[VehicleTrace<AgentTelemetry>],
+        payload: Option<&PayloadTrace>,
+        k: usize,
+    ) {
+        self.k = k;
+        self.t = t[k];
+        self.vehicles.clear();
+        self.vehicles.extend(vehicles.iter().map(|v| VehicleStep {
+            state: v.states[k],
+            telemetry: v.telemetry[k].clone(),
+            pwm: v.pwm[k],
+            commanded_pwm: v.commanded_pwm[k],
+            saturated: v.saturated[k],
+            disturbance: v.disturbances[k],
+        }));
+        match (payload, &mut self.payload) {
+            (None, slot) => *slot = None,
+            (Some(p), Some(step)) => {
+                step.state = p.states[k];
+                step.reference = p.references[k];
+                step.tensions.clear();
+                step.tensions
+                    .extend(p.tensions.iter().map(|series| series[k]));
+            }
+            (Some(p), slot) => {
+                *slot = Some(PayloadStep {
+                    state: p.states[k],
+                    reference: p.references[k],
+                    tensions: p.tensions.iter().map(|series| series[k]).collect(),
+                })
+            }
+        }
     }
 }
 
@@ -1213,8 +1240,13 @@ pub fn write_run(
 pub struct RunLogStream {
     path: PathBuf,
     sender: Option<std::sync::mpsc::SyncSender<Vec<StepRecord>>>,
+    /// Batches the writer has written, handed back to be refilled: the records' memory is
+    /// reused rather than allocated per step.
+    written: std::sync::mpsc::Receiver<Vec<StepRecord>>,
     /// Steps not handed over yet.
     batch: Vec<StepRecord>,
+    /// Records of a written batch not refilled yet.
+    spare: Vec<StepRecord>,
     writer: std::thread::JoinHandle<Result<RunLog, LogError>>,
 }
 
@@ -1227,9 +1259,9 @@ const STREAM_QUEUE: usize = 8;
 impl RunLogStream {
     /// Creates the log's file here — a path that cannot be written fails before the run — and
     /// starts the writer thread, which writes it ([`RunLog::new`], then each step). An earlier
-    /// run's file at `path` is moved aside and deleted by the writer: truncating it would free
-    /// its pages on this thread, and ext4 flushes a file rewritten after a truncation when it is
-    /// closed (`auto_da_alloc`), milliseconds each.
+    /// run's file at `path` is moved aside and deleted by the writer once it has caught up with
+    /// the simulation: truncating it would free its pages on this thread, and ext4 flushes a
+    /// file rewritten after a truncation when it is closed (`auto_da_alloc`), milliseconds each.
     pub fn start(
         path: &Path,
         scenario: &sim::Scenario,
@@ -1254,13 +1286,13 @@ impl RunLogStream {
             .collect();
         let first = first_line(&scenario.name, scenario.seed, vehicles);
         let (sender, batches) = std::sync::mpsc::sync_channel::<Vec<StepRecord>>(STREAM_QUEUE);
+        // (room for every batch in flight: handing one back never blocks the writer)
+        let (give_back, written) = std::sync::mpsc::sync_channel(STREAM_QUEUE + 2);
         let file_path = path.to_path_buf();
         let writer = std::thread::Builder::new()
             .name("log writer".into())
             .spawn(move || {
-                if let Some(previous) = previous {
-                    let _ = std::fs::remove_file(previous);
-                }
+                let mut previous = previous;
                 let metadata: Vec<(&str, String)> = metadata
                     .iter()
                     .map(|(k, v)| (k.as_str(), v.clone()))
@@ -1274,10 +1306,30 @@ impl RunLogStream {
                     &metadata,
                     &first,
                 )?;
-                for batch in batches {
+                loop {
+                    let batch = match batches.try_recv() {
+                        Ok(batch) => batch,
+                        Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
+                        Err(std::sync::mpsc::TryRecvError::Empty) => {
+                            // Ahead of the simulation: the time to delete the earlier file
+                            // (≈ 1 ms for a short run's log), not before its first steps.
+                            if let Some(previous) = previous.take() {
+                                let _ = std::fs::remove_file(previous);
+                                continue;
+                            }
+                            match batches.recv() {
+                                Ok(batch) => batch,
+                                Err(_) => break,
+                            }
+                        }
+                    };
                     for step in &batch {
                         log.step(step)?;
                     }
+                    let _ = give_back.try_send(batch);
+                }
+                if let Some(previous) = previous {
+                    let _ = std::fs::remove_file(previous);
                 }
                 Ok(log)
             })
@@ -1285,22 +1337,43 @@ impl RunLogStream {
         Ok(Self {
             path: path.to_path_buf(),
             sender: Some(sender),
+            written,
             batch: Vec::with_capacity(STREAM_BATCH),
+            spare: Vec::new(),
             writer,
         })
     }
 
-    /// Queues a step (handed over with the next [`STREAM_BATCH`] − 1). A writer that failed
-    /// has stopped taking them; [`RunLogStream::finish`] says why.
-    pub fn send(&mut self, step: StepRecord) {
-        self.batch.push(step);
+    /// Queues the step `view` shows (handed over with the next [`STREAM_BATCH`] − 1), in the
+    /// memory of a record the writer has written when there is one. A writer that failed has
+    /// stopped taking them; [`RunLogStream::finish`] says why.
+    pub fn send(&mut self, view: &sim::StepView<'_, AgentTelemetry>) {
+        if self.spare.is_empty()
+            && let Ok(batch) = self.written.try_recv()
+        {
+            self.spare = batch;
+        }
+        let record = match self.spare.pop() {
+            Some(mut record) => {
+                record.fill(view.t, view.vehicles, view.payload, view.k);
+                record
+            }
+            None => StepRecord::of_view(view),
+        };
+        self.batch.push(record);
         if self.batch.len() >= STREAM_BATCH {
             self.hand_over();
         }
     }
 
     fn hand_over(&mut self) {
-        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(STREAM_BATCH));
+        // (the emptied vector of a written batch carries the next one)
+        let empty = if self.spare.is_empty() && self.spare.capacity() >= STREAM_BATCH {
+            std::mem::take(&mut self.spare)
+        } else {
+            Vec::with_capacity(STREAM_BATCH)
+        };
+        let batch = std::mem::replace(&mut self.batch, empty);
         if let Some(sender) = &self.sender
             && sender.send(batch).is_err()
         {
@@ -1370,6 +1443,57 @@ mod tests {
         fast.clear();
         update.write_json(&mut fast);
         assert_eq!(fast, serde_json::to_vec(&update).expect("serializes"));
+    }
+
+    /// The messages of a log's file, per topic, without `/log` (whose lines the two writers
+    /// are given differently).
+    fn messages(path: &Path) -> BTreeMap<String, Vec<(u64, Vec<u8>)>> {
+        let bytes = std::fs::read(path).expect("the log");
+        let mut topics: BTreeMap<String, Vec<(u64, Vec<u8>)>> = BTreeMap::new();
+        for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+            let message = message.expect("a message");
+            if message.channel.topic != "/log" {
+                let data = message.data.into_owned();
+                let topic = topics.entry(message.channel.topic.clone()).or_default();
+                topic.push((message.log_time, data));
+            }
+        }
+        topics
+    }
+
+    #[test]
+    fn a_log_written_beside_the_run_equals_the_log_written_after_it() {
+        // The stream refills the records its writer hands back (payload, three vehicles):
+        // no step may show a value left from the step the record held before.
+        let dir = std::env::temp_dir();
+        let streamed = dir.join(format!("streamed-{}.mcap", std::process::id()));
+        let after = dir.join(format!("after-{}.mcap", std::process::id()));
+        let options = crate::SimOptions {
+            log_path: Some(streamed.clone()),
+            overrides: vec![("duration".to_owned(), "3".to_owned())],
+            ..crate::SimOptions::default()
+        };
+        let outcome =
+            crate::run_scenario(crate::FLAGSHIP_SCENARIO, &options, &mut |_| {}).expect("runs");
+        write_run(
+            &after,
+            &outcome.run,
+            &outcome.scenario.coordination,
+            &[],
+            &[],
+        )
+        .expect("log");
+        let (a, b) = (messages(&streamed), messages(&after));
+        let _ = (
+            std::fs::remove_file(&streamed),
+            std::fs::remove_file(&after),
+        );
+        assert!(a.contains_key("/payload/state") && a.contains_key("/vehicle2/mpc"));
+        assert_eq!(a["/vehicle0/state"].len(), outcome.run.t.len());
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        for (topic, messages) in &a {
+            assert!(messages == &b[topic], "{topic} differs");
+        }
     }
 
     #[test]

@@ -5,7 +5,7 @@ use crate::SimVehicle;
 use crate::agent::{Agent, AgentTelemetry};
 use crate::config::{ConfigError, load_profile};
 use crate::failsafe::FailsafeSettings;
-use crate::log::{LogError, RunLogStream, StepRecord, write_run};
+use crate::log::{LogError, RunLogStream, write_run};
 use sim::{RunResult, Scenario, SimError};
 use std::path::{Path, PathBuf};
 
@@ -232,9 +232,8 @@ pub fn run_scenario(
     // The log is written on a thread of its own while the simulation runs (issue 10: logging
     // must not slow a scenario down).
     let mut stream = RunLogStream::start(&target, &scenario, &metadata)?;
-    let (run, transitions) = fly_observed(&scenario, config, progress, &mut |view| {
-        stream.send(StepRecord::of_view(&view))
-    })?;
+    let (run, transitions) =
+        fly_observed(&scenario, config, progress, &mut |view| stream.send(&view))?;
     let lines = reaction_lines(&scenario, &transitions);
     let log_path = Some(stream.finish(&run, &lines)?);
     Ok(SimOutcome {

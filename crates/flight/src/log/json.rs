@@ -72,7 +72,16 @@ impl<T: JsonSchema + ?Sized> JsonSchema for &T {
 }
 
 fn array_schema<T: JsonSchema>() -> serde_json::Value {
-    serde_json::json!({"type": "array", "items": T::json_schema()})
+    object_schema("array", "items", T::json_schema())
+}
+
+/// `{"type": kind, key: inner}`, with `inner` moved in: `json!` would copy it by serializing
+/// it, once per level of nesting (the scene's schema cost a log ≈ 0.4 ms that way).
+pub(crate) fn object_schema(kind: &str, key: &str, inner: serde_json::Value) -> serde_json::Value {
+    let mut schema = serde_json::Map::new();
+    schema.insert("type".to_owned(), kind.into());
+    schema.insert(key.to_owned(), inner);
+    serde_json::Value::Object(schema)
 }
 
 impl<T: JsonSchema> JsonSchema for [T] {
@@ -248,7 +257,11 @@ macro_rules! json_messages {
                         undescribed.push(key);
                     }
                 )*
-                let mut schema = serde_json::json!({"type": "object", "properties": properties});
+                let mut schema = $crate::log::json::object_schema(
+                    "object",
+                    "properties",
+                    serde_json::Value::Object(properties),
+                );
                 if !undescribed.is_empty() {
                     schema[$crate::log::json::UNDESCRIBED] = serde_json::json!(undescribed);
                 }
