@@ -21,8 +21,8 @@
 //!
 //! A short criterion group of single warm solves is in `benches/criterion.rs`.
 //!
-//! Profiling aids (environment): `FMPC_BENCH_ONLY=<substring>` runs only the rows whose
-//! name contains it (the slope then is meaningless), `FMPC_BENCH_COUNT=<n>` sets the
+//! Profiling aids (environment): `FMPC_BENCH_ONLY=<substring>[|<substring>…]` runs only the
+//! rows whose name contains one of them (the slope then is meaningless), `FMPC_BENCH_COUNT=<n>` sets the
 //! solves per row (e.g. for `valgrind --tool=callgrind`), `FMPC_BENCH_HIST=1` prints the
 //! median time per Newton-step count to stderr.
 //!
@@ -382,7 +382,10 @@ impl Table {
         let mut c = None;
         let mut fixed = (1.0, 1.0);
         let only = std::env::var("FMPC_BENCH_ONLY").ok();
-        if only.as_deref().is_some_and(|o| !name.contains(o)) {
+        if only
+            .as_deref()
+            .is_some_and(|o| !o.split('|').any(|o| name.contains(o)))
+        {
             return fixed;
         }
         let count = std::env::var("FMPC_BENCH_COUNT")

@@ -25,6 +25,29 @@ const NEGLIGIBLE_STEP: f64 = 1e-9;
 /// (see [`newton_direction_scalar`]).
 const LOCAL_STATES: usize = 6;
 
+/// A full Newton step keeps `1 − BOUNDARY_FRACTION` of every slack when this multiple of it
+/// stays inside the boxes (the step is then 1, found without dividing).
+const FULL_STEP_PROBE: f64 = 1.0 / BOUNDARY_FRACTION;
+
+/// Slacks above this enter the barrier terms as this, so that their product stays finite for
+/// one-sided and unbounded boxes (an infinite slack's `1/slack` is then `1/SLACK_CAP`).
+const SLACK_CAP: f64 = 1e150;
+
+/// Gradient and Hessian diagonal of the log barrier `κφ`, `−κ(ln sl + ln sh)` with slacks
+/// `sl = v − lo > 0`, `sh = hi − v > 0` (Wang & Boyd §III-A): `κ(1/sh − 1/sl)` and
+/// `κ(1/sl² + 1/sh²)`, from one division: with `d = 1/(sl·sh)`, `1/sh = sl·d` and
+/// `1/sl = sh·d`.
+#[inline(always)]
+fn barrier_terms(sl: f64, sh: f64, kappa: f64) -> (f64, f64) {
+    let (l, h) = (sl.min(SLACK_CAP), sh.min(SLACK_CAP));
+    let d = 1.0 / (l * h);
+    let (inv_h, inv_l) = (l * d, h * d);
+    (
+        kappa * (inv_h - inv_l),
+        kappa * (inv_l * inv_l + inv_h * inv_h),
+    )
+}
+
 /// Fast MPC solver: problem data, settings, preallocated workspace and last solution as
 /// separate plain structs.
 #[derive(Clone, Debug)]
@@ -279,8 +302,9 @@ where
             if !(sl > 0.0 && sh > 0.0) {
                 return f64::INFINITY;
             }
-            let bar = kappa * (1.0 / sh - 1.0 / sl);
+            let (bar, hess) = barrier_terms(sl, sh, kappa);
             cur.bar_u[j] = bar;
+            cur.hess_u[j] = hess;
             cur.rd_u[j] += bar;
         }
         gemv(&mut cur.rd_u, -1.0, &c.bt, &cur.nu_tr, 1.0);
@@ -307,8 +331,9 @@ where
                 if !(sl > 0.0 && sh > 0.0) {
                     return f64::INFINITY;
                 }
-                let bar = kappa * (1.0 / sh - 1.0 / sl);
+                let (bar, hess) = barrier_terms(sl, sh, kappa);
                 cur.bar_x[j] = bar;
+                cur.hess_x[j] = hess;
                 cur.rd_x[j] += bar;
             }
         }
@@ -362,14 +387,13 @@ fn newton_direction<N: Dim, M: Dim, H: Horizon>(
     stages: &mut [Stage<N, M>],
     c: &Consts<N, M>,
     p: &Problem<N, M, H>,
-    kappa: f64,
     sc: &mut Scratch<N, M>,
 ) -> bool
 where
     DefaultAllocator: Alloc<N, M>,
 {
     if p.b.ncols() == 1 {
-        return newton_direction_scalar(stages, c, p, kappa, sc);
+        return newton_direction_scalar(stages, c, p, sc);
     }
     let horizon = stages.len();
     // Forward pass: Φ⁻¹ blocks, Y blocks, block Cholesky, forward substitution.
@@ -384,15 +408,12 @@ where
         if c.r_diag {
             cur.phi_u_inv.fill(0.0);
             for j in 0..m {
-                let (sl, sh) = (cur.u[j] - cur.u_lo[j], cur.u_hi[j] - cur.u[j]);
-                let h = c.r2[(j, j)] + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
-                cur.phi_u_inv[(j, j)] = 1.0 / h;
+                cur.phi_u_inv[(j, j)] = 1.0 / (c.r2[(j, j)] + cur.hess_u[j]);
             }
         } else {
             sc.mmm.copy_from(&c.r2);
             for j in 0..m {
-                let (sl, sh) = (cur.u[j] - cur.u_lo[j], cur.u_hi[j] - cur.u[j]);
-                sc.mmm[(j, j)] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+                sc.mmm[(j, j)] += cur.hess_u[j];
             }
             if !inverse_spd(&sc.mmm, &mut sc.mmm2, &mut cur.phi_u_inv) {
                 return false;
@@ -410,15 +431,12 @@ where
             if diag {
                 cur.phi_x_inv.fill(0.0);
                 for j in 0..n {
-                    let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
-                    let h = w[(j, j)] + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
-                    cur.phi_x_inv[(j, j)] = 1.0 / h;
+                    cur.phi_x_inv[(j, j)] = 1.0 / (w[(j, j)] + cur.hess_x[j]);
                 }
             } else {
                 sc.mnn.copy_from(w);
                 for j in 0..n {
-                    let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
-                    sc.mnn[(j, j)] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+                    sc.mnn[(j, j)] += cur.hess_x[j];
                 }
                 if !inverse_spd(&sc.mnn, &mut sc.mnn2, &mut cur.phi_x_inv) {
                     return false;
@@ -602,7 +620,6 @@ fn newton_direction_scalar<N: Dim, M: Dim, H: Horizon>(
     stages: &mut [Stage<N, M>],
     c: &Consts<N, M>,
     p: &Problem<N, M, H>,
-    kappa: f64,
     sc: &mut Scratch<N, M>,
 ) -> bool
 where
@@ -656,16 +673,14 @@ where
         // and `r_{d,x} + p⁻` in `pmat`, `pvec` (Q_f and r_{d,x_T} at the last stage).
         if cur.x_bounded {
             for j in 0..n {
-                let (sl, sh) = (cur.x[j] - cur.x_lo[j], cur.x_hi[j] - cur.x[j]);
-                pmat[j + j * n] += kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+                pmat[j + j * n] += cur.hess_x[j];
             }
         }
         // kept for the forward pass
         cur.l_diag.as_mut_slice()[..n * n].copy_from_slice(pmat);
         cur.w_x.as_mut_slice()[..n].copy_from_slice(pvec);
         // Φ_{u_t}, s_t = Φ_u + bᵀPb, h = p − P r_p
-        let (sl, sh) = (cur.u[0] - cur.u_lo[0], cur.u_hi[0] - cur.u[0]);
-        let phi_u = r2 + kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh));
+        let phi_u = r2 + cur.hess_u[0];
         let rp = &cur.rp.as_slice()[..n];
         hv.copy_from_slice(pvec);
         pb.fill(0.0);
@@ -692,24 +707,23 @@ where
         if t == 0 {
             break;
         }
-        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k); P⁻ = AᵀPA − g gᵀ/s, on top of 2Q and
-        // r_{d,x} of stage t − 1.
-        for i in 0..n {
-            hv[i] += pb[i] * k;
-        }
-        let kt = &mut *kv;
+        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k) = Aᵀh + g k; P⁻ = AᵀPA + g Kᵀ
+        // (= AᵀPA − g gᵀ/s), on top of 2Q and r_{d,x} of stage t − 1. Everything but the
+        // last `g k` and `g Kᵀ` terms is summed first: it does not wait for the division,
+        // and each stage's critical path (P → s → 1/s → P⁻) ends in one multiply-add.
+        let g = &mut *kv;
         pvec.copy_from_slice(&head[t - 1].rd_x.as_slice()[..n]);
-        kt.fill(0.0);
+        g.fill(0.0);
         for r in 0..n {
             let col = &at[r * n..(r + 1) * n];
             let (pr, hr) = (pb[r], hv[r]);
             for i in 0..n {
-                kt[i] += col[i] * pr;
+                g[i] += col[i] * pr;
                 pvec[i] += col[i] * hr;
             }
         }
-        for v in kt.iter_mut() {
-            *v *= -inv_s;
+        for i in 0..n {
+            pvec[i] += g[i] * k;
         }
         // PA (column j of PA = Σ_r P[:, r] A[r, j]), then P is overwritten by P⁻.
         pa.fill(0.0);
@@ -721,30 +735,34 @@ where
                 }
             }
         }
-        // P⁻ = Aᵀ(PA) + g K (g K = −g gᵀ/s, symmetric), whole columns (column j is
-        // Σ_r Aᵀ[:, r] PA[r, j]); the two triangles agree to roundoff.
+        let gain = &mut cur.l_dinv.as_mut_slice()[..n];
+        for i in 0..n {
+            gain[i] = -g[i] * inv_s;
+        }
+        // whole columns (column j of AᵀPA is Σ_r Aᵀ[:, r] PA[r, j]); the two triangles
+        // agree to roundoff
         for j in 0..n {
-            let gj = -kt[j] * s;
             let col = &mut pmat[j * n..(j + 1) * n];
-            for i in 0..n {
-                col[i] = q2[i + j * n] + gj * kt[i];
-            }
+            col.copy_from_slice(&q2[j * n..(j + 1) * n]);
             for r in 0..n {
                 let prj = pa[r + j * n];
                 for i in 0..n {
                     col[i] += at[i + r * n] * prj;
                 }
             }
+            let gj = g[j];
+            for i in 0..n {
+                col[i] += gj * gain[i];
+            }
         }
-        cur.l_dinv.as_mut_slice()[..n].copy_from_slice(kt);
     }
     // Forward: Δu_t = K_tΔx_t + k_t, Δx_{t+1} = AΔx_t + bΔu_t − r_p, Δν_t = −(PΔx + p);
     // fused with the direction residual (see [`direction_residual`]): `gd_u`, `gp` of
     // stage t and `gd_x` of stage t − 1 (which needs Δν_t).
     let mut finite = 0.0;
-    // fused step-length scan (see [`step_scan`]); plain compares: all values finite here
-    // unless `finite` reports otherwise.
-    let mut s_max = f64::INFINITY;
+    // fused step-length scan (see [`step_scan`]; whether the full step fits, without
+    // dividing); plain compares: all values finite here unless `finite` reports otherwise.
+    let mut full_step = true;
     let (mut d_max, mut v_max) = (0.0f64, 0.0f64);
     let ax = &mut sc.vn.as_mut_slice()[..n];
     for t in 0..horizon {
@@ -771,8 +789,9 @@ where
         let dx = &mut cur.dx.as_mut_slice()[..n];
         let gp = &mut cur.gp.as_mut_slice()[..n];
         for i in 0..n {
+            // (Δu_t last: the forward recursion waits only for b·Δu_t)
             let bu = b[i] * du;
-            let v = ax[i] + bu - rp[i];
+            let v = (ax[i] - rp[i]) + bu;
             dx[i] = v;
             gp[i] = v - ax[i] - bu;
         }
@@ -798,14 +817,14 @@ where
             finite += dx[i] + dnu[i];
         }
         let u = cur.u[0];
-        s_max = fmin(s_max, step_to_box(u, du, cur.u_lo[0], cur.u_hi[0]));
+        full_step &= fits(u, du, cur.u_lo[0], cur.u_hi[0]);
         d_max = fmax(d_max, du.abs());
         v_max = fmax(v_max, u.abs());
         let (xs, nus) = (&cur.x.as_slice()[..n], &cur.nu.as_slice()[..n]);
         if cur.x_bounded {
             let (lo, hi) = (&cur.x_lo.as_slice()[..n], &cur.x_hi.as_slice()[..n]);
             for i in 0..n {
-                s_max = fmin(s_max, step_to_box(xs[i], dx[i], lo[i], hi[i]));
+                full_step &= fits(xs[i], dx[i], lo[i], hi[i]);
             }
         }
         for i in 0..n {
@@ -820,7 +839,7 @@ where
             gd_x_stage(cur, qf2, c.qf_diag, None, at, n);
         }
     }
-    sc.s_max = s_max;
+    sc.full_step = full_step;
     sc.d_max = d_max;
     sc.v_max = v_max;
     finite.is_finite()
@@ -832,17 +851,33 @@ fn fmax(a: f64, b: f64) -> f64 {
     if a > b { a } else { b }
 }
 
-/// `min(a, b)` by one compare (no NaN handling; `minsd`).
+/// Whether `v + FULL_STEP_PROBE·d` lies strictly inside `(lo, hi)`, i.e. [`max_step`] is
+/// above `FULL_STEP_PROBE` (by compares, no division).
 #[inline(always)]
-fn fmin(a: f64, b: f64) -> f64 {
-    if a < b { a } else { b }
+fn fits(v: f64, d: f64, lo: f64, hi: f64) -> bool {
+    let probe = v + FULL_STEP_PROBE * d;
+    (probe > lo) & (probe < hi)
 }
 
-/// [`max_step`] by selects instead of branches (same value for finite `v`, `d`).
-#[inline(always)]
-fn step_to_box(v: f64, d: f64, lo: f64, hi: f64) -> f64 {
-    let s = (if d > 0.0 { hi - v } else { lo - v }) / d;
-    if d == 0.0 { f64::INFINITY } else { s }
+/// Largest `s` keeping every variable strictly inside its box along the direction (the
+/// divisions of [`step_scan`] without its magnitudes; for a scalar-input direction whose full
+/// step does not fit).
+fn max_feasible_step<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> f64
+where
+    DefaultAllocator: Alloc<N, M>,
+{
+    let mut s_max = f64::INFINITY;
+    for st in stages {
+        for j in 0..st.u.nrows() {
+            s_max = s_max.min(max_step(st.u[j], st.du[j], st.u_lo[j], st.u_hi[j]));
+        }
+        if st.x_bounded {
+            for j in 0..st.x.nrows() {
+                s_max = s_max.min(max_step(st.x[j], st.dx[j], st.x_lo[j], st.x_hi[j]));
+            }
+        }
+    }
+    s_max
 }
 
 /// Change of the affine part of the residual along the Newton direction, per stage:
@@ -899,12 +934,13 @@ fn direction_residual<N: Dim, M: Dim, H: Horizon>(
     }
 }
 
-/// Barrier gradient `κ(1/(hi − v) − 1/(v − lo))`, or `None` outside the open box.
+/// Barrier gradient and Hessian diagonal ([`barrier_terms`]) at `v`, or `None` outside the
+/// open box.
 #[inline(always)]
-fn barrier_grad(v: f64, lo: f64, hi: f64, kappa: f64) -> Option<f64> {
+fn barrier_at(v: f64, lo: f64, hi: f64, kappa: f64) -> Option<(f64, f64)> {
     let (sl, sh) = (v - lo, hi - v);
     if sl > 0.0 && sh > 0.0 {
-        Some(kappa * (1.0 / sh - 1.0 / sl))
+        Some(barrier_terms(sl, sh, kappa))
     } else {
         None
     }
@@ -918,6 +954,7 @@ fn move_box(
     values: &mut [f64],
     direction: &[f64],
     barrier: &mut [f64],
+    hessian: &mut [f64],
     lo: &[f64],
     hi: &[f64],
     residual: &mut [f64],
@@ -930,16 +967,17 @@ fn move_box(
     for j in 0..values.len() {
         let v = values[j] + ds * direction[j];
         let old = barrier[j];
-        let bar = match barrier_grad(v, lo[j], hi[j], kappa) {
-            Some(b) => b,
+        let (bar, hess) = match barrier_at(v, lo[j], hi[j], kappa) {
+            Some(terms) => terms,
             None => {
                 feasible = false;
-                old
+                (old, hessian[j])
             }
         };
         let r = residual[j] + ds * residual_direction[j] + (bar - old);
         residual[j] = r;
         barrier[j] = bar;
+        hessian[j] = hess;
         values[j] = v;
         *sum += r * r;
     }
@@ -971,6 +1009,7 @@ where
             u,
             du,
             bar_u,
+            st.hess_u.as_mut_slice(),
             lo,
             hi,
             st.rd_u.as_mut_slice(),
@@ -990,6 +1029,7 @@ where
                 x,
                 dx,
                 bar_x,
+                st.hess_x.as_mut_slice(),
                 lo,
                 hi,
                 st.rd_x.as_mut_slice(),
@@ -1068,7 +1108,7 @@ where
                 let vn = v[j] + s * d[j];
                 let (sl, sh) = (vn - lo[j], hi[j] - vn);
                 feasible &= sl > 0.0 && sh > 0.0;
-                let b = kappa * (1.0 / sh - 1.0 / sl);
+                let (b, _) = barrier_terms(sl, sh, kappa);
                 let rn = r[j] + s * g[j] + (b - bar[j]);
                 sum += rn * rn;
             }
@@ -1175,7 +1215,7 @@ where
             at_floor = true;
             break;
         }
-        if !newton_direction(stages, c, p, kappa, sc) {
+        if !newton_direction(stages, c, p, sc) {
             fallback = true;
             break;
         }
@@ -1183,13 +1223,16 @@ where
         *total_steps += 1;
         // Strict feasibility: shrink s until every slack stays positive (the scalar-input
         // direction computes these in its forward pass).
-        let (s_max, d_max, v_max) = if p.b.ncols() == 1 {
-            (sc.s_max, sc.d_max, sc.v_max)
-        } else {
-            step_scan(stages)
-        };
         // (closed form of "shrink until every slack stays positive": no trials needed)
-        let mut step = (BOUNDARY_FRACTION * s_max).min(1.0);
+        let boundary_step = |s_max: f64| (BOUNDARY_FRACTION * s_max).min(1.0);
+        let (mut step, d_max, v_max) = if p.b.ncols() != 1 {
+            let (s_max, d_max, v_max) = step_scan(stages);
+            (boundary_step(s_max), d_max, v_max)
+        } else if sc.full_step {
+            (1.0, sc.d_max, sc.v_max)
+        } else {
+            (boundary_step(max_feasible_step(stages)), sc.d_max, sc.v_max)
+        };
         if !(step > 0.0) {
             stalled = true;
             break;
@@ -1379,7 +1422,7 @@ where
             }
             rollout(stages, p, x0, sc, true);
             residual(stages, c, p, x0, refs, s.kappa, sc);
-            let ok = newton_direction(stages, c, p, s.kappa, sc);
+            let ok = newton_direction(stages, c, p, sc);
             for (t, st) in stages.iter_mut().enumerate() {
                 st.u.copy_from(&st.u_tr);
                 st.nu.copy_from(&st.nu_tr);
@@ -1543,6 +1586,38 @@ mod tests {
     use crate::thesis::{altitude_bounds, altitude_problem, altitude_settings};
     use crate::thesis::{position_bounds, position_split};
     use crate::{ConstHorizon, Fmpc, Reference, Settings, Status};
+
+    /// The one-division barrier terms equal the textbook `κ(1/sh − 1/sl)`, `κ(1/sl² + 1/sh²)`
+    /// to roundoff over 24 decades of slack, and stay finite (and right) for one-sided and
+    /// unbounded boxes, where a slack is infinite.
+    #[test]
+    fn barrier_terms_match_the_two_division_form() {
+        let kappa = 0.3;
+        let slacks: [f64; 26] = core::array::from_fn(|i| match i {
+            25 => f64::INFINITY,
+            _ => 1.7 * libm::pow(10.0, i as f64 - 12.0),
+        });
+        for &sl in &slacks {
+            for &sh in &slacks {
+                let (grad, hess) = super::barrier_terms(sl, sh, kappa);
+                let (g, h) = (
+                    kappa * (1.0 / sh - 1.0 / sl),
+                    kappa * (1.0 / (sl * sl) + 1.0 / (sh * sh)),
+                );
+                assert!(grad.is_finite() && hess.is_finite(), "{sl} {sh}");
+                // (an infinite slack enters as SLACK_CAP: 1/SLACK_CAP for its 0)
+                let floor = 2.0 / (super::SLACK_CAP * super::SLACK_CAP);
+                assert!(
+                    (grad - g).abs() <= 1e-14 * g.abs() + floor,
+                    "{sl} {sh}: {grad} vs {g}"
+                );
+                assert!(
+                    (hess - h).abs() <= 1e-14 * h + floor,
+                    "{sl} {sh}: {hess} vs {h}"
+                );
+            }
+        }
+    }
 
     /// `exact_steps`: every warm solve of a closed loop through reference steps (saturated
     /// inputs, roundoff-floor solves at rest) takes exactly K_max Newton steps, stays finite

@@ -99,6 +99,10 @@ where
     /// Barrier part `κ∇φ(u_t)` of `rd_u` (and `κ∇φ(x_{t+1})` of `rd_x` when bounded).
     pub(crate) bar_u: OVector<f64, M>,
     pub(crate) bar_x: OVector<f64, N>,
+    /// Barrier Hessian diagonals `κ∇²φ(u_t)`, `κ∇²φ(x_{t+1})` at the same point (the Newton
+    /// direction's Φ blocks, without dividing again).
+    pub(crate) hess_u: OVector<f64, M>,
+    pub(crate) hess_x: OVector<f64, N>,
     /// Change of the affine part of the residual along the Newton direction:
     /// `(2HΔz + CᵀΔν)_t` and `(CΔz)_t` (line-search trials without matrix products).
     pub(crate) gd_u: OVector<f64, M>,
@@ -140,6 +144,8 @@ where
             rp: vn(),
             bar_u: vm(),
             bar_x: vn(),
+            hess_u: vm(),
+            hess_x: vn(),
             gd_u: vm(),
             gd_x: vn(),
             gp: vn(),
@@ -210,9 +216,10 @@ where
     pub(crate) mmm2: OMatrix<f64, M, M>,
     pub(crate) mnm: OMatrix<f64, N, M>,
     pub(crate) u_safe: OVector<f64, M>,
-    /// Step-length scan of the last scalar-input direction: largest feasible step,
+    /// Step-length scan of the last scalar-input direction: whether the full step stays
+    /// strictly inside every box with room to spare (`1/BOUNDARY_FRACTION` of it does),
     /// `max |Δ|` and `max |(z, ν)|`.
-    pub(crate) s_max: f64,
+    pub(crate) full_step: bool,
     pub(crate) d_max: f64,
     pub(crate) v_max: f64,
 }
@@ -248,7 +255,7 @@ where
             mmm2: OMatrix::zeros_generic(m, m),
             mnm: OMatrix::zeros_generic(n, m),
             u_safe: OVector::zeros_generic(m, U1),
-            s_max: f64::INFINITY,
+            full_step: false,
             d_max: 0.0,
             v_max: 0.0,
         };
