@@ -820,7 +820,12 @@ impl RunLog {
     pub fn step(&mut self, step: &StepRecord) -> Result<(), LogError> {
         let t = step.t;
         let drawn = step.k.is_multiple_of(self.scene_every);
-        let mut scene: Vec<Entity> = Vec::with_capacity(2 * step.vehicles.len() + 4);
+        // (only a drawn step fills it: no allocation otherwise)
+        let mut scene: Vec<Entity> = if drawn {
+            Vec::with_capacity(2 * step.vehicles.len() + 4)
+        } else {
+            Vec::new()
+        };
         for (i, v) in step.vehicles.iter().enumerate() {
             let x = &v.state;
             let q = UnitQuaternion::from_euler_angles(x[6], x[7], x[8]);
