@@ -1298,45 +1298,51 @@ impl RunLogStream {
             .name("log writer".into())
             .spawn(move || {
                 let mut previous = previous;
-                let metadata: Vec<(&str, String)> = metadata
-                    .iter()
-                    .map(|(k, v)| (k.as_str(), v.clone()))
-                    .collect();
-                let mut log = RunLog::new(
-                    McapLog::over(&file_path, file)?,
-                    control_dt,
-                    &coordination,
-                    payload.as_ref(),
-                    vehicles,
-                    &metadata,
-                    &first,
-                )?;
-                loop {
-                    let batch = match batches.try_recv() {
-                        Ok(batch) => batch,
-                        Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
-                        Err(std::sync::mpsc::TryRecvError::Empty) => {
-                            // Ahead of the simulation: the time to delete the earlier file
-                            // (≈ 1 ms for a short run's log), not before its first steps.
-                            if let Some(previous) = previous.take() {
-                                let _ = std::fs::remove_file(previous);
-                                continue;
+                let write = || -> Result<RunLog, LogError> {
+                    let metadata: Vec<(&str, String)> = metadata
+                        .iter()
+                        .map(|(k, v)| (k.as_str(), v.clone()))
+                        .collect();
+                    let mut log = RunLog::new(
+                        McapLog::over(&file_path, file)?,
+                        control_dt,
+                        &coordination,
+                        payload.as_ref(),
+                        vehicles,
+                        &metadata,
+                        &first,
+                    )?;
+                    loop {
+                        let batch = match batches.try_recv() {
+                            Ok(batch) => batch,
+                            Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
+                            Err(std::sync::mpsc::TryRecvError::Empty) => {
+                                // Ahead of the simulation: the time to delete the earlier
+                                // file (≈ 1 ms for a short run's log).
+                                if let Some(previous) = previous.take() {
+                                    let _ = std::fs::remove_file(previous);
+                                    continue;
+                                }
+                                match batches.recv() {
+                                    Ok(batch) => batch,
+                                    Err(_) => break,
+                                }
                             }
-                            match batches.recv() {
-                                Ok(batch) => batch,
-                                Err(_) => break,
-                            }
+                        };
+                        for step in &batch {
+                            log.step(step)?;
                         }
-                    };
-                    for step in &batch {
-                        log.step(step)?;
+                        let _ = give_back.try_send(batch);
                     }
-                    let _ = give_back.try_send(batch);
-                }
+                    Ok(log)
+                };
+                let written = write();
+                // (also when writing failed: the next run would free its pages on its own
+                // simulation thread)
                 if let Some(previous) = previous {
                     let _ = std::fs::remove_file(previous);
                 }
-                Ok(log)
+                written
             })
             .map_err(io)?;
         Ok(Self {

@@ -37,9 +37,15 @@ const SLACK_CAP: f64 = 1e150;
 /// `sl = v − lo > 0`, `sh = hi − v > 0` (Wang & Boyd §III-A): `κ(1/sh − 1/sl)` and
 /// `κ(1/sl² + 1/sh²)`, from one division: with `d = 1/(sl·sh)`, `1/sh = sl·d` and
 /// `1/sl = sh·d`.
+///
+/// Callers pass strictly positive slacks (the iterates stay strictly inside boxes with an
+/// interior); a product of slacks below the smallest normal number would make them non-finite.
 #[inline(always)]
 fn barrier_terms(sl: f64, sh: f64, kappa: f64) -> (f64, f64) {
-    let (l, h) = (sl.min(SLACK_CAP), sh.min(SLACK_CAP));
+    // (compare-and-select: `f64::min`'s NaN handling costs more and a NaN slack is refused
+    // by every caller anyway)
+    let cap = |s: f64| if s < SLACK_CAP { s } else { SLACK_CAP };
+    let (l, h) = (cap(sl), cap(sh));
     let d = 1.0 / (l * h);
     let (inv_h, inv_l) = (l * d, h * d);
     (
@@ -257,8 +263,9 @@ fn rollout<N: Dim, M: Dim, H: Horizon>(
 }
 
 /// Residual `r = (r_d, r_p)` of the barrier problem (2.4)–(2.5) at the trial point,
-/// written into the residual blocks of every stage; returns `‖r‖₂` (`+∞` if the trial
-/// point is not strictly inside the bounds).
+/// written into the residual blocks of every stage, with the barrier terms there (the
+/// Hessians [`newton_direction`] reads; [`move_along`] keeps them current from then on);
+/// returns `‖r‖₂` (`+∞` if the trial point is not strictly inside the bounds).
 ///
 /// `r_d = 2Hz + g + κPᵀd + Cᵀν` with `d_i = 1/(h_i − p_iᵀz)` and `r_p = Cz − b`, i.e.
 /// per stage
@@ -371,7 +378,8 @@ where
 
 /// Newton direction of (2.4) from the KKT system
 /// `[Φ Cᵀ; C 0] [Δz; Δν] = −[r_d; r_p]`, `Φ = 2H + κPᵀdiag(d)²P`, solved by its
-/// structure (Wang & Boyd §III-B):
+/// structure (Wang & Boyd §III-B), at the point whose residual and barrier Hessians
+/// ([`residual`], [`move_along`]) the stages hold:
 ///
 /// 1. `Φ` is block diagonal (`Φ_{u_t} = 2R + κ diag(∇²φ)`, `Φ_{x_t} = 2Q + κ diag(∇²φ)`);
 ///    invert each block (diagonal fast path; constant blocks precomputed).
@@ -707,9 +715,9 @@ where
         if t == 0 {
             break;
         }
-        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k) = Aᵀh + g k; P⁻ = AᵀPA + g Kᵀ
+        // g = AᵀPb, K = −g/s; p⁻ = Aᵀ(h + Pb k) = Aᵀh + g k; P⁻ = AᵀPA + K gᵀ
         // (= AᵀPA − g gᵀ/s), on top of 2Q and r_{d,x} of stage t − 1. Everything but the
-        // last `g k` and `g Kᵀ` terms is summed first: it does not wait for the division,
+        // last `g k` and `K gᵀ` terms is summed first: it does not wait for the division,
         // and each stage's critical path (P → s → 1/s → P⁻) ends in one multiply-add.
         let g = &mut *kv;
         pvec.copy_from_slice(&head[t - 1].rd_x.as_slice()[..n]);
@@ -946,9 +954,9 @@ fn barrier_at(v: f64, lo: f64, hi: f64, kappa: f64) -> Option<(f64, f64)> {
     }
 }
 
-/// One box-constrained block of [`move_along`]: `v += ds·Δv`, its barrier gradient and residual
-/// updated, `‖r‖²` accumulated into `sum`; `false` if some slack is not strictly positive (that
-/// barrier term is then left unchanged).
+/// One box-constrained block of [`move_along`]: `v += ds·Δv`, its barrier gradient, barrier
+/// Hessian and residual updated, `‖r‖²` accumulated into `sum`; `false` if some slack is not
+/// strictly positive (that barrier gradient and Hessian are then left unchanged).
 #[inline(always)]
 fn move_box(
     values: &mut [f64],
@@ -985,9 +993,10 @@ fn move_box(
 }
 
 /// Move the current point by `ds` along the Newton direction, updating the variables,
-/// residual blocks and barrier terms in place (`r(z + sΔz) = r + s·(gd, gp) + change
-/// of κPᵀd`, see [`direction_residual`]); returns the new `‖r‖₂` (`+∞` if some slack
-/// is not strictly positive, whose barrier term is then left unchanged). One pass
+/// residual blocks and barrier terms (gradients and the Hessians the next direction reads)
+/// in place (`r(z + sΔz) = r + s·(gd, gp) + change of κPᵀd`, see [`direction_residual`]);
+/// returns the new `‖r‖₂` (`+∞` if some slack is not strictly positive, whose barrier terms
+/// are then left unchanged). One pass
 /// serves as line-search trial and accept; a rejected trial is undone by moving back.
 /// `O(T(n + m))`.
 fn move_along<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, ds: f64) -> f64
@@ -1221,9 +1230,9 @@ where
         }
         taken += 1;
         *total_steps += 1;
-        // Strict feasibility: shrink s until every slack stays positive (the scalar-input
-        // direction computes these in its forward pass).
-        // (closed form of "shrink until every slack stays positive": no trials needed)
+        // Strict feasibility: the largest step keeping `1 − BOUNDARY_FRACTION` of every slack,
+        // in closed form (no trials); the scalar-input direction has already said whether the
+        // full step does, and found `max |Δ|`, `max |(z, ν)|` in its forward pass.
         let boundary_step = |s_max: f64| (BOUNDARY_FRACTION * s_max).min(1.0);
         let (mut step, d_max, v_max) = if p.b.ncols() != 1 {
             let (s_max, d_max, v_max) = step_scan(stages);

@@ -100,7 +100,7 @@ where
     pub(crate) bar_u: OVector<f64, M>,
     pub(crate) bar_x: OVector<f64, N>,
     /// Barrier Hessian diagonals `κ∇²φ(u_t)`, `κ∇²φ(x_{t+1})` at the same point (the Newton
-    /// direction's Φ blocks, without dividing again).
+    /// direction's Φ blocks, without dividing again; `hess_x` only where `x_bounded`).
     pub(crate) hess_u: OVector<f64, M>,
     pub(crate) hess_x: OVector<f64, N>,
     /// Change of the affine part of the residual along the Newton direction:
