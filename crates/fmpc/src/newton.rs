@@ -239,33 +239,27 @@ where
     degenerate
 }
 
-/// `x_{t+1} = A x_t + B u_t` from `x_0` (on the trial or the current variables).
+/// `x_{t+1} = A x_t + B u_t` from `x_0`.
 fn rollout<N: Dim, M: Dim, H: Horizon>(
     stages: &mut [Stage<N, M>],
     p: &Problem<N, M, H>,
     x0: &OVector<f64, N>,
     sc: &mut Scratch<N, M>,
-    trial: bool,
 ) where
     DefaultAllocator: Alloc<N, M>,
 {
     sc.vn.copy_from(x0);
     for st in stages.iter_mut() {
-        let (u, x) = if trial {
-            (&st.u_tr, &mut st.x_tr)
-        } else {
-            (&st.u, &mut st.x)
-        };
-        gemv(x, 1.0, &p.a, &sc.vn, 0.0);
-        gemv(x, 1.0, &p.b, u, 1.0);
-        sc.vn.copy_from(x);
+        gemv(&mut st.x, 1.0, &p.a, &sc.vn, 0.0);
+        gemv(&mut st.x, 1.0, &p.b, &st.u, 1.0);
+        sc.vn.copy_from(&st.x);
     }
 }
 
-/// Residual `r = (r_d, r_p)` of the barrier problem (2.4)–(2.5) at the trial point,
+/// Residual `r = (r_d, r_p)` of the barrier problem (2.4)–(2.5) at the current point,
 /// written into the residual blocks of every stage, with the barrier terms there (the
 /// Hessians [`newton_direction`] reads; [`move_along`] keeps them current from then on);
-/// returns `‖r‖₂` (`+∞` if the trial point is not strictly inside the bounds).
+/// returns `‖r‖₂` (`+∞` if the point is not strictly inside the bounds).
 ///
 /// `r_d = 2Hz + g + κPᵀd + Cᵀν` with `d_i = 1/(h_i − p_iᵀz)` and `r_p = Cz − b`, i.e.
 /// per stage
@@ -291,10 +285,10 @@ where
         let Some((cur, next)) = tail.split_first_mut() else {
             break;
         };
-        let x_prev = if t == 0 { x0 } else { &head[t - 1].x_tr };
+        let x_prev = if t == 0 { x0 } else { &head[t - 1].x };
 
         // r_{d,u_t}
-        sc.vm.copy_from(&cur.u_tr);
+        sc.vm.copy_from(&cur.u);
         sc.vm -= &refs[t].u;
         if c.r_diag {
             for j in 0..sc.vm.nrows() {
@@ -303,8 +297,8 @@ where
         } else {
             gemv(&mut cur.rd_u, 1.0, &c.r2, &sc.vm, 0.0);
         }
-        for j in 0..cur.u_tr.nrows() {
-            let (v, lo, hi) = (cur.u_tr[j], cur.u_lo[j], cur.u_hi[j]);
+        for j in 0..cur.u.nrows() {
+            let (v, lo, hi) = (cur.u[j], cur.u_lo[j], cur.u_hi[j]);
             let (sl, sh) = (v - lo, hi - v);
             if !(sl > 0.0 && sh > 0.0) {
                 return f64::INFINITY;
@@ -314,10 +308,10 @@ where
             cur.hess_u[j] = hess;
             cur.rd_u[j] += bar;
         }
-        gemv(&mut cur.rd_u, -1.0, &c.bt, &cur.nu_tr, 1.0);
+        gemv(&mut cur.rd_u, -1.0, &c.bt, &cur.nu, 1.0);
 
         // r_{d,x_{t+1}}
-        sc.vn.copy_from(&cur.x_tr);
+        sc.vn.copy_from(&cur.x);
         sc.vn -= &refs[t].x;
         let (w, diag) = if t + 1 == horizon {
             (&c.qf2, c.qf_diag)
@@ -332,8 +326,8 @@ where
             gemv(&mut cur.rd_x, 1.0, w, &sc.vn, 0.0);
         }
         if cur.x_bounded {
-            for j in 0..cur.x_tr.nrows() {
-                let (v, lo, hi) = (cur.x_tr[j], cur.x_lo[j], cur.x_hi[j]);
+            for j in 0..cur.x.nrows() {
+                let (v, lo, hi) = (cur.x[j], cur.x_lo[j], cur.x_hi[j]);
                 let (sl, sh) = (v - lo, hi - v);
                 if !(sl > 0.0 && sh > 0.0) {
                     return f64::INFINITY;
@@ -344,15 +338,15 @@ where
                 cur.rd_x[j] += bar;
             }
         }
-        cur.rd_x += &cur.nu_tr;
+        cur.rd_x += &cur.nu;
         if let Some(nx) = next.first() {
-            gemv(&mut cur.rd_x, -1.0, &c.at, &nx.nu_tr, 1.0);
+            gemv(&mut cur.rd_x, -1.0, &c.at, &nx.nu, 1.0);
         }
 
         // r_{p,t}
-        cur.rp.copy_from(&cur.x_tr);
+        cur.rp.copy_from(&cur.x);
         gemv(&mut cur.rp, -1.0, &p.a, x_prev, 1.0);
-        gemv(&mut cur.rp, -1.0, &p.b, &cur.u_tr, 1.0);
+        gemv(&mut cur.rp, -1.0, &p.b, &cur.u, 1.0);
 
         sum += cur.rd_u.norm_squared() + cur.rd_x.norm_squared() + cur.rp.norm_squared();
     }
@@ -1207,13 +1201,8 @@ where
     DefaultAllocator: Alloc<N, M>,
 {
     let mut taken = 0;
-    for st in stages.iter_mut() {
-        st.u_tr.copy_from(&st.u);
-        st.x_tr.copy_from(&st.x);
-        st.nu_tr.copy_from(&st.nu);
-    }
-    // Residual at the current point (the trial copies above); from here on the residual
-    // blocks are kept current by `move_along`.
+    // Residual at the current point; from here on the residual blocks are kept current by
+    // `move_along`.
     let mut res = residual(stages, c, p, x0, refs, kappa, sc);
     let mut stalled = false;
     let mut at_floor = false;
@@ -1425,16 +1414,15 @@ where
                 st.u_hi.fill(f64::INFINITY);
                 st.x_bounded = false;
             }
+            // (from the input reference, the states it gives and zero duals)
             for (t, st) in stages.iter_mut().enumerate() {
-                st.u_tr.copy_from(&refs[t].u);
-                st.nu_tr.fill(0.0);
+                st.u.copy_from(&refs[t].u);
+                st.nu.fill(0.0);
             }
-            rollout(stages, p, x0, sc, true);
+            rollout(stages, p, x0, sc);
             residual(stages, c, p, x0, refs, s.kappa, sc);
             let ok = newton_direction(stages, c, p, sc);
             for (t, st) in stages.iter_mut().enumerate() {
-                st.u.copy_from(&st.u_tr);
-                st.nu.copy_from(&st.nu_tr);
                 if ok {
                     st.u += &st.du;
                     st.nu += &st.dnu;
@@ -1459,7 +1447,7 @@ where
             }
         }
         if !warm {
-            rollout(stages, p, x0, sc, false);
+            rollout(stages, p, x0, sc);
         }
         for st in stages.iter_mut() {
             if st.x_bounded {

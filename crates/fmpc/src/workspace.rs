@@ -77,7 +77,7 @@ where
 }
 
 /// Per-stage scratch of stage `t`: variables `u_t`, `x_{t+1}`, dual `ν_t` of the dynamics
-/// row `x_{t+1} = A x_t + B u_t`, their trial values and Newton steps, residual blocks,
+/// row `x_{t+1} = A x_t + B u_t`, their Newton steps, residual blocks,
 /// inverse Φ blocks and the block-Cholesky factors of `Y`.
 #[derive(Clone, Debug)]
 pub struct Stage<N: Dim, M: Dim>
@@ -87,9 +87,6 @@ where
     pub(crate) u: OVector<f64, M>,
     pub(crate) x: OVector<f64, N>,
     pub(crate) nu: OVector<f64, N>,
-    pub(crate) u_tr: OVector<f64, M>,
-    pub(crate) x_tr: OVector<f64, N>,
-    pub(crate) nu_tr: OVector<f64, N>,
     pub(crate) du: OVector<f64, M>,
     pub(crate) dx: OVector<f64, N>,
     pub(crate) dnu: OVector<f64, N>,
@@ -133,9 +130,6 @@ where
             u: vm(),
             x: vn(),
             nu: vn(),
-            u_tr: vm(),
-            x_tr: vn(),
-            nu_tr: vn(),
             du: vm(),
             dx: vn(),
             dnu: vn(),
