@@ -591,9 +591,12 @@ fn fly_world(
                 memory.push(MemorySample { t, processes });
             }
         }
-        // Faults due now.
+        // Faults due now. A process fault is due at its flight time (the clock of the tasks and
+        // their failsafe), not the world's: a world running late under load would otherwise
+        // kill the task late, seconds after the time the fault names (seen: 1.7 s in CI).
+        let flight_t = now_ns().saturating_sub(plan.epoch_ns) as f64 * 1e-9;
         pending.retain(|f| match *f {
-            Fault::KillControl { vehicle, t: at } if t >= at => {
+            Fault::KillControl { vehicle, t: at } if flight_t >= at => {
                 for (kind, v, r) in running.iter_mut() {
                     if *kind == TaskKind::Control
                         && *v == vehicle
@@ -605,7 +608,7 @@ fn fly_world(
                 }
                 false
             }
-            Fault::RestartControl { vehicle, t: at } if t >= at => {
+            Fault::RestartControl { vehicle, t: at } if flight_t >= at => {
                 match start_task(TaskKind::Control, vehicle, plan, plan_path, false) {
                     Ok(r) => running.push((TaskKind::Control, vehicle, r)),
                     Err(e) => failure = Some(e),
