@@ -148,8 +148,9 @@ fn a_killed_control_process_is_noticed_and_a_restarted_one_rejoins() {
     assert_eq!((gone.2, gone.4), (LANDING, LAND), "{gone:?}");
     assert!(
         gone.1 >= 3.0 && gone.1 <= 3.0 + 0.1 + 0.03,
-        "noticed at {:.3} s, the kill was at 3.0 s",
-        gone.1
+        "noticed at {:.3} s, the kill was at 3.0 s (plant steps the world ran late: {})",
+        gone.1,
+        outcome["world_late_steps"]
     );
     let rejoined = seen
         .iter()
