@@ -102,12 +102,6 @@ pub(crate) fn stamp(t: f64) -> Value {
     json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }
 
-/// A JSON number, with non-finite values written as null (JSON has no NaN).
-#[cfg(feature = "runtime")]
-fn num(v: f64) -> Value {
-    if v.is_finite() { json!(v) } else { Value::Null }
-}
-
 /// Creates a log file and its folder.
 pub(crate) fn create_file(path: &Path) -> Result<File, LogError> {
     let io = |source| LogError::Io {
@@ -292,14 +286,19 @@ impl McapLog {
     }
 }
 
-/// A `foxglove.Pose` as a JSON value (the flight logger's `/pose`).
+/// A `foxglove.PoseInFrame` of `state` at flight time `t` \[s\] as JSON appended to `out` (the
+/// flight logger's `/pose`), as a scenario log writes its poses.
 #[cfg(feature = "runtime")]
-pub(crate) fn pose(state: &State) -> Value {
+pub(crate) fn write_pose_in_frame(t: f64, state: &State, out: &mut Vec<u8>) {
+    use json::WriteJson;
     let q = UnitQuaternion::from_euler_angles(state[6], state[7], state[8]);
-    json!({
-        "position": {"x": num(state[0]), "y": num(state[1]), "z": num(state[2])},
-        "orientation": {"x": num(q.i), "y": num(q.j), "z": num(q.k), "w": num(q.w)},
-    })
+    let position = nalgebra::Vector3::new(state[0], state[1], state[2]);
+    message::PoseInFrame {
+        timestamp: time(t),
+        frame_id: "world",
+        pose: pose_of(&position, &q),
+    }
+    .write_json(out);
 }
 
 /// The colour of vehicle `vehicle`'s entities in the scene.

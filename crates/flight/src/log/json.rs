@@ -34,7 +34,7 @@ macro_rules! schemas {
         }
     )*};
 }
-schemas!(f64 => "number", bool => "boolean", u8 => "integer", u32 => "integer",
+schemas!(f64 => "number", bool => "boolean", u8 => "integer", u16 => "integer", u32 => "integer",
     u64 => "integer", usize => "integer", str => "string", String => "string");
 
 /// The element of the always-empty arrays of Foxglove fields this project leaves empty
@@ -130,7 +130,7 @@ macro_rules! integers {
         }
     )*};
 }
-integers!(u8, u32, u64, usize);
+integers!(u8, u16, u32, u64, usize);
 
 /// `()` as serde writes it: `null` (only ever inside the empty arrays of unused fields).
 impl WriteJson for () {

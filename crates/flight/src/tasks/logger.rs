@@ -425,6 +425,18 @@ impl FlightLog {
         message: &Value,
     ) -> Result<(), LogError> {
         let data = serde_json::to_vec(message).map_err(|e| self.error(e))?;
+        self.write_bytes(channel_id, plan, stamp, received_ns, &data)
+    }
+
+    /// [`FlightLog::write`] of a message already serialized as JSON.
+    pub(crate) fn write_bytes(
+        &mut self,
+        channel_id: u16,
+        plan: &Plan,
+        stamp: Stamp,
+        received_ns: u64,
+        data: &[u8],
+    ) -> Result<(), LogError> {
         let header = MessageHeader {
             channel_id,
             // MCAP's sequence is the publisher's counter (for gap detection): the stamp's.
@@ -433,7 +445,7 @@ impl FlightLog {
             publish_time: received_ns.saturating_sub(plan.epoch_ns),
         };
         self.writer
-            .write_to_known_channel(&header, &data)
+            .write_to_known_channel(&header, data)
             .map_err(|e| self.error(e))
     }
 
@@ -570,17 +582,23 @@ pub(crate) trait Logged: Topic {
     fn schema() -> Value;
     /// The message as JSON, its times in flight time since `epoch_ns`.
     fn to_json(&self, epoch_ns: u64) -> Value;
+    /// [`Logged::to_json`]'s message as JSON text appended to `out`: through the `Value` here;
+    /// the topics at the sensor and control rates write it without building one (`wire`).
+    fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
+        write_value(&self.to_json(epoch_ns), out);
+    }
     /// Which publisher's sequence the message's `seq` counts (below [`SOURCES`]).
     fn source(&self) -> usize {
         0
     }
-    /// The message in a Foxglove well-known schema as well, for the 3D and Log panels:
-    /// (topic, schema name, message); none for most topics.
+    /// The message in a Foxglove well-known schema as well, for the 3D and Log panels: its
+    /// JSON appended to `out`, and (topic, schema name); none for most topics.
     fn foxglove(
         &self,
         _epoch_ns: u64,
         _vehicle: usize,
-    ) -> Option<(&'static str, &'static str, Value)> {
+        _out: &mut Vec<u8>,
+    ) -> Option<(&'static str, &'static str)> {
         None
     }
 }
@@ -638,6 +656,8 @@ struct Stream<T: Logged> {
     vehicle: usize,
     gaps: Gaps,
     logged: u64,
+    /// Where a message is serialized (reused).
+    buffer: Vec<u8>,
 }
 
 impl<T: Logged> Poll for Stream<T> {
@@ -650,21 +670,19 @@ impl<T: Logged> Poll for Stream<T> {
             let received = now_ns();
             let stamp = m.stamp();
             self.gaps.track(m.source(), stamp.seq);
-            log.write(
-                self.channel,
-                plan,
-                stamp,
-                received,
-                &m.to_json(plan.epoch_ns),
-            )?;
-            if let Some((topic, schema, message)) = m.foxglove(plan.epoch_ns, self.vehicle) {
+            self.buffer.clear();
+            m.write_json(plan.epoch_ns, &mut self.buffer);
+            log.write_bytes(self.channel, plan, stamp, received, &self.buffer)?;
+            self.buffer.clear();
+            if let Some((topic, schema)) = m.foxglove(plan.epoch_ns, self.vehicle, &mut self.buffer)
+            {
                 let channel = match self.foxglove_channel {
                     Some(c) => c,
                     None => *self
                         .foxglove_channel
                         .insert(log.channel_named(topic, schema)?),
                 };
-                log.write(channel, plan, stamp, received, &message)?;
+                log.write_bytes(channel, plan, stamp, received, &self.buffer)?;
             }
             self.logged += 1;
             n += 1;
@@ -737,6 +755,7 @@ impl Opener<'_> {
             vehicle: self.vehicle,
             gaps: Gaps::default(),
             logged: 0,
+            buffer: Vec::with_capacity(1024),
         }))
     }
 }
@@ -805,6 +824,104 @@ fn stamp(s: Stamp) -> Value {
     json!({"t_ns": s.t_ns, "seq": s.seq})
 }
 
+/// `value` as JSON text appended to `out`.
+fn write_value(value: &Value, out: &mut Vec<u8>) {
+    if serde_json::to_writer(&mut *out, value).is_err() {
+        // (writing into a Vec does not fail; should it, the message is still valid JSON)
+        out.extend_from_slice(b"null");
+    }
+}
+
+/// The messages of the topics at the sensor and control rates, written straight from these
+/// structs by `crate::log::json` (the scenario logs' writer) instead of through `Value` trees:
+/// the same JSON as their `to_json` (tested), without a tree's allocations per message.
+mod wire {
+    use crate::log::json::json_messages;
+
+    json_messages! {
+        #[derive(Clone, Copy)]
+        pub struct Stamp {
+            t_ns: u64,
+            seq: u64,
+        }
+
+        #[derive(Clone, Copy)]
+        pub struct Xyz {
+            x: f64,
+            y: f64,
+            z: f64,
+        }
+
+        #[derive(Clone, Copy)]
+        pub struct Angles {
+            roll: f64,
+            pitch: f64,
+            yaw: f64,
+        }
+
+        pub struct Imu {
+            t: f64,
+            stamp: Stamp,
+            gyro: Xyz,
+            accel: Xyz,
+            mag: Xyz,
+            saturation: u8,
+            mag_fresh: u8,
+        }
+
+        pub struct Motors {
+            m1: f64,
+            m2: f64,
+            m3: f64,
+            m4: f64,
+        }
+
+        pub struct Pwm {
+            t: f64,
+            stamp: Stamp,
+            pwm: Motors,
+            clipped: u8,
+            miss_streak: u16,
+        }
+
+        pub struct Estimate<'a> {
+            position: Xyz,
+            velocity: Xyz,
+            attitude: Angles,
+            angular_rate: Angles,
+            t: f64,
+            stamp: Stamp,
+            disturbance: Xyz,
+            covariance: &'a [f64],
+            flags: u32,
+            calibrated: bool,
+            attitude_valid: bool,
+            position_valid: bool,
+            position_stale: bool,
+            disturbance_valid: bool,
+        }
+    }
+
+    impl From<super::Stamp> for Stamp {
+        fn from(s: super::Stamp) -> Self {
+            Self {
+                t_ns: s.t_ns,
+                seq: s.seq,
+            }
+        }
+    }
+
+    impl From<&[f64; 3]> for Xyz {
+        fn from(v: &[f64; 3]) -> Self {
+            Self {
+                x: v[0],
+                y: v[1],
+                z: v[2],
+            }
+        }
+    }
+}
+
 /// The 12 states ([`model::StateIndex`] order) by name.
 fn state(s: &[f64; STATES]) -> Value {
     json!({
@@ -865,6 +982,19 @@ impl Logged for ImuSample {
             "saturation": self.saturation, "mag_fresh": self.mag_fresh,
         })
     }
+    fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
+        use crate::log::json::WriteJson;
+        wire::Imu {
+            t: flight_time(epoch_ns, self.stamp.t_ns),
+            stamp: self.stamp.into(),
+            gyro: (&self.gyro).into(),
+            accel: (&self.accel).into(),
+            mag: (&self.mag).into(),
+            saturation: self.saturation,
+            mag_fresh: self.mag_fresh,
+        }
+        .write_json(out);
+    }
 }
 
 impl Logged for StateEstimate {
@@ -900,15 +1030,38 @@ impl Logged for StateEstimate {
         v["disturbance_valid"] = json!(flag(estimate_flags::DISTURBANCE_VALID));
         v
     }
+    fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
+        use crate::log::json::WriteJson;
+        let s = &self.state;
+        let angles = |roll, pitch, yaw| wire::Angles { roll, pitch, yaw };
+        let flag = |bit: u32| self.flags & bit != 0;
+        wire::Estimate {
+            position: (&[s[0], s[1], s[2]]).into(),
+            velocity: (&[s[3], s[4], s[5]]).into(),
+            attitude: angles(s[6], s[7], s[8]),
+            angular_rate: angles(s[9], s[10], s[11]),
+            t: flight_time(epoch_ns, self.stamp.t_ns),
+            stamp: self.stamp.into(),
+            disturbance: (&self.disturbance).into(),
+            covariance: &self.covariance,
+            flags: self.flags,
+            calibrated: flag(estimate_flags::CALIBRATED),
+            attitude_valid: flag(estimate_flags::ATTITUDE_VALID),
+            position_valid: flag(estimate_flags::POSITION_VALID),
+            position_stale: flag(estimate_flags::POSITION_STALE),
+            disturbance_valid: flag(estimate_flags::DISTURBANCE_VALID),
+        }
+        .write_json(out);
+    }
     fn foxglove(
         &self,
         epoch_ns: u64,
         _vehicle: usize,
-    ) -> Option<(&'static str, &'static str, Value)> {
+        out: &mut Vec<u8>,
+    ) -> Option<(&'static str, &'static str)> {
         let t = flight_time(epoch_ns, self.stamp.t_ns);
-        let pose = crate::log::pose(&model::State::from(self.state));
-        let m = json!({"timestamp": crate::log::stamp(t), "frame_id": "world", "pose": pose});
-        Some(("/pose", "foxglove.PoseInFrame", m))
+        crate::log::write_pose_in_frame(t, &model::State::from(self.state), out);
+        Some(("/pose", "foxglove.PoseInFrame"))
     }
 }
 
@@ -932,6 +1085,18 @@ impl Logged for PwmCommand {
             "pwm": {"m1": m1, "m2": m2, "m3": m3, "m4": m4},
             "clipped": self.clipped, "miss_streak": self.miss_streak,
         })
+    }
+    fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
+        use crate::log::json::WriteJson;
+        let [m1, m2, m3, m4] = self.pwm;
+        wire::Pwm {
+            t: flight_time(epoch_ns, self.stamp.t_ns),
+            stamp: self.stamp.into(),
+            pwm: wire::Motors { m1, m2, m3, m4 },
+            clipped: self.clipped,
+            miss_streak: self.miss_streak,
+        }
+        .write_json(out);
     }
 }
 
@@ -1058,7 +1223,8 @@ impl Logged for FailsafeEvent {
         &self,
         epoch_ns: u64,
         vehicle: usize,
-    ) -> Option<(&'static str, &'static str, Value)> {
+        out: &mut Vec<u8>,
+    ) -> Option<(&'static str, &'static str)> {
         let t = flight_time(epoch_ns, self.stamp.t_ns);
         let v = self.to_json(epoch_ns);
         let text = |k: &str| v[k].as_str().unwrap_or("?").to_owned();
@@ -1073,7 +1239,8 @@ impl Logged for FailsafeEvent {
         // foxglove.Log levels: 2 info, 3 warning.
         let m = json!({"timestamp": crate::log::stamp(t), "level": if reacting { 3 } else { 2 },
             "message": message, "name": format!("failsafe v{vehicle}"), "file": "", "line": 0});
-        Some(("/log", "foxglove.Log", m))
+        write_value(&m, out);
+        Some(("/log", "foxglove.Log"))
     }
 }
 
@@ -1358,6 +1525,64 @@ mod tests {
             OperatorCommand::new(s, Command::Land).to_json(EPOCH_NS)["command"],
             "Land"
         );
+    }
+
+    /// What a topic's `write_json` wrote, read back.
+    fn written<T: Logged>(m: &T) -> Value {
+        let mut out = Vec::new();
+        m.write_json(EPOCH_NS, &mut out);
+        serde_json::from_slice(&out).expect("JSON")
+    }
+
+    #[test]
+    fn the_topics_written_without_a_value_tree_write_their_to_json() {
+        // Values whose text is long or special: thirds, tiny, negative zero, NaN and ±∞ (null).
+        let s = Stamp::new(EPOCH_NS + 1_234_567_891, 42);
+        let imu = ImuSample {
+            stamp: s,
+            gyro: [1.0 / 3.0, -2e-12, f64::NAN],
+            accel: [0.0, -0.0, 9.81],
+            mag: [f64::INFINITY, 20.5, -44.25],
+            saturation: 5,
+            mag_fresh: 1,
+            ..ImuSample::default()
+        };
+        assert_eq!(written(&imu), imu.to_json(EPOCH_NS));
+        let mut e = StateEstimate {
+            stamp: s,
+            flags: estimate_flags::CALIBRATED | estimate_flags::POSITION_STALE,
+            ..StateEstimate::default()
+        };
+        for (i, v) in e.state.iter_mut().enumerate() {
+            *v = (i as f64 - 5.5) / 7.0;
+        }
+        e.disturbance = [0.01, f64::NEG_INFINITY, -0.3];
+        e.covariance[0] = f64::INFINITY;
+        e.covariance[14] = 1e-9;
+        assert_eq!(written(&e), e.to_json(EPOCH_NS));
+        let pwm = PwmCommand {
+            stamp: s,
+            pwm: [12.5, 100.0, 0.0, 2.0 / 3.0],
+            clipped: 0b1010,
+            miss_streak: 300,
+            ..PwmCommand::default()
+        };
+        assert_eq!(written(&pwm), pwm.to_json(EPOCH_NS));
+        // The estimate's Foxglove pose: the state's position and its attitude as a quaternion.
+        let mut out = Vec::new();
+        let (topic, schema) = e.foxglove(EPOCH_NS, 0, &mut out).expect("a pose");
+        assert_eq!((topic, schema), ("/pose", "foxglove.PoseInFrame"));
+        let pose: Value = serde_json::from_slice(&out).expect("JSON");
+        let q = nalgebra::UnitQuaternion::from_euler_angles(e.state[6], e.state[7], e.state[8]);
+        let expected = json!({
+            "timestamp": crate::log::stamp(flight_time(EPOCH_NS, s.t_ns)),
+            "frame_id": "world",
+            "pose": {
+                "position": {"x": e.state[0], "y": e.state[1], "z": e.state[2]},
+                "orientation": {"x": q.i, "y": q.j, "z": q.k, "w": q.w},
+            },
+        });
+        assert_eq!(pose, expected);
     }
 
     #[test]
