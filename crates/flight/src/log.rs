@@ -701,23 +701,21 @@ impl StepRecord {
             saturated: v.saturated[k],
             disturbance: v.disturbances[k],
         }));
-        match (payload, &mut self.payload) {
-            (None, slot) => *slot = None,
-            (Some(p), Some(step)) => {
-                step.state = p.states[k];
-                step.reference = p.references[k];
-                step.tensions.clear();
-                step.tensions
-                    .extend(p.tensions.iter().map(|series| series[k]));
+        self.payload = payload.map(|p| {
+            // (the tensions' vector of the step this record held, refilled)
+            let mut tensions = self
+                .payload
+                .take()
+                .map(|held| held.tensions)
+                .unwrap_or_default();
+            tensions.clear();
+            tensions.extend(p.tensions.iter().map(|series| series[k]));
+            PayloadStep {
+                state: p.states[k],
+                reference: p.references[k],
+                tensions,
             }
-            (Some(p), slot) => {
-                *slot = Some(PayloadStep {
-                    state: p.states[k],
-                    reference: p.references[k],
-                    tensions: p.tensions.iter().map(|series| series[k]).collect(),
-                })
-            }
-        }
+        });
     }
 }
 

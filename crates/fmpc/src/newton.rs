@@ -861,9 +861,8 @@ fn fits(v: f64, d: f64, lo: f64, hi: f64) -> bool {
     (probe > lo) & (probe < hi)
 }
 
-/// Largest `s` keeping every variable strictly inside its box along the direction (the
-/// divisions of [`step_scan`] without its magnitudes; for a scalar-input direction whose full
-/// step does not fit).
+/// Largest `s` keeping every variable strictly inside its box along the direction (part of
+/// [`step_scan`]; alone for a scalar-input direction whose full step does not fit).
 fn max_feasible_step<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> f64
 where
     DefaultAllocator: Alloc<N, M>,
@@ -990,9 +989,8 @@ fn move_box(
 /// residual blocks and barrier terms (gradients and the Hessians the next direction reads)
 /// in place (`r(z + sΔz) = r + s·(gd, gp) + change of κPᵀd`, see [`direction_residual`]);
 /// returns the new `‖r‖₂` (`+∞` if some slack is not strictly positive, whose barrier terms
-/// are then left unchanged). One pass
-/// serves as line-search trial and accept; a rejected trial is undone by moving back.
-/// `O(T(n + m))`.
+/// are then left unchanged). One pass serves as line-search trial and accept; a rejected
+/// trial is undone by moving back. `O(T(n + m))`.
 fn move_along<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, ds: f64) -> f64
 where
     DefaultAllocator: Alloc<N, M>,
@@ -1152,25 +1150,18 @@ fn step_scan<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> (f64, f64, f64)
 where
     DefaultAllocator: Alloc<N, M>,
 {
-    let mut s_max = f64::INFINITY;
     let (mut d_max, mut v_max) = (0.0f64, 0.0f64);
     for st in stages {
         for j in 0..st.u.nrows() {
-            s_max = s_max.min(max_step(st.u[j], st.du[j], st.u_lo[j], st.u_hi[j]));
             d_max = d_max.max(st.du[j].abs());
             v_max = v_max.max(st.u[j].abs());
-        }
-        if st.x_bounded {
-            for j in 0..st.x.nrows() {
-                s_max = s_max.min(max_step(st.x[j], st.dx[j], st.x_lo[j], st.x_hi[j]));
-            }
         }
         for j in 0..st.x.nrows() {
             d_max = d_max.max(st.dx[j].abs()).max(st.dnu[j].abs());
             v_max = v_max.max(st.x[j].abs()).max(st.nu[j].abs());
         }
     }
-    (s_max, d_max, v_max)
+    (max_feasible_step(stages), d_max, v_max)
 }
 
 /// Result of one run of Newton iterations.
