@@ -110,8 +110,13 @@ pub enum IpcError {
 pub struct Qos {
     /// Samples a late-joining subscriber receives at once.
     pub history: usize,
-    /// Samples each subscriber can hold before the oldest is overwritten (safe overflow).
+    /// Samples each consuming task's subscriber holds before the oldest is overwritten (safe
+    /// overflow).
     pub buffer: usize,
+    /// Samples the logger's subscriber holds ([`TaskNode::logger_subscriber_on`]). The logger
+    /// drains every 10 ms at nice +10, so on a loaded machine it can be descheduled for far
+    /// longer than a consumer's few samples last; replay needs every input it journals.
+    pub logger_buffer: usize,
     /// Publishers (a slot of a crashed task stays taken until [`cleanup_dead_nodes`]).
     pub max_publishers: usize,
     /// Subscribers: the consuming task(s), the logger, a spare for tools and tests.
@@ -128,9 +133,12 @@ impl Qos {
     pub fn of_service(topic: &str) -> Self {
         // Two publisher slots where one task publishes: a restarted task can connect before the
         // dead one is cleaned up. Four subscribers: consumer, logger, two spares.
+        // The logger holds 64 samples of every topic: 0.64 s at 100 Hz, 1.6 s at 40 Hz. The
+        // largest message (a trajectory) is 656 B, so that is 170 kB per service at most.
         let base = Self {
             history: 0,
             buffer: 2,
+            logger_buffer: 64,
             max_publishers: 2,
             max_subscribers: 4,
         };
@@ -181,6 +189,8 @@ impl Qos {
             service::PEER_STATE => Self {
                 history: 0,
                 buffer: 16,
+                // 320 packets/s from 8 peers: 0.4 s for the logger.
+                logger_buffer: 128,
                 ..base
             },
             // Up to 100 Hz fixes into the 100 Hz EKF: slack for a late wake-up.
@@ -196,6 +206,7 @@ impl Qos {
                 buffer: 16,
                 max_publishers: 4,
                 max_subscribers: 6,
+                ..base
             },
             // Operator commands come from the ground link and from `flight command`, each
             // answered; rare, never to be lost.
@@ -204,6 +215,7 @@ impl Qos {
                 buffer: 8,
                 max_publishers: 4,
                 max_subscribers: 6,
+                ..base
             },
             // The operator's newest target and parameters; history 1 so a restarted control
             // task flies them.
@@ -311,7 +323,7 @@ impl TaskNode {
             .service_builder(&service_name_of(&name)?)
             .publish_subscribe::<T>()
             .history_size(qos.history)
-            .subscriber_max_buffer_size(qos.buffer)
+            .subscriber_max_buffer_size(qos.buffer.max(qos.logger_buffer))
             .max_publishers(qos.max_publishers)
             .max_subscribers(qos.max_subscribers)
             // The newest data wins: a full buffer drops its oldest sample, never blocks.
@@ -383,11 +395,28 @@ impl TaskNode {
 
     /// A subscriber of `T` on another service than its own ([`TaskNode::publisher_on`]).
     pub fn subscriber_on<T: Topic>(&self, topic: &str) -> Result<TopicSubscriber<T>, IpcError> {
+        self.subscriber_with::<T>(topic, |qos| qos.buffer)
+    }
+
+    /// The logger's subscriber of `T` on `topic`: [`Qos::logger_buffer`] deep, so that a
+    /// descheduled logger loses nothing a consumer would still have had.
+    pub fn logger_subscriber_on<T: Topic>(
+        &self,
+        topic: &str,
+    ) -> Result<TopicSubscriber<T>, IpcError> {
+        self.subscriber_with::<T>(topic, |qos| qos.logger_buffer)
+    }
+
+    fn subscriber_with<T: Topic>(
+        &self,
+        topic: &str,
+        buffer: fn(&Qos) -> usize,
+    ) -> Result<TopicSubscriber<T>, IpcError> {
         let (pubsub, events, qos) = self.open::<T>(topic)?;
         let name = service_name(&self.namespace, self.vehicle, topic);
         let subscriber = pubsub
             .subscriber_builder()
-            .buffer_size(qos.buffer)
+            .buffer_size(buffer(&qos))
             .create()
             .map_err(|e| IpcError::Setup {
                 what: "subscriber",

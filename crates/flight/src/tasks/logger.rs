@@ -16,7 +16,10 @@
 //!   its socket full is dropped, never retried). With the logger no service reaches its
 //!   subscriber limit ([`crate::ipc::Qos`]; the fullest, the peer states: sensor, control and
 //!   logger, three of four, the fourth for a restarted control task before its dead
-//!   predecessor is cleaned up). `hw/motors` (up to 140 Hz) has a buffer of 8 for the logger.
+//!   predecessor is cleaned up). The logger's subscribers are deeper than the consumers'
+//!   ([`crate::ipc::Qos::logger_buffer`]: 64 samples, 0.64 s at 100 Hz), because at nice +10 on a
+//!   loaded machine it can miss several polls, and replay needs every input the control task
+//!   journals.
 //! * What it missed: iceoryx2 does not count what safe overflow discards, so the logger counts
 //!   the gaps in each publisher's sequence numbers ([`Stamp::seq`]); on
 //!   [`LoopTiming`] per loop, since several loops publish it. A gap is a message overwritten
@@ -744,7 +747,7 @@ impl Opener<'_> {
         log: &mut FlightLog,
         topic: &'static str,
     ) -> Result<Box<dyn Poll>, TaskError> {
-        let subscriber = self.node.subscriber_on::<T>(topic)?;
+        let subscriber = self.node.logger_subscriber_on::<T>(topic)?;
         let full_name = service_name(&self.plan.namespace, self.vehicle as u8, topic);
         let channel = log.channel::<T>(topic, full_name)?;
         Ok(Box::new(Stream {
