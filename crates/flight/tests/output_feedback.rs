@@ -118,8 +118,9 @@ fn hover_on_estimates_over_seeds() {
 fn x_step_on_estimates() {
     // Issue 4's step bounds loosened by 50 %: overshoot < 15 %, altitude dip < 0.075 m, on
     // seeds 0-4. The settling time within ±2 % (< 4.5 s) does NOT hold on every seed: the band
-    // (2 cm) is below what averaging the UWB x fixes gives after ~5 s (σ ≈ 0.077 m each,
-    // 0.077/√50 ≈ 0.011 m at best); measured, not asserted (docs/deviations.md, O10).
+    // (2 cm) is below the estimation floor of these sensors, σ_x ≈ 0.024 m for the optimal
+    // filter with 10 Hz fixes (`observer_diagnostics -- floor`); measured, not asserted
+    // (docs/deviations.md, O10).
     for seed in SEEDS {
         let out = fly_seed("x_step_sensors", seed);
         let m = &out.run.metrics.vehicles[0];
