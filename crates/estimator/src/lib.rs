@@ -12,6 +12,8 @@
 //! * [`identification`]: motor constant from hover (3.82), inertia by linear least squares
 //!   (3.85)–(3.90).
 //! * [`chi2`]: χ² quantiles for innovation gates and consistency tests.
+//! * [`floor`]: the horizontal position error no estimator can beat with a given IMU and fixes
+//!   (the optimal filter's steady state), a yardstick for the filters and for tests.
 //!
 //! Conventions: SI units, radians, world frame z up, Z-Y-X Euler angles (roll φ, pitch θ, yaw ψ)
 //! as [`model::rotation::zyx`]. Every step function is allocation-free, validates its inputs
@@ -24,12 +26,16 @@ extern crate std;
 
 pub mod chi2;
 pub mod ekf;
+pub mod floor;
 pub mod identification;
 pub mod kf;
 pub mod madgwick;
 pub mod multilateration;
 
 pub use ekf::{DecoupledEkf, Ekf15, EkfError, EkfOutput, EkfSettings, EkfStats, Measurement};
+pub use floor::{
+    FloorError, FloorSensors, PositionFloor, fix_noise_std, horizontal_position_floor,
+};
 pub use identification::{IdentificationError, InertiaLls};
 pub use kf::{CaKf, CvKf, Kf, KfError, KfStats, UpdateOutcome};
 pub use madgwick::{GyroBiasCalibrator, Madgwick, MadgwickError, MadgwickSettings, Quaternion};

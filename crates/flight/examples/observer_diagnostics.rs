@@ -308,74 +308,47 @@ fn diagnose_filter() {
     let _ = run;
 }
 
-/// Diagnostic: the horizontal position error no filter can beat with these sensors. One axis,
-/// linearised about hover: `ẋ = v`, `v̇ = g·θ + w_a`, `θ̇ = w_g`, with the accelerometer's and the
-/// gyro's white noise of Table 3.7 (`sim::sensors`; pitch gyro and x accelerometer) as process
-/// noise, and a position fix of σ `DIAG_FIX_STD` (default 0.077 m, O10's measured scatter)
-/// every `1/rate` s. The tilt is observable only through the fixes (a multirotor's
-/// accelerometer reads the thrust axis, not gravity, whenever it accelerates), so the gyro's
-/// angle random walk becomes a random walk of the acceleration: a triple integrator. The
-/// steady-state covariance of this Kalman filter (the optimal estimator of the linear model,
-/// without biases, disturbances or the controller's own motion) is a lower bound on the
-/// EKF's. Printed per fix rate (`DIAG_RATES`, Hz): σ of x, its correlation time, and the
-/// chance that a slowly varying error of that σ lies inside ±2 cm and ±3 cm.
+/// Diagnostic: the horizontal position error no filter can beat with these sensors
+/// ([`estimator::floor`]): Table 3.7's pitch gyro and x accelerometer (`sim::sensors`), a fix
+/// of σ `DIAG_FIX_STD` (default 0.077 m, O10's measured scatter) at each rate of `DIAG_RATES`
+/// (Hz). Printed: σ of x over a fix period (after a fix … before the next) and the chance that
+/// a slowly varying error of that σ lies inside ±2 cm and ±3 cm.
 fn estimation_floor() {
-    use nalgebra::{Matrix3, RowVector3, Vector3};
     let fix_std: f64 = std::env::var("DIAG_FIX_STD").map_or(0.077, |s| s.parse().unwrap());
     let rates: Vec<f64> = std::env::var("DIAG_RATES")
         .unwrap_or("10,20,50,100".into())
         .split(',')
         .map(|s| s.parse().unwrap())
         .collect();
-    let (g, dt) = (Params::default().gravity, 0.01);
-    let accel_std = sim::sensors::ACCEL_NOISE_STD[0];
-    let gyro_std = sim::sensors::GYRO_NOISE_STD[1];
-    let a = Matrix3::new(1.0, dt, 0.5 * g * dt * dt, 0.0, 1.0, g * dt, 0.0, 0.0, 1.0);
-    // One IMU period: the accelerometer's error acts as an acceleration, the gyro's as a rate.
-    let accel = Vector3::new(0.5 * dt * dt, dt, 0.0) * accel_std;
-    let gyro = Vector3::new(g * dt * dt * dt / 6.0, 0.5 * g * dt * dt, dt) * gyro_std;
-    let q = accel * accel.transpose() + gyro * gyro.transpose();
-    let h = RowVector3::new(1.0, 0.0, 0.0);
-    let erf_inside = |band: f64, sigma: f64| libm::erf(band / (sigma * core::f64::consts::SQRT_2));
+    let sensors = estimator::FloorSensors {
+        accel_noise_std: sim::sensors::ACCEL_NOISE_STD[0],
+        gyro_noise_std: sim::sensors::GYRO_NOISE_STD[1],
+        imu_rate_hz: 100.0,
+        fix_noise_std: fix_std,
+        fix_rate_hz: 10.0,
+        gravity: Params::default().gravity,
+    };
+    let inside = |band: f64, sigma: f64| libm::erf(band / (sigma * core::f64::consts::SQRT_2));
     println!(
-        "optimal filter, one axis: accelerometer σ {accel_std:.4} m/s², gyro σ {gyro_std:.2e} rad/s \
-         per 100 Hz sample, fix σ {fix_std} m"
+        "optimal filter, one axis: accelerometer σ {:.4} m/s², gyro σ {:.2e} rad/s per 100 Hz \
+         sample, fix σ {fix_std} m",
+        sensors.accel_noise_std, sensors.gyro_noise_std
     );
-    println!(
-        "| fix rate | σ_x (after a fix … before the next) | correlation time | P(|e| < 2 cm) | P(|e| < 3 cm) |"
-    );
-    println!("|---|---|---|---|---|");
+    println!("| fix rate | σ_x (after a fix … before the next) | P(|e| < 2 cm) | P(|e| < 3 cm) |");
+    println!("|---|---|---|---|");
     for rate in rates {
-        let every = (1.0 / (rate * dt)).round().max(1.0) as usize;
-        let mut p = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1e-2));
-        let (mut sum, mut count, mut low, mut high) = (0.0, 0.0, f64::INFINITY, 0.0f64);
-        let steps = 60_000;
-        for k in 0..steps {
-            p = a * p * a.transpose() + q;
-            if k % every == 0 {
-                let s = (h * p * h.transpose())[0] + fix_std * fix_std;
-                let gain = p * h.transpose() / s;
-                let joseph = Matrix3::identity() - gain * h;
-                p = joseph * p * joseph.transpose() + gain * gain.transpose() * (fix_std * fix_std);
-            }
-            if k >= steps - 100 * every {
-                sum += p[(0, 0)];
-                count += 1.0;
-                low = low.min(p[(0, 0)]);
-                high = high.max(p[(0, 0)]);
-            }
-        }
-        let sigma = (sum / count).sqrt();
-        // (the triple integrator's bandwidth: (r_c / q_j)^(1/6) with r_c the fixes' density)
-        let jerk_density = (g * gyro_std) * (g * gyro_std) * dt;
-        let fix_density = fix_std * fix_std / rate;
-        let correlation = (fix_density / jerk_density).powf(1.0 / 6.0);
+        let floor = estimator::horizontal_position_floor(&estimator::FloorSensors {
+            fix_rate_hz: rate,
+            ..sensors
+        })
+        .unwrap();
         println!(
-            "| {rate} Hz | {sigma:.4} m ({:.4} … {:.4}) | {correlation:.1} s | {:.0} % | {:.0} % |",
-            low.sqrt(),
-            high.sqrt(),
-            100.0 * erf_inside(0.02, sigma),
-            100.0 * erf_inside(0.03, sigma),
+            "| {rate} Hz | {:.4} m ({:.4} … {:.4}) | {:.0} % | {:.0} % |",
+            floor.sigma,
+            floor.sigma_after_fix,
+            floor.sigma_before_fix,
+            100.0 * inside(0.02, floor.sigma),
+            100.0 * inside(0.03, floor.sigma),
         );
     }
 }

@@ -300,6 +300,59 @@ pub fn multilaterate<'py>(
     Ok(Array2::from_shape_fn((solutions.len(), 3), |(i, j)| solutions[i][j]).into_pyarray(py))
 }
 
+/// The horizontal position error no estimator can beat ([`estimator::floor`]):
+/// `position_floor(accel_noise_std, gyro_noise_std, fix_noise_std, fix_rate_hz,
+/// imu_rate_hz=100.0, gravity=9.81) -> dict(sigma, sigma_after_fix, sigma_before_fix)` \[m\],
+/// the optimal filter's steady state for one axis with the IMU's per-sample white noise and
+/// position fixes. `gyro_noise_std=0` gives the vertical axis (no tilt). Bad values raise
+/// `ValueError` naming the argument.
+#[pyfunction]
+#[pyo3(signature = (accel_noise_std, gyro_noise_std, fix_noise_std, fix_rate_hz, imu_rate_hz = 100.0, gravity = 9.81))]
+pub fn position_floor<'py>(
+    py: Python<'py>,
+    accel_noise_std: f64,
+    gyro_noise_std: f64,
+    fix_noise_std: f64,
+    fix_rate_hz: f64,
+    imu_rate_hz: f64,
+    gravity: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let floor = estimator::horizontal_position_floor(&estimator::FloorSensors {
+        accel_noise_std,
+        gyro_noise_std,
+        imu_rate_hz,
+        fix_noise_std,
+        fix_rate_hz,
+        gravity,
+    })
+    .map_err(value_error)?;
+    let out = PyDict::new(py);
+    out.set_item("sigma", floor.sigma)?;
+    out.set_item("sigma_after_fix", floor.sigma_after_fix)?;
+    out.set_item("sigma_before_fix", floor.sigma_before_fix)?;
+    Ok(out)
+}
+
+/// How a least-squares fix from ranges scatters ([`estimator::fix_noise_std`]):
+/// `fix_noise_std(anchors(k,3), position(3), range_noise_std) -> (3,)` σ per axis \[m\].
+/// Degenerate geometry raises `ValueError`.
+#[pyfunction]
+pub fn fix_noise_std<'py>(
+    py: Python<'py>,
+    anchors: &Bound<'py, PyAny>,
+    position: &Bound<'py, PyAny>,
+    range_noise_std: f64,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (shape, a) = read_array(anchors, "anchors", &[None, Some(3)])?;
+    let points: Vec<Vector3<f64>> = (0..shape[0])
+        .map(|i| Vector3::new(a[3 * i], a[3 * i + 1], a[3 * i + 2]))
+        .collect();
+    let position: Vector3<f64> = read_vector(position, "position")?;
+    let sigma =
+        estimator::fix_noise_std(&points, &position, range_noise_std).map_err(value_error)?;
+    Ok(sigma.as_slice().to_vec().into_pyarray(py))
+}
+
 /// Moment of inertia of one axis by linear least squares (3.85)–(3.90) from gyro samples `omega`
 /// \[rad/s\] and the torques `tau` \[N m\] applied between them, sampled every `dt`.
 #[pyfunction]

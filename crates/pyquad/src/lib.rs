@@ -564,6 +564,8 @@ fn _pyquad(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(estimation::quat_to_euler, m)?)?;
     m.add_function(wrap_pyfunction!(estimation::multilaterate, m)?)?;
     m.add_function(wrap_pyfunction!(estimation::identify_inertia, m)?)?;
+    m.add_function(wrap_pyfunction!(estimation::position_floor, m)?)?;
+    m.add_function(wrap_pyfunction!(estimation::fix_noise_std, m)?)?;
     m.add_class::<solver::PyFmpc>()?;
 
     let planner = PyModule::new(py, "_planner")?;

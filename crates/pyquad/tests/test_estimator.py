@@ -90,3 +90,47 @@ def test_identify_inertia_from_a_sine_torque():
     tau = 0.002 * np.sin(2 * np.pi * 0.5 * t)
     omega = np.concatenate([[0.0], np.cumsum(tau[:-1] / inertia * dt)])
     assert pyquad.identify_inertia(omega, tau, dt) == pytest.approx(inertia, rel=0.02)
+
+
+ROOM = np.array([[-3.0, -3.0, 0.2], [3.0, -3.0, 3.8], [3.0, 3.0, 0.2], [-3.0, 3.0, 3.8]])
+
+
+def test_fix_noise_std_predicts_how_multilaterated_fixes_scatter():
+    rng = np.random.default_rng(5)
+    point = np.array([1.0, 0.0, 2.0])
+    predicted = pyquad.fix_noise_std(ROOM, point, 0.1)
+    true_ranges = np.linalg.norm(ROOM - point, axis=1)
+    fixes = np.array(
+        [pyquad.multilaterate(ROOM, true_ranges + rng.normal(0.0, 0.1, 4))[0] for _ in range(4000)]
+    )
+    np.testing.assert_allclose(fixes.std(axis=0), predicted, rtol=0.08)
+    with pytest.raises(ValueError, match="anchors"):
+        pyquad.fix_noise_std(ROOM[:2], point, 0.1)
+    with pytest.raises(ValueError, match="range_noise_std"):
+        pyquad.fix_noise_std(ROOM, point, 0.0)
+
+
+def test_position_floor_is_the_steady_state_of_the_optimal_filter():
+    # An independent Riccati iteration of the same model in numpy (x, v, tilt; a fix every
+    # 10th IMU sample) gives the same steady-state sigma of x, averaged over a fix period.
+    accel, gyro, fix, g, dt = 1.7116e-3 * 9.81, 2.903465e-3, 0.077, 9.81, 0.01
+    floor = pyquad.position_floor(accel, gyro, fix, 10.0)
+    a = np.array([[1, dt, 0.5 * g * dt**2], [0, 1, g * dt], [0, 0, 1]])
+    wa = np.array([0.5 * dt**2, dt, 0.0]) * accel
+    wg = np.array([g * dt**3 / 6, 0.5 * g * dt**2, dt]) * gyro
+    q = np.outer(wa, wa) + np.outer(wg, wg)
+    p = np.diag([10.0, 1.0, 0.0])
+    trace = []
+    for k in range(30000):
+        p = a @ p @ a.T + q
+        if k % 10 == 9:
+            gain = p[:, 0] / (p[0, 0] + fix**2)
+            p = p - np.outer(gain, p[0, :])
+        trace.append(p[0, 0])
+    sigma = np.sqrt(np.mean(trace[-1000:]))
+    assert floor["sigma"] == pytest.approx(sigma, rel=0.01)
+    assert floor["sigma_after_fix"] < floor["sigma"] < floor["sigma_before_fix"]
+    # issue 4's 2 cm settling band is below it with 10 Hz fixes (docs/deviations.md O10)
+    assert floor["sigma"] > 0.02
+    with pytest.raises(ValueError, match="fix_rate_hz"):
+        pyquad.position_floor(accel, gyro, fix, -1.0)

@@ -19,6 +19,7 @@ Top level:
     dare     -- discrete algebraic Riccati equation (3.60)
     Fmpc     -- the fast MPC solver (thesis 2.1.2), sizes chosen at run time
     Madgwick, quat_to_euler, PositionKf, Ekf, multilaterate, identify_inertia -- estimation (3.4-3.6)
+    position_floor, fix_noise_std -- the position error no estimator can beat with given sensors
 """
 
 import sys as _sys
@@ -32,8 +33,10 @@ from ._pyquad import (
     PositionKf,
     __version__,
     dare,
+    fix_noise_std,
     identify_inertia,
     multilaterate,
+    position_floor,
     quat_to_euler,
 )
 from . import _pyquad
@@ -67,6 +70,7 @@ __all__ = [
     "Params",
     "PositionKf",
     "dare",
+    "fix_noise_std",
     "ground",
     "identify_inertia",
     "log",
@@ -75,6 +79,7 @@ __all__ = [
     "payload",
     "planner",
     "plots",
+    "position_floor",
     "quat_to_euler",
     "report",
     "sim",

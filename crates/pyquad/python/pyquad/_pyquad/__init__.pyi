@@ -26,8 +26,10 @@ __all__ = [
     "Params",
     "PositionKf",
     "dare",
+    "fix_noise_std",
     "identify_inertia",
     "multilaterate",
+    "position_floor",
     "quat_to_euler",
     "_log",
     "_model",
@@ -156,3 +158,17 @@ def multilaterate(anchors: _ArrayLike, ranges: _ArrayLike, weights: Optional[_Ar
 
 def identify_inertia(omega: _ArrayLike, tau: _ArrayLike, dt: float) -> float:
     """Moment of inertia of one axis by least squares (3.85)-(3.90)."""
+
+def position_floor(
+    accel_noise_std: float,
+    gyro_noise_std: float,
+    fix_noise_std: float,
+    fix_rate_hz: float,
+    imu_rate_hz: float = 100.0,
+    gravity: float = 9.81,
+) -> dict[str, float]:
+    """The optimal filter's steady-state position error of one axis [m]: dict(sigma,
+    sigma_after_fix, sigma_before_fix). Noise is per IMU sample; gyro_noise_std=0 for z."""
+
+def fix_noise_std(anchors: _ArrayLike, position: _ArrayLike, range_noise_std: float) -> _FloatArray:
+    """(3,) standard deviation per axis of a least-squares fix from ranges at `position` [m]."""
