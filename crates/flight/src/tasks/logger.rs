@@ -583,10 +583,12 @@ pub(crate) trait Logged: Topic {
     const SCHEMA: &'static str;
     /// The JSON schema of [`Logged::to_json`]'s messages.
     fn schema() -> Value;
-    /// The message as JSON, its times in flight time since `epoch_ns`.
+    /// The message as JSON, its times in flight time since `epoch_ns`. The topics at the
+    /// sensor and control rates are written by [`Logged::write_json`] without a `Value`
+    /// (`wire`); theirs is that text read back ([`written_value`]).
     fn to_json(&self, epoch_ns: u64) -> Value;
-    /// [`Logged::to_json`]'s message as JSON text appended to `out`: through the `Value` here;
-    /// the topics at the sensor and control rates write it without building one (`wire`).
+    /// [`Logged::to_json`]'s message as JSON text appended to `out` (through the `Value`,
+    /// except for the `wire` topics).
     fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
         write_value(&self.to_json(epoch_ns), out);
     }
@@ -604,6 +606,15 @@ pub(crate) trait Logged: Topic {
     ) -> Option<(&'static str, &'static str)> {
         None
     }
+}
+
+/// The JSON `m.write_json` writes, as a `Value`: the `to_json` of the topics written from
+/// `wire` structs, so that their layout is written down once. (Replay and the tests read it;
+/// the logger writes the text. `log::json` always writes valid JSON; null otherwise.)
+fn written_value<T: Logged>(m: &T, epoch_ns: u64) -> Value {
+    let mut out = Vec::with_capacity(512);
+    m.write_json(epoch_ns, &mut out);
+    serde_json::from_slice(&out).unwrap_or(Value::Null)
 }
 
 /// What a stream saw.
@@ -979,11 +990,7 @@ impl Logged for ImuSample {
         )
     }
     fn to_json(&self, epoch_ns: u64) -> Value {
-        json!({
-            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
-            "gyro": xyz(&self.gyro), "accel": xyz(&self.accel), "mag": xyz(&self.mag),
-            "saturation": self.saturation, "mag_fresh": self.mag_fresh,
-        })
+        written_value(self, epoch_ns)
     }
     fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
         use crate::log::json::WriteJson;
@@ -1019,19 +1026,7 @@ impl Logged for StateEstimate {
         message_schema(Self::SCHEMA, "the EKF's estimate (thesis 3.4)", p)
     }
     fn to_json(&self, epoch_ns: u64) -> Value {
-        let mut v = state(&self.state);
-        let flag = |bit: u32| self.flags & bit != 0;
-        v["t"] = json!(flight_time(epoch_ns, self.stamp.t_ns));
-        v["stamp"] = stamp(self.stamp);
-        v["disturbance"] = xyz(&self.disturbance);
-        v["covariance"] = json!(self.covariance);
-        v["flags"] = json!(self.flags);
-        v["calibrated"] = json!(flag(estimate_flags::CALIBRATED));
-        v["attitude_valid"] = json!(flag(estimate_flags::ATTITUDE_VALID));
-        v["position_valid"] = json!(flag(estimate_flags::POSITION_VALID));
-        v["position_stale"] = json!(flag(estimate_flags::POSITION_STALE));
-        v["disturbance_valid"] = json!(flag(estimate_flags::DISTURBANCE_VALID));
-        v
+        written_value(self, epoch_ns)
     }
     fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
         use crate::log::json::WriteJson;
@@ -1082,12 +1077,7 @@ impl Logged for PwmCommand {
         )
     }
     fn to_json(&self, epoch_ns: u64) -> Value {
-        let [m1, m2, m3, m4] = self.pwm;
-        json!({
-            "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),
-            "pwm": {"m1": m1, "m2": m2, "m3": m3, "m4": m4},
-            "clipped": self.clipped, "miss_streak": self.miss_streak,
-        })
+        written_value(self, epoch_ns)
     }
     fn write_json(&self, epoch_ns: u64, out: &mut Vec<u8>) {
         use crate::log::json::WriteJson;
@@ -1530,17 +1520,12 @@ mod tests {
         );
     }
 
-    /// What a topic's `write_json` wrote, read back.
-    fn written<T: Logged>(m: &T) -> Value {
-        let mut out = Vec::new();
-        m.write_json(EPOCH_NS, &mut out);
-        serde_json::from_slice(&out).expect("JSON")
-    }
-
     #[test]
-    fn the_topics_written_without_a_value_tree_write_their_to_json() {
+    fn the_topics_written_without_a_value_tree_have_their_layout() {
         // Values whose text is long or special: thirds, tiny, negative zero, NaN and ±∞ (null).
         let s = Stamp::new(EPOCH_NS + 1_234_567_891, 42);
+        let t = flight_time(EPOCH_NS, s.t_ns);
+        let stamp = json!({"t_ns": s.t_ns, "seq": 42});
         let imu = ImuSample {
             stamp: s,
             gyro: [1.0 / 3.0, -2e-12, f64::NAN],
@@ -1550,7 +1535,16 @@ mod tests {
             mag_fresh: 1,
             ..ImuSample::default()
         };
-        assert_eq!(written(&imu), imu.to_json(EPOCH_NS));
+        assert_eq!(
+            imu.to_json(EPOCH_NS),
+            json!({
+                "t": t, "stamp": stamp,
+                "gyro": {"x": 1.0 / 3.0, "y": -2e-12, "z": null},
+                "accel": {"x": 0.0, "y": -0.0, "z": 9.81},
+                "mag": {"x": null, "y": 20.5, "z": -44.25},
+                "saturation": 5, "mag_fresh": 1,
+            })
+        );
         let mut e = StateEstimate {
             stamp: s,
             flags: estimate_flags::CALIBRATED | estimate_flags::POSITION_STALE,
@@ -1562,7 +1556,25 @@ mod tests {
         e.disturbance = [0.01, f64::NEG_INFINITY, -0.3];
         e.covariance[0] = f64::INFINITY;
         e.covariance[14] = 1e-9;
-        assert_eq!(written(&e), e.to_json(EPOCH_NS));
+        let x = |i: usize| (i as f64 - 5.5) / 7.0;
+        let mut covariance = vec![json!(0.0); 15];
+        covariance[0] = Value::Null;
+        covariance[14] = json!(1e-9);
+        assert_eq!(
+            e.to_json(EPOCH_NS),
+            json!({
+                "t": t, "stamp": stamp,
+                "position": {"x": x(0), "y": x(1), "z": x(2)},
+                "velocity": {"x": x(3), "y": x(4), "z": x(5)},
+                "attitude": {"roll": x(6), "pitch": x(7), "yaw": x(8)},
+                "angular_rate": {"roll": x(9), "pitch": x(10), "yaw": x(11)},
+                "disturbance": {"x": 0.01, "y": null, "z": -0.3},
+                "covariance": covariance,
+                "flags": e.flags,
+                "calibrated": true, "attitude_valid": false, "position_valid": false,
+                "position_stale": true, "disturbance_valid": false,
+            })
+        );
         let pwm = PwmCommand {
             stamp: s,
             pwm: [12.5, 100.0, 0.0, 2.0 / 3.0],
@@ -1570,7 +1582,14 @@ mod tests {
             miss_streak: 300,
             ..PwmCommand::default()
         };
-        assert_eq!(written(&pwm), pwm.to_json(EPOCH_NS));
+        assert_eq!(
+            pwm.to_json(EPOCH_NS),
+            json!({
+                "t": t, "stamp": stamp,
+                "pwm": {"m1": 12.5, "m2": 100.0, "m3": 0.0, "m4": 2.0 / 3.0},
+                "clipped": 10, "miss_streak": 300,
+            })
+        );
         // The estimate's Foxglove pose: the state's position and its attitude as a quaternion.
         let mut out = Vec::new();
         let (topic, schema) = e.foxglove(EPOCH_NS, 0, &mut out).expect("a pose");
