@@ -321,7 +321,7 @@ fn colour(vehicle: usize) -> Colour {
 // the bytes serde_json would write. A non-finite f64 is `null`, as JSON has no NaN.
 // ---------------------------------------------------------------------------------------------
 
-mod message {
+pub(crate) mod message {
     use super::json::json_messages;
 
     json_messages! {

@@ -851,19 +851,14 @@ fn write_value(value: &Value, out: &mut Vec<u8>) {
 /// the same JSON as their `to_json` (tested), without a tree's allocations per message.
 mod wire {
     use crate::log::json::json_messages;
+    /// (the scenario logs' `{x, y, z}`)
+    pub use crate::log::message::Vector3 as Xyz;
 
     json_messages! {
         #[derive(Clone, Copy)]
         pub struct Stamp {
             t_ns: u64,
             seq: u64,
-        }
-
-        #[derive(Clone, Copy)]
-        pub struct Xyz {
-            x: f64,
-            y: f64,
-            z: f64,
         }
 
         #[derive(Clone, Copy)]
