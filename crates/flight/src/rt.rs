@@ -82,6 +82,45 @@ pub fn thread_cpu_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// The two clocks read at one instant: `CLOCK_MONOTONIC`, the time base of every topic stamp
+/// on this machine, and `CLOCK_REALTIME`, the one the vehicles share. Each vehicle's monotonic
+/// clock counts from its own boot; the system clocks are synchronised between the vehicles
+/// and the positioning system (chrony/NTP or PTP, docs/link.md "Timestamps"), so every time
+/// that crosses the network (`time_usec`) is UNIX time, converted at the comm task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClockPair {
+    /// `CLOCK_MONOTONIC` \[ns\].
+    pub monotonic_ns: u64,
+    /// `CLOCK_REALTIME` \[ns since 1970-01-01 UTC\].
+    pub unix_ns: u64,
+}
+
+impl ClockPair {
+    /// Both clocks now (0 for a clock that fails, which Linux's do not).
+    pub fn now() -> Self {
+        let monotonic_ns = now_ns();
+        let unix_ns = clock_gettime(ClockId::CLOCK_REALTIME)
+            .map(timespec_to_ns)
+            .unwrap_or(0);
+        Self {
+            monotonic_ns,
+            unix_ns,
+        }
+    }
+
+    /// The UNIX time of the monotonic instant `monotonic_ns` (saturating at 0 and `u64::MAX`).
+    pub fn to_unix_ns(&self, monotonic_ns: u64) -> u64 {
+        let t = self.unix_ns as i128 + (monotonic_ns as i128 - self.monotonic_ns as i128);
+        t.clamp(0, u64::MAX as i128) as u64
+    }
+
+    /// The monotonic instant of the UNIX time `unix_ns`; none before this machine's boot.
+    pub fn to_monotonic_ns(&self, unix_ns: u64) -> Option<u64> {
+        let t = self.monotonic_ns as i128 + (unix_ns as i128 - self.unix_ns as i128);
+        u64::try_from(t).ok()
+    }
+}
+
 fn timespec_to_ns(t: TimeSpec) -> u64 {
     let s = u64::try_from(t.tv_sec()).unwrap_or(0);
     let n = u64::try_from(t.tv_nsec()).unwrap_or(0);

@@ -353,7 +353,9 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
     };
     let mut keyless = link::Link::new(link::LinkConfig::new(key.clone(), 3, 1, 1));
     for _ in 0..FORGED {
-        let msg = fake(flight::rt::now_ns() / 1000).to_message().unwrap();
+        let msg = fake(flight::rt::ClockPair::now().unix_ns / 1000)
+            .to_message()
+            .unwrap();
         socket
             .send_to(keyless.encode_unsigned(&msg).as_bytes(), &target)
             .unwrap();
@@ -361,7 +363,9 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
     }
     // A signed frame on a stream of its own (link id 9), then its copies.
     let mut insider = link::Link::new(link::LinkConfig::new(key.clone(), 3, 1, 9));
-    let msg = fake(flight::rt::now_ns() / 1000).to_message().unwrap();
+    let msg = fake(flight::rt::ClockPair::now().unix_ns / 1000)
+        .to_message()
+        .unwrap();
     let original = insider.encode(&msg);
     for _ in 0..=COPIES {
         socket.send_to(original.as_bytes(), &target).unwrap();
@@ -372,7 +376,11 @@ fn unsigned_and_replayed_frames_never_reach_the_control_task() {
     let mut judge = link::Link::new(link::LinkConfig::new(key, 1, 1, 1));
     let mut expected_malformed: std::collections::BTreeMap<String, u64> = Default::default();
     for k in 0..MALFORMED {
-        let frame = insider.encode(&fake(flight::rt::now_ns() / 1000).to_message().unwrap());
+        let frame = insider.encode(
+            &fake(flight::rt::ClockPair::now().unix_ns / 1000)
+                .to_message()
+                .unwrap(),
+        );
         let bytes = frame.as_bytes();
         let datagram: Vec<u8> = match k % 3 {
             0 => bytes[..bytes.len() / 2].to_vec(),

@@ -10,6 +10,14 @@
 //! Frames that are unsigned, replayed, too old, truncated or malformed never leave the codec:
 //! they are counted by reason in the report (`link_drop_*`), and nothing else happens.
 //!
+//! Times on the wire (`time_usec`) are UNIX time, the clock the vehicles share; the topics'
+//! stamps are this machine's `CLOCK_MONOTONIC` ([`ClockPair`] converts). A received time more
+//! than [`WIRE_TIME_LEAD_NS`] ahead of ours or [`WIRE_TIME_AGE_NS`] behind it is implausible
+//! (an unsynchronised clock, a corrupted or rogue sender): such a peer state is dropped
+//! (`peer_packets_bad_time`: its prediction would be flown at the wrong delay, and one from
+//! the far future would outrank every later packet of that peer), anchor ranges are stamped
+//! on receipt instead (`anchor_ranges_restamped`: a range is still a range).
+//!
 //! With a ground link in the plan, the same loop also serves it ([`super::ground`]): telemetry
 //! to the stations, their commands, targets and parameters in.
 
@@ -20,11 +28,26 @@ use link::{Inbound, Link, LinkConfig, UdpLink};
 use nalgebra::{Vector3, Vector4};
 
 use super::{Fault, Plan, TaskError, TaskKind, TaskReport};
-use crate::rt::{now_ns, priority};
+use crate::rt::{ClockPair, now_ns, priority};
 use crate::topics::{PeerState, PositionFix, Prediction, Stamp, Trajectory};
 
 /// Link id of the vehicle-to-vehicle link in the signatures (docs/link.md).
 pub const PEER_LINK_ID: u8 = 1;
+
+/// How far ahead of this machine's clock a received wire time may be \[ns\]: the clocks'
+/// synchronisation error (chrony on a LAN: well under 1 ms).
+pub const WIRE_TIME_LEAD_NS: u64 = 200_000_000;
+/// How far behind it \[ns\]: older data is of no use (the failsafe gives a silent peer 1 s).
+pub const WIRE_TIME_AGE_NS: u64 = 1_000_000_000;
+
+/// The monotonic instant of the received wire time `t_us` (UNIX µs), when it lies within
+/// [`WIRE_TIME_AGE_NS`] before and [`WIRE_TIME_LEAD_NS`] after `clocks`' instant.
+pub fn wire_time_ns(t_us: u64, clocks: &ClockPair) -> Option<u64> {
+    let t = clocks.to_monotonic_ns(t_us.saturating_mul(1000))?;
+    let now = clocks.monotonic_ns;
+    (t <= now.saturating_add(WIRE_TIME_LEAD_NS) && t.saturating_add(WIRE_TIME_AGE_NS) >= now)
+        .then_some(t)
+}
 
 /// Runs the comm task of `vehicle` until the flight ends.
 pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
@@ -78,6 +101,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             })?;
             report.count("peer_packets_sent", 1);
         }
+        let clocks = ClockPair::now();
         if let Some(p) = predictions.latest()? {
             let t = plan.flight_time(p.stamp.t_ns);
             let fate = network_faults.fate(t);
@@ -89,7 +113,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             } else {
                 let mut out = link::PeerState {
                     sender: Plan::system_id(vehicle),
-                    t_us: p.stamp.t_ns / 1000,
+                    t_us: clocks.to_unix_ns(p.stamp.t_ns) / 1000,
                     step,
                     state: p.state,
                     prediction: [[0.0; 2]; link::messages::PREDICTION_POINTS],
@@ -127,13 +151,21 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                         return;
                     }
                     report.count("peer_packets_received", 1);
-                    let m = peer_state(&p, sender, control_dt, seq_peer);
+                    let Some(sent_ns) = wire_time_ns(p.t_us, &clocks) else {
+                        report.count("peer_packets_bad_time", 1);
+                        return;
+                    };
+                    let m = peer_state(&p, sender, sent_ns, control_dt, seq_peer);
                     seq_peer += 1;
                     m.and_then(|m| peers_out.send(&m).map(|_| ()).map_err(TaskError::from))
                 }
                 Inbound::Anchors(a) => {
+                    let measured_ns = wire_time_ns(a.t_us, &clocks).unwrap_or_else(|| {
+                        report.count("anchor_ranges_restamped", 1);
+                        now_ns()
+                    });
                     let mut sample = sim::RangeSample {
-                        t: a.t_us as f64 * 1e-6,
+                        t: measured_ns as f64 * 1e-9,
                         count: 0,
                         anchors: [Vector3::zeros(); sim::sensors::MAX_ANCHORS],
                         ranges: [0.0; sim::sensors::MAX_ANCHORS],
@@ -170,7 +202,10 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             };
             if let Err(e) = result {
                 report.count("inbound_invalid", 1);
-                publish_error.get_or_insert(e);
+                // (an IPC failure ends the task: it must not hide behind a bad packet)
+                if publish_error.is_none() || matches!(e, TaskError::Ipc(_)) {
+                    publish_error = Some(e);
+                }
             }
         })
         .map_err(|source| TaskError::Io {
@@ -201,11 +236,13 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     Ok(report)
 }
 
-/// A received peer packet as the catalogue's [`PeerState`]: the prediction's velocities are the
-/// points' differences (the wire carries positions only, docs/link.md).
+/// A received peer packet, sent at the monotonic instant `sent_ns` ([`wire_time_ns`]), as the
+/// catalogue's [`PeerState`]: the prediction's velocities are the points' differences (the
+/// wire carries positions only, docs/link.md).
 fn peer_state(
     p: &link::PeerState,
     sender: usize,
+    sent_ns: u64,
     control_dt: f64,
     seq: u64,
 ) -> Result<PeerState, TaskError> {
@@ -223,7 +260,7 @@ fn peer_state(
     let trajectory = Trajectory::from_xy((control_dt * 1e9) as u64, &points[..n])?;
     let m = PeerState {
         stamp: Stamp::now(seq),
-        sender_t_ns: p.t_us.saturating_mul(1000),
+        sender_t_ns: sent_ns,
         sender: sender as u32,
         reserved: [0; 4],
         state: p.state,
@@ -313,5 +350,54 @@ impl NetworkFaults {
             .filter(|(_, (release, _))| *release <= now_ns)
             .min_by_key(|(_, (release, _))| *release)?;
         Some(self.held.remove(index).1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Vehicle B booted 1000 s after vehicle A: their monotonic clocks differ by that, their
+    /// system clocks agree.
+    const A: ClockPair = ClockPair {
+        monotonic_ns: 2_000_000_000_000,
+        unix_ns: 1_780_000_000_000_000_000,
+    };
+    const B: ClockPair = ClockPair {
+        monotonic_ns: 1_000_000_000_000,
+        unix_ns: A.unix_ns,
+    };
+
+    #[test]
+    fn a_wire_time_is_the_same_instant_on_both_vehicles() {
+        // A sends the state of 40 ms ago; B receives it at the same instant.
+        let sent_on_a = A.monotonic_ns - 40_000_000;
+        let t_us = A.to_unix_ns(sent_on_a) / 1000;
+        let on_b = wire_time_ns(t_us, &B).expect("plausible");
+        assert_eq!(B.monotonic_ns - on_b, 40_000_000);
+        // The raw monotonic stamp (as sent before) is 1000 s away on B: refused.
+        assert_eq!(wire_time_ns(sent_on_a / 1000, &B), None);
+    }
+
+    #[test]
+    fn implausible_wire_times_are_refused() {
+        let now_us = B.unix_ns / 1000;
+        assert!(wire_time_ns(now_us + 150_000, &B).is_some()); // 0.15 s ahead
+        assert_eq!(wire_time_ns(now_us + 250_000, &B), None); // 0.25 s ahead
+        assert!(wire_time_ns(now_us - 900_000, &B).is_some()); // 0.9 s old
+        assert_eq!(wire_time_ns(now_us - 1_100_000, &B), None); // 1.1 s old
+        assert_eq!(wire_time_ns(u64::MAX, &B), None);
+        assert_eq!(wire_time_ns(0, &B), None); // before the boot
+    }
+
+    #[test]
+    fn the_clocks_read_together_convert_both_ways() {
+        let clocks = ClockPair::now();
+        assert!(clocks.unix_ns > 1_600_000_000_000_000_000, "{clocks:?}");
+        let later = clocks.monotonic_ns + 123_456_789;
+        assert_eq!(
+            clocks.to_monotonic_ns(clocks.to_unix_ns(later)),
+            Some(later)
+        );
     }
 }

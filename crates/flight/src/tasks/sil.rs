@@ -685,7 +685,8 @@ fn fly_world(
                 }
                 let mut ranges = link::AnchorRanges {
                     sender: POSITIONING_SYSTEM_ID,
-                    t_us: plan.instant(r.t) / 1000,
+                    // (wire times are UNIX time: docs/link.md)
+                    t_us: crate::rt::ClockPair::now().to_unix_ns(plan.instant(r.t)) / 1000,
                     anchor_ids: [0; link::messages::MAX_ANCHORS],
                     ranges: [0.0; link::messages::MAX_ANCHORS],
                     count: r.count.min(link::messages::MAX_ANCHORS),
