@@ -133,8 +133,9 @@ impl Qos {
     pub fn of_service(topic: &str) -> Self {
         // Two publisher slots where one task publishes: a restarted task can connect before the
         // dead one is cleaned up. Four subscribers: consumer, logger, two spares.
-        // The logger holds 64 samples of every topic: 0.64 s at 100 Hz, 1.6 s at 40 Hz. The
-        // largest message (a trajectory) is 656 B, so that is 170 kB per service at most.
+        // The logger holds 64 samples of every topic: 0.64 s at 100 Hz, 1.6 s at 40 Hz. With
+        // four subscriber slots and a trajectory's 656 B that is 170 kB for a service; the
+        // peer states (128 deep, ~0.8 kB each) take 0.4 MB.
         let base = Self {
             history: 0,
             buffer: 2,

@@ -45,6 +45,7 @@ def test_the_guides_python_examples_run_in_order(capsys: pytest.CaptureFixture[s
     assert re.search(r"False (MCAP file ended in the middle of a record|the file ends inside the record at byte \d+)", printed)
     assert "not an MCAP file" in printed and "No such file or directory" in printed
     assert "tracking_v0 - " in printed and "# Report of" in printed
+    assert "10 Hz fixes: x fix σ 0.078 m, best x estimate σ 0.024 m" in printed
     for block in blocks("python-sil"):
         compile(block, "docs/analysis.md (python-sil)", "exec")
 
