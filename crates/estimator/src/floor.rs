@@ -62,6 +62,10 @@ pub enum FloorError {
     /// through the position).
     #[error("floor: the anchors do not fix a position")]
     DegenerateGeometry,
+    /// More than 10⁴ IMU samples between two fixes (the recursion would not settle in a
+    /// bounded time).
+    #[error("floor: fix rate below 1/10000 of the IMU rate")]
+    FixTooRare,
     /// The fixes come faster than the IMU samples.
     #[error("floor: fix rate above the IMU rate")]
     FixFasterThanImu,
@@ -106,8 +110,10 @@ pub fn fix_noise_std(
     Ok(covariance.diagonal().map(libm::sqrt) * range_noise_std)
 }
 
-/// IMU periods iterated at most before giving up (≥ 10⁴ fix periods at the slowest rates).
+/// IMU periods iterated at most before giving up (≥ 200 fix periods at the slowest rate).
 const MAX_SAMPLES: usize = 2_000_000;
+/// IMU samples between two fixes at most (100 s at 100 Hz).
+const MAX_SAMPLES_PER_FIX: usize = 10_000;
 
 /// The steady-state position error of the optimal filter for `sensors` (module docs).
 pub fn horizontal_position_floor(sensors: &FloorSensors) -> Result<PositionFloor, FloorError> {
@@ -143,7 +149,11 @@ pub fn horizontal_position_floor(sensors: &FloorSensors) -> Result<PositionFloor
         return Err(FloorError::FixFasterThanImu);
     }
     let dt = 1.0 / imu_rate_hz;
-    let every = libm::round(imu_rate_hz / fix_rate_hz).max(1.0) as usize;
+    let samples_per_fix = libm::round(imu_rate_hz / fix_rate_hz).max(1.0);
+    if samples_per_fix > MAX_SAMPLES_PER_FIX as f64 {
+        return Err(FloorError::FixTooRare);
+    }
+    let every = samples_per_fix as usize;
     let g = gravity;
     let a = Matrix3::new(1.0, dt, 0.5 * g * dt * dt, 0.0, 1.0, g * dt, 0.0, 0.0, 1.0);
     // One sample's noise: the accelerometer's acts as an acceleration over Δt, the gyro's as a
@@ -295,6 +305,10 @@ mod tests {
         assert_eq!(
             horizontal_position_floor(&thesis(200.0)),
             Err(FloorError::FixFasterThanImu)
+        );
+        assert_eq!(
+            horizontal_position_floor(&thesis(1e-300)),
+            Err(FloorError::FixTooRare)
         );
     }
 }

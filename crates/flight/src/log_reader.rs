@@ -655,6 +655,10 @@ fn extent(value: &Value) -> Vec<usize> {
     }
 }
 
+/// Elements a numeric column may have once its ragged rows are padded (2²⁷ f64: 1 GiB); a
+/// larger one is read as text.
+const MAX_COLUMN_ELEMENTS: usize = 1 << 27;
+
 /// Appends `value` laid out in `shape` (row-major), NaN where it has no number.
 fn fill(value: Option<&Value>, shape: &[usize], out: &mut Vec<f64>) {
     match shape.split_first() {
@@ -710,21 +714,30 @@ impl Column {
                     }
                 }
             }
-            let mut values = Vec::with_capacity(cells.len() * shape.iter().product::<usize>());
-            for c in cells {
-                // A row whose value is not of the column's shape (a scalar among arrays) is
-                // NaN where it has no element.
-                let value = match c {
-                    Some(Cell::Number(v)) | Some(Cell::Array(v)) => Some(*v),
-                    _ => None,
+            // Ragged arrays are padded to the largest extent at each depth, so a few kB of odd
+            // JSON could ask for more elements than memory holds: such a column is read as
+            // each value's JSON text instead.
+            let padded = shape
+                .iter()
+                .try_fold(cells.len(), |total, &n| total.checked_mul(n))
+                .filter(|&total| total <= MAX_COLUMN_ELEMENTS);
+            if let Some(padded) = padded {
+                let mut values = Vec::with_capacity(padded);
+                for c in cells {
+                    // A row whose value is not of the column's shape (a scalar among arrays)
+                    // is NaN where it has no element.
+                    let value = match c {
+                        Some(Cell::Number(v)) | Some(Cell::Array(v)) => Some(*v),
+                        _ => None,
+                    };
+                    fill(value, &shape, &mut values);
+                }
+                return Column {
+                    name,
+                    shape,
+                    values: ColumnValues::Float(values),
                 };
-                fill(value, &shape, &mut values);
             }
-            return Column {
-                name,
-                shape,
-                values: ColumnValues::Float(values),
-            };
         }
         let values = cells
             .iter()
@@ -816,7 +829,7 @@ impl LogFile {
                 if let Some((previous_seq, previous_t)) = previous.insert(source, (seq, t)) {
                     periods.push(t - previous_t);
                     if let (Some(p), Some(s)) = (previous_seq, seq)
-                        && s > p + 1
+                        && s > p.saturating_add(1)
                     {
                         sequence_gaps += s - p - 1;
                     }
@@ -1039,6 +1052,32 @@ mod tests {
         };
         assert!((t[10] - 0.1).abs() < 1e-12);
         std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn a_ragged_array_too_large_to_pad_is_read_as_text() {
+        // Six items, the k-th nested k deep around 1000 numbers (12 kB of JSON): padded to
+        // the largest extent at each depth that would be 6·1000⁶ numbers.
+        let items: Vec<Value> = (1..=6)
+            .map(|depth| (1..depth).fold(json!(vec![0; 1000]), |v, _| json!([v])))
+            .collect();
+        let value = json!({ "v": items });
+        let mut cells = Vec::new();
+        flatten("", &value, &mut cells);
+        let (name, cell) = cells.pop().expect("one leaf");
+        let column = Column::of(name, &[Some(cell), None]);
+        let ColumnValues::Text(text) = &column.values else {
+            panic!("not text: shape {:?}", column.shape)
+        };
+        assert_eq!(text[0], value["v"].to_string());
+        assert_eq!(text[1], "");
+        // A small ragged array is still padded with NaN (see above).
+        let small = json!({ "v": [[1.0], [2.0, 3.0]] });
+        let mut cells = Vec::new();
+        flatten("", &small, &mut cells);
+        let (name, cell) = cells.pop().expect("one leaf");
+        let column = Column::of(name, &[Some(cell)]);
+        assert_eq!(column.shape, [2, 2]);
     }
 
     #[test]

@@ -113,19 +113,49 @@ enum PositionFilter {
     Ca(Box<CaKf>),
 }
 
-/// Linear KF on 3-D position fixes (4.2.1): `PositionKf(model="cv"|"ca", dt=0.1, q=0.05, r=0.01)`
-/// with `r` a variance or three; `.step(z_or_None) -> state` (position, velocity[, acceleration]).
-/// `None` predicts only (2.10); outliers beyond the χ² gate are rejected and counted (`.rejected`).
+impl PositionFilter {
+    fn new(
+        constant_acceleration: bool,
+        dt: f64,
+        q: f64,
+        r: Vector3<f64>,
+        p0: Vector3<f64>,
+    ) -> Self {
+        if constant_acceleration {
+            Self::Ca(Box::new(CaKf::constant_acceleration(dt, q, r, p0)))
+        } else {
+            Self::Cv(Box::new(CvKf::constant_velocity(dt, q, r, p0)))
+        }
+    }
+}
+
+/// Linear KF on 3-D position fixes (4.2.1): `PositionKf(model="cv"|"ca", dt=0.1, q=0.05, r=0.01,
+/// p0=None)` with `r` a variance or three; `.step(z_or_None) -> state` (position,
+/// velocity[, acceleration]). The filter starts at `p0` (position variance `r`), or at the
+/// first fix when `p0` is None (a `step(None)` before any fix then raises `ValueError`).
+/// `None` predicts only (2.10); outliers beyond the χ² gate are rejected and counted
+/// (`.rejected`).
 #[pyclass(name = "PositionKf", module = "pyquad", unsendable)]
 pub struct PyPositionKf {
-    filter: PositionFilter,
+    /// None until the first fix when no `p0` was given.
+    filter: Option<PositionFilter>,
+    constant_acceleration: bool,
+    dt: f64,
+    q: f64,
+    r: Vector3<f64>,
 }
 
 #[pymethods]
 impl PyPositionKf {
     #[new]
-    #[pyo3(signature = (model = "ca", dt = 0.1, q = 0.05, r = None))]
-    fn new(model: &str, dt: f64, q: f64, r: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+    #[pyo3(signature = (model = "ca", dt = 0.1, q = 0.05, r = None, p0 = None))]
+    fn new(
+        model: &str,
+        dt: f64,
+        q: f64,
+        r: Option<&Bound<'_, PyAny>>,
+        p0: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
         let dt = read_scalar(dt, "dt")?;
         let q = read_scalar(q, "q")?;
         if !(dt > 0.0 && q > 0.0) {
@@ -141,16 +171,23 @@ impl PyPositionKf {
         if r.iter().any(|v| !(*v > 0.0)) {
             return Err(PyValueError::new_err("`r` must be positive"));
         }
-        let filter = match model {
-            "cv" => PositionFilter::Cv(Box::new(CvKf::constant_velocity(dt, q, r, r * 10.0))),
-            "ca" => PositionFilter::Ca(Box::new(CaKf::constant_acceleration(dt, q, r, r * 10.0))),
+        let constant_acceleration = match model {
+            "cv" => false,
+            "ca" => true,
             other => {
                 return Err(PyValueError::new_err(format!(
                     "`model` must be \"cv\" or \"ca\", got {other:?}"
                 )));
             }
         };
-        Ok(Self { filter })
+        let p0: Option<Vector3<f64>> = p0.map(|p| read_vector(p, "p0")).transpose()?;
+        Ok(Self {
+            filter: p0.map(|p0| PositionFilter::new(constant_acceleration, dt, q, r, p0)),
+            constant_acceleration,
+            dt,
+            q,
+            r,
+        })
     }
 
     #[pyo3(signature = (z = None))]
@@ -160,7 +197,22 @@ impl PyPositionKf {
         z: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let z: Option<Vector3<f64>> = z.map(|z| read_vector(z, "z")).transpose()?;
-        let state = match &mut self.filter {
+        let filter = match (&mut self.filter, z) {
+            (Some(filter), _) => filter,
+            (None, Some(first)) => self.filter.insert(PositionFilter::new(
+                self.constant_acceleration,
+                self.dt,
+                self.q,
+                self.r,
+                first,
+            )),
+            (None, None) => {
+                return Err(PyValueError::new_err(
+                    "no position yet: give `p0` or a first fix",
+                ));
+            }
+        };
+        let state = match filter {
             PositionFilter::Cv(f) => {
                 f.step(z.as_ref()).map_err(value_error)?;
                 f.x.as_slice().to_vec()
@@ -177,8 +229,9 @@ impl PyPositionKf {
     #[getter]
     fn rejected(&self) -> u64 {
         match &self.filter {
-            PositionFilter::Cv(f) => u64::from(f.stats.gated),
-            PositionFilter::Ca(f) => u64::from(f.stats.gated),
+            Some(PositionFilter::Cv(f)) => u64::from(f.stats.gated),
+            Some(PositionFilter::Ca(f)) => u64::from(f.stats.gated),
+            None => 0,
         }
     }
 }

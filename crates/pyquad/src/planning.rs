@@ -40,6 +40,12 @@ pub fn formation_reference<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let (shape, positions) = read_array(positions, "positions", &[None, Some(2)])?;
     let n = shape[0];
+    // (before the distances: a scalar side builds an n × n table)
+    if !(3..=6).contains(&n) {
+        return Err(PyValueError::new_err(format!(
+            "pyquad supports 3 to 6 agents, got {n}"
+        )));
+    }
     if i >= n {
         return Err(PyValueError::new_err(format!(
             "`i` = {i} but there are {n} agents"

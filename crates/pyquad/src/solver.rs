@@ -10,6 +10,10 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+/// The longest horizon `Fmpc` takes (the controller profiles allow 1000): the workspace is
+/// allocated per stage, and a horizon from a typo should be an error, not an out-of-memory abort.
+const MAX_HORIZON: usize = 100_000;
+
 /// Reads a matrix of shape `(rows, cols)` (`None` = any).
 fn read_matrix(
     obj: &Bound<'_, PyAny>,
@@ -140,8 +144,15 @@ impl PyFmpc {
         let q = read_matrix(q, "Q", Some(n), Some(n))?;
         let r = read_matrix(r, "R", Some(m), Some(m))?;
         let qf = read_matrix(qf, "Qf", Some(n), Some(n))?;
-        if t == 0 {
-            return Err(PyValueError::new_err("`T` must be at least 1"));
+        if n == 0 || m == 0 {
+            return Err(PyValueError::new_err(format!(
+                "`A` and `B` must have at least one state and one input, got n = {n}, m = {m}"
+            )));
+        }
+        if !(1..=MAX_HORIZON).contains(&t) {
+            return Err(PyValueError::new_err(format!(
+                "`T` must be 1 to {MAX_HORIZON}, got {t}"
+            )));
         }
         let kappa = read_scalar(kappa, "kappa")?;
         let horizon = DynHorizon(t);

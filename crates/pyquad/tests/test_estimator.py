@@ -37,7 +37,7 @@ def test_ca_kf_lags_less_than_cv_on_a_ramp():
     dt, a = 0.1, 0.5
     lags = {}
     for model in ("cv", "ca"):
-        kf = pyquad.PositionKf(model=model, dt=dt, q=0.05, r=0.01)
+        kf = pyquad.PositionKf(model=model, dt=dt, q=0.05, r=0.01, p0=[0.0, 0.0, 1.0])
         errs = []
         for k in range(300):
             t = k * dt
@@ -134,3 +134,20 @@ def test_position_floor_is_the_steady_state_of_the_optimal_filter():
     assert floor["sigma"] > 0.02
     with pytest.raises(ValueError, match="fix_rate_hz"):
         pyquad.position_floor(accel, gyro, fix, -1.0)
+    with pytest.raises(ValueError, match="fix rate below"):
+        pyquad.position_floor(accel, gyro, fix, 1e-300)
+
+
+def test_a_position_kf_without_p0_starts_at_its_first_fix():
+    # Fixes around (3, 3, 2), far outside the gate of a filter started at the origin.
+    rng = np.random.default_rng(2)
+    here = np.array([3.0, 3.0, 2.0])
+    kf = pyquad.PositionKf(model="cv", dt=0.1, q=0.05, r=0.01)
+    with pytest.raises(ValueError, match="p0"):
+        kf.step(None)
+    for _ in range(50):
+        x = kf.step(here + rng.normal(0.0, 0.1, 3))
+    assert kf.rejected == 0
+    np.testing.assert_allclose(x[:3], here, atol=0.1)
+    started = pyquad.PositionKf(model="ca", p0=[1.0, 2.0, 3.0])
+    np.testing.assert_allclose(started.step(None)[:3], [1.0, 2.0, 3.0])

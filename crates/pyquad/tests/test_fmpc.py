@@ -75,6 +75,11 @@ def test_bad_input_raises_value_error():
         mpc.solve([np.nan, 0.0])
     with pytest.raises(ValueError, match="`x_ref`"):
         mpc.solve([0.0, 0.0], x_ref=np.zeros((3, 2)))
+    # sizes that would panic or exhaust memory are refused up front
+    with pytest.raises(ValueError, match="one input"):
+        pyquad.Fmpc(a, np.zeros((2, 0)), q, np.zeros((0, 0)), q, 5, 1e-3, 5, np.zeros((5, 0)), np.zeros((5, 0)))
+    with pytest.raises(ValueError, match="`T`"):
+        pyquad.Fmpc(a, b, q, r, q, 2**62, 1e-3, 5, [-1.0], [1.0])
 
 
 def formation_axis(dt=0.1):

@@ -58,6 +58,9 @@ def test_bad_input_names_the_argument():
         planner.formation_reference(0, np.zeros((3, 3)), 1.0)
     with pytest.raises(ValueError, match="`i`"):
         planner.formation_reference(5, np.zeros((3, 2)), 1.0)
+    # (refused before the n x n distance table of a scalar side is built)
+    with pytest.raises(ValueError, match="3 to 6 agents"):
+        planner.formation_reference(0, np.zeros((100_000, 2)), 1.0)
     with pytest.raises(ValueError, match="r_obs_lim"):
         planner.Avoidance(r_obs=1.0, r_obs_lim=0.5)
     with pytest.raises(ValueError, match="`target`"):

@@ -14,6 +14,12 @@ use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// Plant steps a scenario may simulate (14 h at 400 Hz).
+const MAX_PLANT_STEPS: f64 = 2.0e7;
+/// Control steps of all vehicles together a scenario may simulate (each is kept in the run's
+/// traces).
+const MAX_VEHICLE_CONTROL_STEPS: f64 = 4.0e6;
+
 /// Default plant rate \[Hz\].
 pub const DEFAULT_PLANT_RATE_HZ: f64 = 400.0;
 /// Default controller rate \[Hz\] (the thesis' 40 Hz MPC).
@@ -952,12 +958,29 @@ impl Scenario {
                 ),
             ));
         }
-        if self.duration * self.plant_rate_hz > 1.0e9 {
+        // A run keeps every control step of every vehicle (its trace, ~1 kB each) and the gusts
+        // every plant step: bounds that keep a run in memory, far above an hour's soak (1.4e6
+        // plant steps, 1.4e5 control steps per vehicle).
+        if self.duration * self.plant_rate_hz > MAX_PLANT_STEPS {
             return Err((
                 "duration".to_string(),
                 format!(
-                    "{} s at {} Hz is more than 1e9 plant steps",
+                    "{} s at {} Hz is more than {MAX_PLANT_STEPS:e} plant steps",
                     self.duration, self.plant_rate_hz
+                ),
+            ));
+        }
+        let vehicle_steps =
+            self.duration * self.controller_rate_hz * self.vehicles.len().max(1) as f64;
+        if vehicle_steps > MAX_VEHICLE_CONTROL_STEPS {
+            return Err((
+                "duration".to_string(),
+                format!(
+                    "{} s at {} Hz for {} vehicle(s) is more than {MAX_VEHICLE_CONTROL_STEPS:e} \
+                     control steps in all",
+                    self.duration,
+                    self.controller_rate_hz,
+                    self.vehicles.len()
                 ),
             ));
         }

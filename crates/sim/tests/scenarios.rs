@@ -260,6 +260,11 @@ fn bad_overrides_are_refused() {
         Some("plant.rate_hz")
     );
     assert_eq!(field("duration", "nan").as_deref(), Some("duration"));
+    // Runs that would not fit in memory (every control step is kept): 2.5e7 s of x_step is
+    // 1e9 control steps; 1e5 s at 400 Hz is 4e7 plant steps. An hour is fine.
+    assert_eq!(field("duration", "2.5e7").as_deref(), Some("duration"));
+    assert_eq!(field("duration", "1e5").as_deref(), Some("duration"));
+    assert!(Scenario::load_with_overrides(&path, &[("duration", "3600")]).is_ok());
 }
 
 #[test]

@@ -127,9 +127,17 @@ class Madgwick:
 class PositionKf:
     """Linear KF on 3-D position fixes (4.2.1), constant velocity ("cv") or acceleration ("ca")."""
 
-    def __new__(cls, model: str = "ca", dt: float = 0.1, q: float = 0.05, r: Union[float, _ArrayLike, None] = None) -> PositionKf: ...
+    def __new__(
+        cls,
+        model: str = "ca",
+        dt: float = 0.1,
+        q: float = 0.05,
+        r: Union[float, _ArrayLike, None] = None,
+        p0: Optional[_ArrayLike] = None,
+    ) -> PositionKf: ...
     def step(self, z: Optional[_ArrayLike] = None) -> _FloatArray:
-        """State after one step; None predicts only (2.10)."""
+        """State after one step; None predicts only (2.10). Without p0 the first fix starts the
+        filter, and None before it raises ValueError."""
     @property
     def rejected(self) -> int:
         """Fixes rejected by the chi-squared gate."""
