@@ -14,18 +14,27 @@ fn fly(scenario: &str) -> SimOutcome {
     run_scenario(scenario, &options, &mut |_| {}).unwrap_or_else(|e| panic!("{scenario}: {e}"))
 }
 
-/// RMS over `t >= from` of `f(true state, estimate)`; only steps with an estimate.
-fn rms_error(out: &SimOutcome, from: f64, f: impl Fn(&model::State, &model::State) -> f64) -> f64 {
+/// `f(true state, estimate)` at each step with `t >= from`; every such step has an estimate.
+fn estimate_errors<'a>(
+    out: &'a SimOutcome,
+    from: f64,
+    f: impl Fn(&model::State, &model::State) -> f64 + 'a,
+) -> Vec<f64> {
     let trace = &out.run.vehicles[0];
-    let (mut sum, mut n) = (0.0, 0usize);
-    for ((t, x), tel) in out.run.t.iter().zip(&trace.states).zip(&trace.telemetry) {
-        if *t >= from {
-            let e = tel.estimate.expect("the observer is initialised");
-            sum += f(x, &e).powi(2);
-            n += 1;
-        }
-    }
-    (sum / n as f64).sqrt()
+    out.run
+        .t
+        .iter()
+        .zip(&trace.states)
+        .zip(&trace.telemetry)
+        .filter(|((t, _), _)| **t >= from)
+        .map(|((_, x), tel)| f(x, &tel.estimate.expect("the observer is initialised")))
+        .collect()
+}
+
+/// RMS over `t >= from` of `f(true state, estimate)` ([`estimate_errors`]).
+fn rms_error(out: &SimOutcome, from: f64, f: impl Fn(&model::State, &model::State) -> f64) -> f64 {
+    let e = estimate_errors(out, from, f);
+    (e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64).sqrt()
 }
 
 /// The optimal filter's steady-state σ of x, y, z at `position` for `out`'s simulated sensors
@@ -60,17 +69,10 @@ fn estimation_floor(out: &SimOutcome, position: &Vector3<f64>) -> [f64; 3] {
     ]
 }
 
-/// Mean over `t >= from` of `f(true state, estimate)`; only steps with an estimate.
+/// Mean over `t >= from` of `f(true state, estimate)` ([`estimate_errors`]).
 fn mean_error(out: &SimOutcome, from: f64, f: impl Fn(&model::State, &model::State) -> f64) -> f64 {
-    let trace = &out.run.vehicles[0];
-    let (mut sum, mut n) = (0.0, 0usize);
-    for ((t, x), tel) in out.run.t.iter().zip(&trace.states).zip(&trace.telemetry) {
-        if *t >= from {
-            sum += f(x, &tel.estimate.expect("the observer is initialised"));
-            n += 1;
-        }
-    }
-    sum / n as f64
+    let e = estimate_errors(out, from, f);
+    e.iter().sum::<f64>() / e.len() as f64
 }
 
 /// Seeds the closed-loop must-shows are asserted over.

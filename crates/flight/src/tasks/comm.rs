@@ -202,9 +202,9 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             };
             if let Err(e) = result {
                 report.count("inbound_invalid", 1);
-                // (an IPC failure ends the task: it must not hide behind a bad packet)
-                if publish_error.is_none() || matches!(e, TaskError::Ipc(_)) {
-                    publish_error = Some(e);
+                // An IPC failure ends the task (after the batch); a bad packet is only counted.
+                if let TaskError::Ipc(e) = e {
+                    publish_error.get_or_insert(e);
                 }
             }
         })
@@ -212,7 +212,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             what: "reading the link".into(),
             source,
         })?;
-        if let Some(TaskError::Ipc(e)) = publish_error {
+        if let Some(e) = publish_error {
             return Err(e.into());
         }
         // The ground link comes up with the flight (before its epoch no sensor task would
