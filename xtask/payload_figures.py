@@ -2,7 +2,8 @@
 
 For each `<run>.mcap` written by `cargo xtask payload`: tether tensions, the payload's distance
 from its reference and its tilt over time, and the x-y paths of the payload and the vehicles
-(with obstacles), as `<run>.png`.
+(with obstacles), as `<run>.png`; a run flown on estimates adds each vehicle's estimated x and z
+against the truth.
 """
 
 import json
@@ -50,7 +51,8 @@ def figure(path):
     if not payload:
         return None
     t = [s["t"] for s in payload]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    estimated = "/vehicle0/estimate" in topics
+    fig, axes = plt.subplots(1, 4 if estimated else 3, figsize=(20 if estimated else 15, 4.2))
     tensions = list(zip(*[s["tensions"] for s in payload]))
     for i, series in enumerate(tensions):
         axes[0].plot(t, series, label=f"tether {i + 1}")
@@ -74,6 +76,25 @@ def figure(path):
         axes[2].add_patch(plt.Circle((o["x"], o["y"]), 0.5, color="tab:red", alpha=0.5))
     axes[2].set(xlabel="x [m]", ylabel="y [m]", title="x-y paths", aspect="equal")
     axes[2].legend(fontsize=8)
+    if estimated:
+        v = 0
+        while f"/vehicle{v}/estimate" in topics:
+            truth, estimate = topics[f"/vehicle{v}/state"], topics[f"/vehicle{v}/estimate"]
+            line = axes[3].plot([s["t"] for s in truth], [s["z"] for s in truth], label=f"z {v + 1} true")
+            colour = line[0].get_color()
+            axes[3].plot(
+                [s["t"] for s in estimate], [s["z"] for s in estimate], "--", color=colour,
+                label=f"z {v + 1} estimate",
+            )
+            v += 1
+        twin = axes[3].twinx()
+        truth, estimate = topics["/vehicle0/state"], topics["/vehicle0/estimate"]
+        twin.plot([s["t"] for s in truth], [s["x"] for s in truth], color="k", label="x 1 true")
+        twin.plot([s["t"] for s in estimate], [s["x"] for s in estimate], "k--", label="x 1 estimate")
+        twin.set_ylabel("x of vehicle 1 [m]")
+        axes[3].set(xlabel="t [s]", ylabel="z [m]", title="estimate (dashed) against truth")
+        axes[3].legend(fontsize=7, loc="lower left")
+        twin.legend(fontsize=7, loc="lower right")
     fig.suptitle(path.stem)
     fig.tight_layout()
     out = path.with_suffix(".png")

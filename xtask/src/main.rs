@@ -343,7 +343,25 @@ fn run_payload() -> Result<(), String> {
         cargo().args(["build", "--release", "-p", "flight"]),
     )?;
     let flight = root().join("target").join("release").join("flight");
-    let report = payload::payload(&root(), &flight)?;
+    let seeds = std::env::var("PAYLOAD_SEEDS").unwrap_or_else(|_| "100".to_string());
+    let started = std::time::Instant::now();
+    let table = output(cargo().args([
+        "run",
+        "--release",
+        "--quiet",
+        "-p",
+        "flight",
+        "--example",
+        "payload_campaign",
+        "--",
+        &seeds,
+    ]))
+    .ok_or("payload campaign: `cargo run --example payload_campaign` failed")?;
+    let campaign = format!(
+        "`cargo run --release -p flight --example payload_campaign -- {seeds}` ({:.0} s):\n\n{table}",
+        started.elapsed().as_secs_f64()
+    );
+    let report = payload::payload(&root(), &flight, &campaign)?;
     println!("{}", std::fs::read_to_string(&report).unwrap_or_default());
     let python = venv_python()?;
     if output(Command::new(&python).args(["-c", "import matplotlib, mcap"])).is_none() {

@@ -588,6 +588,21 @@ fn block_update<const N: usize>(
 /// Sequential scalar updates of states `off..off + 3` with `y` and variances `r` (axes with an
 /// infinite variance skipped), Joseph form `P⁺ = (I − kh) P (I − kh)ᵀ + k r kᵀ` per axis.
 /// `Ok(false)`: `y` not finite, nothing changed.
+/// Adds `delta` to the disturbance block of `x` at `off` when it is finite.
+fn shift_disturbance<const N: usize>(
+    x: &mut SVector<f64, N>,
+    off: usize,
+    delta: &Vector3<f64>,
+) -> bool {
+    if !delta.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    for i in 0..3 {
+        x[off + i] += delta[i];
+    }
+    true
+}
+
 /// [`disturbance_fusion`] with the filter's counters, and the state and covariance restored when
 /// it fails: what both filters' `update_disturbance` do.
 fn disturbance_update<const N: usize>(
@@ -791,6 +806,12 @@ impl Ekf15 {
         disturbance_update(&mut self.x, &mut self.p, &mut self.stats, 12, d, r)
     }
 
+    /// A known change `delta` of the disturbance d̃ \[m/s²\]; see
+    /// [`DecoupledEkf::shift_disturbance`].
+    pub fn shift_disturbance(&mut self, delta: &Vector3<f64>) -> bool {
+        shift_disturbance(&mut self.x, 12, delta)
+    }
+
     /// Current estimate.
     pub fn output(&self) -> EkfOutput {
         let d = Vector3::new(self.x[12], self.x[13], self.x[14]);
@@ -944,6 +965,15 @@ impl DecoupledEkf {
         r: &Vector3<f64>,
     ) -> Result<bool, EkfError> {
         disturbance_update(&mut self.x_pos, &mut self.p_pos, &mut self.stats, 6, d, r)
+    }
+
+    /// A known change `delta` of the disturbance d̃ \[m/s²\] (a feed-forward model's: a
+    /// planned tether pull that changed), added to the estimate without touching its
+    /// covariance. With the model's changes added as they happen, d̃'s random walk (3.74)
+    /// models only what the model does not know, so d̃ is the model's value plus the residual
+    /// the filter learns. Returns false (and changes nothing) for a non-finite `delta`.
+    pub fn shift_disturbance(&mut self, delta: &Vector3<f64>) -> bool {
+        shift_disturbance(&mut self.x_pos, 6, delta)
     }
 
     /// Current estimate.

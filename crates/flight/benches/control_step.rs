@@ -46,9 +46,12 @@ fn control_step_times(samples: usize) -> (Vec<f64>, [f64; 3]) {
         let observation = Observation {
             vehicle: 0,
             t: k as f64 * dt,
-            state: &x,
+            state: Some(&x),
+            initial_position: Vector3::new(0.0, 0.0, 2.0),
+            initial_yaw: 0.0,
             reference: &reference,
             known_disturbance: None,
+            tether: None,
             peers: &[],
             coordination: &sim::Coordination::NONE,
         };
@@ -145,9 +148,12 @@ fn main() {
             let observation = Observation {
                 vehicle: 0,
                 t: 0.0,
-                state: &x,
+                state: Some(&x),
+                initial_position: Vector3::new(0.0, 0.0, 2.0),
+                initial_yaw: 0.0,
                 reference: &reference,
                 known_disturbance: None,
+                tether: None,
                 peers: &[],
                 coordination: &sim::Coordination::NONE,
             };

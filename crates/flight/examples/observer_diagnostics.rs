@@ -14,6 +14,8 @@
 use flight::{Observer, ObserverSettings, SimOptions, run_scenario};
 use model::Params;
 use nalgebra::Vector3;
+use std::cell::RefCell;
+use std::rc::Rc;
 
 fn main() {
     match std::env::args().nth(1).as_deref() {
@@ -196,7 +198,13 @@ struct Probe {
     agent: flight::Agent,
     every: usize,
     steps: usize,
+    /// The line of this step, waiting for the true state the runner records after the step
+    /// (the autopilot is not shown it).
+    pending: Rc<RefCell<Option<PendingLine>>>,
 }
+
+/// A diagnostic line, given the true state.
+type PendingLine = Box<dyn Fn(&model::State) -> String>;
 
 impl sim::Autopilot for Probe {
     type Telemetry = flight::AgentTelemetry;
@@ -209,7 +217,6 @@ impl sim::Autopilot for Probe {
             && let (Some(obs), Some(e)) = (self.agent.observer(), r.1.estimate)
         {
             {
-                let x = observation.state;
                 let s = obs.stats();
                 let es = obs.ekf_stats().unwrap_or_default();
                 let (v, nis) = obs.last_innovation();
@@ -221,39 +228,43 @@ impl sim::Autopilot for Probe {
                     "bias {:+.5} {:+.5} tilt {:+.4} {:+.4} rec {} calrst {}",
                     b.x, b.y, tc.x, tc.y, s.recoveries, s.calibration_restarts
                 );
-                println!(
-                    "t {:5.2} e-x p {:+.3} {:+.3} {:+.3} v {:+.3} {:+.3} {:+.3} att {:+.4} {:+.4} | \
+                let t = observation.t;
+                let line = move |x: &model::State| {
+                    format!(
+                        "t {:5.2} e-x p {:+.3} {:+.3} {:+.3} v {:+.3} {:+.3} {:+.3} att {:+.4} {:+.4} | \
                      d̃F {:+.3} {:+.3} {:+.3} | fixes {} gated {} resid {} ekf-gated {} | innov {:+.3} {:+.3} {:+.3} nis {:6.1} | \
                      σp {:.3} {:.3} {:.3} σv {:.3} {:.3} σd {:.4} {:.4} {:.4}",
-                    observation.t,
-                    e[0] - x[0],
-                    e[1] - x[1],
-                    e[2] - x[2],
-                    e[3] - x[3],
-                    e[4] - x[4],
-                    e[5] - x[5],
-                    e[6] - x[6],
-                    e[7] - x[7],
-                    d[0],
-                    d[1],
-                    d[2],
-                    s.fixes,
-                    s.fixes_gated,
-                    s.fixes_rejected_residual,
-                    es.gated,
-                    v[0],
-                    v[1],
-                    v[2],
-                    nis,
-                    pv[0].sqrt(),
-                    pv[1].sqrt(),
-                    pv[2].sqrt(),
-                    pv[3].sqrt(),
-                    pv[4].sqrt(),
-                    pv[6].sqrt(),
-                    pv[7].sqrt(),
-                    pv[8].sqrt(),
-                );
+                        t,
+                        e[0] - x[0],
+                        e[1] - x[1],
+                        e[2] - x[2],
+                        e[3] - x[3],
+                        e[4] - x[4],
+                        e[5] - x[5],
+                        e[6] - x[6],
+                        e[7] - x[7],
+                        d[0],
+                        d[1],
+                        d[2],
+                        s.fixes,
+                        s.fixes_gated,
+                        s.fixes_rejected_residual,
+                        es.gated,
+                        v[0],
+                        v[1],
+                        v[2],
+                        nis,
+                        pv[0].sqrt(),
+                        pv[1].sqrt(),
+                        pv[2].sqrt(),
+                        pv[3].sqrt(),
+                        pv[4].sqrt(),
+                        pv[6].sqrt(),
+                        pv[7].sqrt(),
+                        pv[8].sqrt(),
+                    )
+                };
+                *self.pending.borrow_mut() = Some(Box::new(line));
             }
         }
         r
@@ -293,6 +304,7 @@ fn diagnose_filter() {
             .unwrap();
     let (mut config, _) = flight::config::load_profile(&scenario.controller_profile).unwrap();
     config.rate_hz = scenario.controller_rate_hz;
+    let pending: Rc<RefCell<Option<PendingLine>>> = Rc::default();
     let mut probes: Vec<Probe> = scenario
         .vehicles
         .iter()
@@ -300,9 +312,15 @@ fn diagnose_filter() {
             agent: flight::Agent::new(v.params, config).unwrap(),
             every,
             steps: 0,
+            pending: pending.clone(),
         })
         .collect();
-    let run = sim::run(&scenario, &mut probes, &mut |_| {}).unwrap();
+    let run = sim::run_observed(&scenario, &mut probes, &mut |_| {}, &mut |view| {
+        if let Some(line) = pending.borrow_mut().take() {
+            println!("{}", line(&view.vehicles[0].states[view.k]));
+        }
+    })
+    .unwrap();
     let obs = probes[0].agent.observer().unwrap();
     println!("observer {:?}\nekf {:?}", obs.stats(), obs.ekf_stats());
     let _ = run;

@@ -1,10 +1,19 @@
 //! The autopilot of one vehicle, without I/O: what runs in the `flight` binary's control task, in
 //! the simulator and from Python alike.
 //!
-//! Full-state feedback, as the thesis' simulations (4.1), unless the scenario simulates sensors:
-//! then the agent flies on the estimate of its [`Observer`] (issue 5, `crate::observer`), fed by
-//! [`Autopilot::sense`], and holds the hover command while the observer initialises. The very
-//! first step (t = 0, before any measurement) still uses the true state.
+//! Full-state feedback on [`Observation::state`] when it is given (the thesis' simulations
+//! (4.1), the oracle mode, and on board the sensor task's estimate); otherwise the agent flies
+//! on the estimate of its [`Observer`] (`crate::observer`), fed by [`Autopilot::sense`], and
+//! holds the hover command (weight plus the planned tether pull) from the first step until the
+//! observer has initialised.
+//!
+//! # Payload feed-forward (thesis 3.36)
+//!
+//! With a tether plan ([`Observation::tether`]: the mission's inverse kinematics of the payload
+//! at its planned pose), the agent feeds forward `D = λ (p̃ − x̃)/‖p̃ − x̃‖` with the planned
+//! tension λ and the planned attachment point p̃ relative to the vehicle's planned position x̃.
+//! The observer is told ([`Observer::set_model_force`]), so that its disturbance estimate is
+//! the residual over the model and the pull is not counted twice.
 //!
 //! # Planner (thesis 2.3, 3.2.6, 3.3.1, 3.3.3)
 //!
@@ -52,7 +61,7 @@ use planner::{
 };
 use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference, Strategy};
 
-use crate::observer::{INIT_TIMEOUT, Observer, ObserverSettings};
+use crate::observer::{Observer, ObserverSettings};
 
 /// The cascade with horizons read from the controller profile.
 pub type FlightCascade = Cascade<DynHorizon, DynHorizon, DynHorizon>;
@@ -140,6 +149,11 @@ pub struct Agent {
     observer: Option<Observer>,
     /// Heading at the first step, the observer's initial yaw (the IMU cannot observe it).
     launch_yaw: Option<f64>,
+    /// The newest estimate flown on: where a hold after a lost estimate holds.
+    last_estimate: Option<model::State>,
+    /// The external force the mission's model predicted at the last step \[N\]
+    /// ([`Observer::set_model_force`]).
+    model_force: Vector3<f64>,
 }
 
 /// Obstacles and peers the avoidance considers at once (more are ignored, farthest first).
@@ -183,6 +197,8 @@ impl Agent {
             avoidance: AvoidanceState::new(),
             observer: None,
             launch_yaw: None,
+            last_estimate: None,
+            model_force: Vector3::zeros(),
         })
     }
 
@@ -307,18 +323,27 @@ impl Autopilot for Agent {
     fn step(&mut self, observation: &Observation<'_>) -> (Pwm, AgentTelemetry) {
         let final_target = *observation.reference;
         let coordination = observation.coordination;
-        self.launch_yaw.get_or_insert(observation.state[8]);
-        // Output feedback: fly on the estimate once the observer is initialised; hold the hover
-        // command until then (at most INIT_TIMEOUT, then full-state feedback).
+        self.launch_yaw
+            .get_or_insert(observation.state.map_or(observation.initial_yaw, |x| x[8]));
+        // Output feedback: fly on the estimate once the observer is initialised. Without a
+        // state to fly on (the first step, before any measurement, and while the observer
+        // initialises) the agent holds the hover command, carrying the weight and the tether
+        // pull the mission's model predicts, at the last known position: the launch pose.
         let estimate = self
             .observer
             .as_ref()
             .and_then(|o| o.state_at(observation.t));
-        let holding = self
-            .observer
-            .as_ref()
-            .is_some_and(|o| !o.is_initialised() && o.running_for() < INIT_TIMEOUT);
-        let state = estimate.as_ref().unwrap_or(observation.state);
+        let given = observation.state.copied();
+        let holding = given.is_none() && estimate.is_none();
+        let launch = {
+            let mut x = model::State::zeros();
+            x.fixed_rows_mut::<3>(0)
+                .copy_from(&observation.initial_position);
+            x[8] = observation.initial_yaw;
+            x
+        };
+        let state = given.or(estimate).or(self.last_estimate).unwrap_or(launch);
+        let state = &state;
         let here = Vector2::new(state[0], state[1]);
         let ts = self.cascade.config().dt();
 
@@ -423,17 +448,44 @@ impl Autopilot for Agent {
             yaw: target.yaw,
             formation,
         };
-        let estimated_force =
-            estimate.and(self.observer.as_ref().and_then(|o| o.disturbance_force()));
-        let disturbance = observation
-            .known_disturbance
-            .or(estimated_force)
-            .unwrap_or_else(Vector3::zeros);
+        // What the mission's model predicts of the external force: a declared known force and
+        // the planned tether pull (3.36) at the planned configuration (the payload's pose is
+        // not observed; the swing about it is the EKF's residual: docs/deviations.md T2).
+        let model_force = observation.known_disturbance.unwrap_or_else(Vector3::zeros)
+            + observation
+                .tether
+                .map_or_else(Vector3::zeros, |plan| plan.force());
+        self.model_force = model_force;
+        let disturbance = if given.is_some() {
+            // Fed the state (full-state feedback, oracle mode, the control task on board): the
+            // known force, else the observer's estimate when one runs.
+            let estimated_force =
+                estimate.and(self.observer.as_ref().and_then(|o| o.disturbance_force()));
+            observation
+                .known_disturbance
+                .or(estimated_force)
+                .or(observation.tether.map(|_| model_force))
+                .unwrap_or_else(Vector3::zeros)
+        } else {
+            // On its own sensors: the model's force plus the residual the EKF learned.
+            match &mut self.observer {
+                Some(observer) => {
+                    observer.set_model_force(&model_force);
+                    observer.disturbance_force().unwrap_or(model_force)
+                }
+                None => model_force,
+            }
+        };
         let output = if holding {
+            let accelerometer = self
+                .observer
+                .as_ref()
+                .filter(|o| o.stats().imu_samples > 0)
+                .map(|o| o.hold_force_z());
             crate::observer::hover_output(
                 self.cascade.params(),
                 self.cascade.last_output(),
-                self.observer.as_ref().map_or(0.0, |o| o.hold_force_z()),
+                accelerometer.unwrap_or(model_force.z),
             )
         } else {
             *self.cascade.step(state, &cascade_target, &disturbance)
@@ -461,6 +513,9 @@ impl Autopilot for Agent {
         packet.len = xs.len().min(ys.len()).min(PREDICTION_CAPACITY);
         self.packet = Some(packet);
         self.formation = formation.map(|f| [f.x, f.y]);
+        if estimate.is_some() {
+            self.last_estimate = estimate;
+        }
 
         (
             output.pwm,
@@ -482,12 +537,14 @@ impl Autopilot for Agent {
             let (params, yaw) = (*self.cascade.params(), self.launch_yaw.unwrap_or(0.0));
             // The command in force since t = 0 (the first step ran before any measurement).
             let input = model::mixer::thrust_torque(&params, &self.cascade.last_output().pwm);
-            // The default settings are valid; should they not be, the agent stays on full-state
-            // feedback rather than fail.
+            // The default settings are valid; should they not be, the agent holds the hover
+            // command (and its failsafe then meets the missing fixes) rather than fail.
+            let model_force = self.model_force;
             self.observer = Observer::new(params, ObserverSettings::default(), yaw)
                 .ok()
                 .map(|mut observer| {
                     observer.set_input(0.0, &input);
+                    observer.set_model_force(&model_force);
                     observer
                 });
         }

@@ -799,7 +799,10 @@ fn main() -> ExitCode {
                             .into_iter()
                             .map(|(_, _, text)| text + "\n")
                             .collect();
-                    let summary = format!("{reactions}{summary}");
+                    let summary = format!(
+                        "{reactions}{summary}\nautopilots: {}",
+                        outcome.scenario.autopilot_inputs()
+                    );
                     let log = outcome
                         .log_path
                         .map(|path| format!("log: {}  (open in Foxglove)", path.display()));

@@ -48,8 +48,10 @@ use nalgebra::Vector3;
 use sim::sensors::{ImuSample, MAX_ANCHORS, RangeSample};
 
 /// Seconds after its first IMU sample within which the observer is expected to initialise.
-/// The [`crate::Agent`] holds the hover command until then; past it (no UWB in the scenario, or
-/// every fix refused) it falls back to the true state and records no estimate.
+/// The sensor task holds the hover command until then; past it (no UWB, or every fix refused)
+/// it flies on the estimate it has. The in-process [`crate::Agent`] holds until the observer
+/// initialises (it is never handed the true state on its own sensors); its failsafe then meets
+/// the missing fixes.
 pub const INIT_TIMEOUT: f64 = 2.0;
 
 /// Time constant of the low-pass on the accelerometer's disturbance before the EKF runs \[s\]:
@@ -102,10 +104,13 @@ pub const TOUCHDOWN_ACCEL: f64 = 5.0;
 const RANGE_GATE: f64 = 10.83;
 
 /// The EKF in the loop: the 15-state filter (3.69)–(3.71) or the decoupled 6 + 9 (3.72)–(3.75).
+/// Held inline, not boxed: the filter starts when the first fix comes after calibration, which
+/// a payload's start can delay past any warm-up, and a step must not touch the heap.
 #[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)]
 enum Filter {
-    Full(Box<Ekf15>),
-    Decoupled(Box<DecoupledEkf>),
+    Full(Ekf15),
+    Decoupled(DecoupledEkf),
 }
 
 impl Filter {
@@ -557,9 +562,12 @@ pub struct Observer {
     last_thrust: Option<f64>,
     /// The accelerometer's disturbance, low-passed ([`ObserverSettings::tilt_time_constant`]).
     accel_disturbance_lp: Option<Vector3<f64>>,
-    /// The EKF's d̃, low-passed for the feed-forward
-    /// ([`ObserverSettings::feedforward_time_constant`]).
+    /// The residual of the EKF's d̃ over the model's force (`d̃ − D_model/m`), low-passed for
+    /// the feed-forward ([`ObserverSettings::feedforward_time_constant`]).
     feedforward_disturbance: Option<Vector3<f64>>,
+    /// The external force the mission's model feeds forward ([`Observer::set_model_force`])
+    /// \[N, world frame\].
+    model_force: Vector3<f64>,
     /// The vehicle rests on the ground ([`Observer::set_on_ground`]).
     on_ground: bool,
     /// A landing nears the ground ([`Observer::set_expect_contact`]).
@@ -625,6 +633,7 @@ impl Observer {
             last_thrust: None,
             accel_disturbance_lp: None,
             feedforward_disturbance: None,
+            model_force: Vector3::zeros(),
             on_ground: false,
             expect_contact: false,
             touched_down: false,
@@ -939,10 +948,12 @@ impl Observer {
                     let tilt = x[6].cos() * x[7].cos();
                     ekf.rest(self.params.gravity - thrust_now / self.params.mass * tilt);
                 }
+                // The residual over the model's force: the part the filter learned.
+                let model = self.model_force / self.params.mass;
                 let d = if self.on_ground || self.touched_down {
-                    Vector3::zeros() // the ground's push is no disturbance to fly against
+                    -model // the ground's push is no disturbance to fly against
                 } else {
-                    ekf.output().disturbance
+                    ekf.output().disturbance - model
                 };
                 if self.on_ground || self.touched_down {
                     self.feedforward_disturbance = Some(d);
@@ -983,11 +994,21 @@ impl Observer {
                         h / (HOLD_DISTURBANCE_TIME_CONSTANT + h)
                     };
                     self.hold_disturbance += (shown - self.hold_disturbance) * blend;
+                    // The dead reckoning integrates what the accelerometer shows now: the
+                    // low-pass (the hold's, against noise in the command) lags a change of the
+                    // pull by its time constant, which became a velocity error the EKF then
+                    // started from (a payload lighter than the mission's: 7 cm/s, a 0.15 m
+                    // altitude error for seconds). A saturated sample shows nothing: the hold's.
+                    let shown_z = if saturated {
+                        self.hold_disturbance.z
+                    } else {
+                        shown.z
+                    };
                     let axis = model::rotation::zyx_thrust_axis(roll, pitch, yaw);
                     let a = axis * (u[0] / self.params.mass)
                         - self.dr_v * (self.params.air_friction / self.params.mass)
                         - Vector3::z() * self.params.gravity
-                        + Vector3::z() * self.hold_disturbance.z;
+                        + Vector3::z() * shown_z;
                     self.dr_s += self.dr_v * h + a * (0.5 * h * h);
                     self.dr_v += a * h;
                 }
@@ -1013,17 +1034,21 @@ impl Observer {
                 }
                 settings.initial_covariance = p0;
                 let filter = if self.settings.full_ekf {
-                    Ekf15::new(self.params, settings, &x0).map(|f| Filter::Full(Box::new(f)))
+                    Ekf15::new(self.params, settings, &x0).map(Filter::Full)
                 } else {
-                    DecoupledEkf::new(self.params, settings, &x0)
-                        .map(|f| Filter::Decoupled(Box::new(f)))
+                    DecoupledEkf::new(self.params, settings, &x0).map(Filter::Decoupled)
                 };
-                // The accelerometer has shown the vertical pull since the start: begin there.
+                // The accelerometer has shown the vertical pull since the start: begin there;
+                // horizontally at the model's pull (the fixes correct it).
                 let filter = filter.map(|mut f| {
-                    let dz = self.hold_disturbance.z;
+                    let d = Vector3::new(
+                        self.model_force.x / self.params.mass,
+                        self.model_force.y / self.params.mass,
+                        self.hold_disturbance.z,
+                    );
                     match &mut f {
-                        Filter::Full(e) => e.x[14] = dz,
-                        Filter::Decoupled(e) => e.x_pos[8] = dz,
+                        Filter::Full(e) => e.x.fixed_rows_mut::<3>(12).copy_from(&d),
+                        Filter::Decoupled(e) => e.x_pos.fixed_rows_mut::<3>(6).copy_from(&d),
                     }
                     f
                 });
@@ -1337,9 +1362,45 @@ impl Observer {
         }
     }
 
-    /// The estimated external force `m d̃` \[N, world frame\], once initialised.
+    /// The external force the controller feeds forward \[N, world frame\], once initialised:
+    /// the model's force ([`Observer::set_model_force`]) plus the filter's residual `m d̃ −
+    /// D_model`, low-passed ([`ObserverSettings::feedforward_time_constant`]). Without a model
+    /// this is the low-passed `m d̃`.
     pub fn disturbance_force(&self) -> Option<Vector3<f64>> {
-        self.feedforward_disturbance.map(|d| d * self.params.mass)
+        self.feedforward_disturbance
+            .map(|d| self.model_force + d * self.params.mass)
+    }
+
+    /// The external force the mission's model predicts for the coming period \[N, world
+    /// frame\]: the planned tether pull (3.36) the controller feeds forward. The EKF's d̃ is
+    /// moved by each change of it ([`estimator::DecoupledEkf::shift_disturbance`]), so that the
+    /// filter learns only the residual the model misses and the pull is not counted twice;
+    /// before the first IMU sample it is also the hover hold's start. Non-finite forces are
+    /// refused (counted with the inputs); the previous one is kept.
+    pub fn set_model_force(&mut self, force: &Vector3<f64>) {
+        if !force.iter().all(|v| v.is_finite()) {
+            self.stats.inputs_rejected = self.stats.inputs_rejected.saturating_add(1);
+            return;
+        }
+        let delta = (force - self.model_force) / self.params.mass;
+        match &mut self.ekf {
+            Some(Filter::Full(f)) => {
+                f.shift_disturbance(&delta);
+            }
+            Some(Filter::Decoupled(f)) => {
+                f.shift_disturbance(&delta);
+            }
+            None if self.stats.imu_samples == 0 => {
+                self.hold_disturbance = force / self.params.mass;
+            }
+            None => {}
+        }
+        self.model_force = *force;
+    }
+
+    /// The model's force in use ([`Observer::set_model_force`]) \[N\].
+    pub fn model_force(&self) -> Vector3<f64> {
+        self.model_force
     }
 
     /// Madgwick's attitude `(roll, pitch, yaw)`.

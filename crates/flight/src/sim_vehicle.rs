@@ -6,7 +6,7 @@
 //! deadline misses makes it land.
 //!
 //! The failsafe hears what the flight's sensor task hears: a UWB fix on every range
-//! measurement (with full-state feedback, every step: the true state is a perfect fix), a peer
+//! measurement (with full-state feedback, every step: the given state is a perfect fix), a peer
 //! whenever a newer packet of it is delivered, and the control step's command with its
 //! deadline-miss streak. Without faults no trigger fires, and the vehicle flies exactly the
 //! [`Agent`]'s commands.
@@ -71,20 +71,27 @@ impl Autopilot for SimVehicle {
 
     fn step(&mut self, observation: &Observation<'_>) -> (Pwm, AgentTelemetry) {
         let t = observation.t;
-        // The failsafe judges on what the vehicle knows: its estimate (output feedback) or
-        // the true state.
+        // The failsafe judges on what the vehicle knows: its estimate (output feedback), the
+        // state it is given (full-state feedback), or before either the launch pose.
         let known = self
             .agent
             .observer()
             .and_then(|o| o.state_at(t))
             .filter(|x| x.iter().all(|v| v.is_finite()))
-            .unwrap_or(*observation.state);
+            .or(observation.state.copied())
+            .unwrap_or_else(|| {
+                let mut x = model::State::zeros();
+                x.fixed_rows_mut::<3>(0)
+                    .copy_from(&observation.initial_position);
+                x[8] = observation.initial_yaw;
+                x
+            });
         let position = Vector3::new(known[0], known[1], known[2]);
         let settings = self.settings;
         let failsafe = self
             .failsafe
             .get_or_insert_with(|| Failsafe::airborne(settings, t, &position));
-        if self.agent.observer().is_none() {
+        if self.agent.observer().is_none() && observation.state.is_some() {
             failsafe.fix(t);
         }
         for peer in observation.peers {

@@ -224,6 +224,7 @@ pub fn run_scenario(
         ("controller_profile", profile_text),
         ("params", params.join("\n# next vehicle\n")),
         ("software_version", env!("CARGO_PKG_VERSION").to_string()),
+        ("autopilot_inputs", scenario.autopilot_inputs().to_string()),
         (
             "realtime_priorities",
             "not applicable (simulation)".to_string(),

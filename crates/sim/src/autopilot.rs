@@ -15,19 +15,62 @@ pub struct Reference {
     pub yaw: f64,
 }
 
-/// What an autopilot sees at a control step. Full-state feedback for now (thesis 4.1).
+/// The mission's plan for the tether of one vehicle at the payload pose in force: what the
+/// vehicle is told of the payload (its believed mass, the attachment points and tether lengths,
+/// the planned pose, through the inverse kinematics (3.27)–(3.35)), never what the simulator
+/// flies.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TetherPlan {
+    /// Planned tension λ_i \[N\] (inverse kinematics with the mission's payload mass).
+    pub tension: f64,
+    /// The attachment point p̃_i relative to the vehicle's planned position x̃_i \[m, world
+    /// frame\]: `p̃_i − x̃_i`, of length l_i.
+    pub offset: Vector3<f64>,
+}
+
+impl TetherPlan {
+    /// The planned pull on the vehicle, (3.36) at the planned configuration:
+    /// `D = λ (p̃ − x̃)/‖p̃ − x̃‖`. Zero for a degenerate or non-finite plan.
+    pub fn force(&self) -> Vector3<f64> {
+        let force =
+            model::payload::tether_force_on_agent(&Vector3::zeros(), &self.offset, self.tension);
+        if force.iter().all(|v| v.is_finite()) {
+            force
+        } else {
+            Vector3::zeros()
+        }
+    }
+}
+
+/// What an autopilot sees at a control step.
+///
+/// On its own sensors (a scenario with `[sensors]`, not in oracle mode) a vehicle gets no
+/// state here: it flies on what [`Autopilot::sense`] delivered, its peers' packets and the
+/// mission (reference, launch pose, tether plan). The simulator's truth reaches it only in the
+/// full-state scenarios of thesis 4.1 (no `[sensors]`) and in the named oracle mode
+/// (`[payload] oracle = true`).
 pub struct Observation<'a> {
     /// Index of the vehicle in the scenario (and in the autopilot slice).
     pub vehicle: usize,
     /// Time since the start of the run \[s\].
     pub t: f64,
-    /// The true state.
-    pub state: &'a model::State,
+    /// The state to fly on when the autopilot does not estimate it itself: the simulator's
+    /// true state in full-state scenarios and in oracle mode, the sensor task's estimate on
+    /// board; None when the vehicle flies on its own sensors.
+    pub state: Option<&'a model::State>,
+    /// Where the mission placed the vehicle, at rest and level, at t = 0 \[m\].
+    pub initial_position: Vector3<f64>,
+    /// The vehicle's heading at t = 0, from the mission \[rad\].
+    pub initial_yaw: f64,
     /// The reference in force at `t`.
     pub reference: &'a Reference,
-    /// The true external force on the vehicle [N, world frame] when the scenario feeds it
-    /// forward, else None.
+    /// An external force the mission declares and feeds forward (`[[disturbances]]` with
+    /// `feedforward = true`) [N, world frame]; in oracle mode also the simulator's true
+    /// tether force. None otherwise.
     pub known_disturbance: Option<Vector3<f64>>,
+    /// The mission's plan of this vehicle's tether at the payload pose in force, when the
+    /// scenario carries a payload with the model feed-forward (`[payload] feedforward`).
+    pub tether: Option<TetherPlan>,
     /// The newest delivered packet of each peer (by sender index; peers that have not delivered
     /// yet are absent), or the current packets for the centralized strategy; empty without a
     /// network (see [`crate::network`]).

@@ -115,10 +115,12 @@ pub mod scenario;
 pub mod sensors;
 pub mod world;
 
-pub use autopilot::{Autopilot, Observation, Reference};
+pub use autopilot::{Autopilot, Observation, Reference, TetherPlan};
 pub use faults::{Fault, FaultKind};
 pub use gusts::{GustField, Gusts};
-pub use metrics::{AxisMetrics, Metrics, PayloadMetrics, VehicleMetrics};
+pub use metrics::{
+    AxisMetrics, Metrics, PayloadMetrics, TransportBounds, TransportCheck, VehicleMetrics,
+};
 pub use network::{
     Advance, Coordination, Network, NetworkConfig, PREDICTION_CAPACITY, Packet, PlannerConfig,
     PredictionIndex, ScheduleConfig, Strategy,

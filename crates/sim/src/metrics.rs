@@ -764,3 +764,172 @@ mod tests {
         assert_eq!(wrap_angle(PI), PI);
     }
 }
+
+/// What a payload transport must meet (the bounds of a run flown on estimates; defaults: the
+/// cooperative-transport acceptance of `results/payload.md`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TransportBounds {
+    /// The bounds on tilt, slack, altitude and PWM apply from this time on \[s\].
+    pub from: f64,
+    /// Largest distance of the payload from its target at the end \[m\].
+    pub final_error: f64,
+    /// Largest tilt error of the payload \[°\].
+    pub tilt_deg: f64,
+    /// Largest altitude error of any vehicle \[m\].
+    pub altitude_error: f64,
+    /// Smallest PWM headroom from either end of the range \[%\].
+    pub pwm_headroom: f64,
+    /// Smallest distance between two vehicles \[m\].
+    pub separation: f64,
+}
+
+impl Default for TransportBounds {
+    fn default() -> Self {
+        Self {
+            from: 1.0,
+            final_error: 0.10,
+            tilt_deg: 5.0,
+            altitude_error: 0.15,
+            pwm_headroom: 5.0,
+            separation: 1.0,
+        }
+    }
+}
+
+/// How a payload run did against [`TransportBounds`], each figure over `t ≥ from` where the
+/// bound says so.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TransportCheck {
+    /// The bounds checked.
+    pub bounds: TransportBounds,
+    /// Distance of the payload from its target at the end \[m\].
+    pub final_error: f64,
+    /// Largest tilt error of the payload (from `from`) \[°\].
+    pub max_tilt_deg: f64,
+    /// Tethers that went slack after `from`.
+    pub slack_events: usize,
+    /// Ground contacts of any vehicle (whole run).
+    pub ground_contacts: usize,
+    /// Largest `|z − z_ref|` of any vehicle (from `from`) \[m\].
+    pub max_altitude_error: f64,
+    /// Smallest distance of an applied PWM from 0 or 100 % (from `from`) \[%\].
+    pub min_pwm_headroom: f64,
+    /// Closest any vehicle came to an obstacle's centre, with the scenario's r_obs \[m\].
+    pub obstacle: Option<(f64, f64)>,
+    /// Closest two vehicles came (whole run) \[m\].
+    pub min_separation: Option<f64>,
+}
+
+impl TransportCheck {
+    /// The figures of `run` of `scenario` (which must carry a payload: None otherwise).
+    pub fn of<T>(
+        run: &RunResult<T>,
+        scenario: &crate::Scenario,
+        bounds: TransportBounds,
+    ) -> Option<Self> {
+        let payload = run.payload.as_ref()?;
+        let after = |k: usize| run.t[k] >= bounds.from - 1e-9;
+        let mut max_tilt: f64 = 0.0;
+        for (k, (s, r)) in payload.states.iter().zip(&payload.references).enumerate() {
+            if after(k) {
+                let desired = crate::payload::pose_orientation(r);
+                let normal = s.orientation * nalgebra::Vector3::z();
+                max_tilt = max_tilt.max(normal.angle(&(desired * nalgebra::Vector3::z())));
+            }
+        }
+        let final_error = match (payload.states.last(), payload.references.last()) {
+            (Some(s), Some(r)) => (s.position - r.position).norm(),
+            _ => f64::INFINITY,
+        };
+        let mut max_altitude: f64 = 0.0;
+        let mut headroom = f64::INFINITY;
+        for v in &run.vehicles {
+            for (k, (x, r)) in v.states.iter().zip(&v.references).enumerate() {
+                if after(k) {
+                    max_altitude = max_altitude.max((x[2] - r.position.z).abs());
+                }
+            }
+            // The last sample's command is never applied.
+            for (k, pwm) in v.pwm.iter().enumerate().take(v.pwm.len().saturating_sub(1)) {
+                if after(k) {
+                    for u in pwm.iter() {
+                        headroom = headroom.min(u.min(100.0 - u));
+                    }
+                }
+            }
+        }
+        let r_obs = scenario.coordination.planner.r_obs;
+        Some(Self {
+            bounds,
+            final_error,
+            max_tilt_deg: max_tilt.to_degrees(),
+            slack_events: payload
+                .slack_times
+                .iter()
+                .filter(|&&t| t > bounds.from)
+                .count(),
+            ground_contacts: run
+                .events
+                .iter()
+                .filter(|e| matches!(e, Event::GroundContact(_)))
+                .count(),
+            max_altitude_error: max_altitude,
+            min_pwm_headroom: headroom,
+            obstacle: run.metrics.min_obstacle_distance.map(|d| (d, r_obs)),
+            min_separation: run.metrics.min_inter_vehicle_distance,
+        })
+    }
+
+    /// Each bound not met, as a sentence naming the figure and the bound (empty: all met).
+    pub fn violations(&self) -> Vec<String> {
+        let b = &self.bounds;
+        let mut out = Vec::new();
+        if !(self.final_error <= b.final_error) {
+            out.push(format!(
+                "payload ends {:.3} m from its target (bound {:.2} m)",
+                self.final_error, b.final_error
+            ));
+        }
+        if !(self.max_tilt_deg < b.tilt_deg) {
+            out.push(format!(
+                "payload tilt error {:.2}° after {:.1} s (bound {:.1}°)",
+                self.max_tilt_deg, b.from, b.tilt_deg
+            ));
+        }
+        if self.slack_events > 0 {
+            out.push(format!(
+                "{} tether slack events after {:.1} s",
+                self.slack_events, b.from
+            ));
+        }
+        if self.ground_contacts > 0 {
+            out.push(format!("{} ground contacts", self.ground_contacts));
+        }
+        if !(self.max_altitude_error < b.altitude_error) {
+            out.push(format!(
+                "altitude error {:.3} m after {:.1} s (bound {:.2} m)",
+                self.max_altitude_error, b.from, b.altitude_error
+            ));
+        }
+        if !(self.min_pwm_headroom >= b.pwm_headroom) {
+            out.push(format!(
+                "PWM headroom {:.1} % after {:.1} s (bound {:.1} %)",
+                self.min_pwm_headroom, b.from, b.pwm_headroom
+            ));
+        }
+        if let Some((d, r_obs)) = self.obstacle
+            && !(d >= r_obs)
+        {
+            out.push(format!("{d:.3} m from an obstacle (r_obs {r_obs:.2} m)"));
+        }
+        if let Some(d) = self.min_separation
+            && !(d >= b.separation)
+        {
+            out.push(format!(
+                "vehicles {d:.3} m apart (bound {:.1} m)",
+                b.separation
+            ));
+        }
+        out
+    }
+}

@@ -110,6 +110,8 @@ pub struct PayloadTrace {
     pub tensions: Vec<Vec<f64>>,
     /// Tethers going from taut to slack, counted at the plant rate.
     pub slack_events: usize,
+    /// When each of those happened \[s\].
+    pub slack_times: Vec<f64>,
     /// Smallest tension at the plant rate (after the first payload step) \[N\].
     pub min_tension: f64,
     /// Largest tension at the plant rate \[N\].
@@ -221,13 +223,16 @@ pub fn run_observed<A: Autopilot>(
         references: Vec::with_capacity(steps + 1),
         tensions: vec![Vec::with_capacity(steps + 1); p.body.tethers()],
         slack_events: 0,
+        slack_times: Vec::new(),
         min_tension: f64::INFINITY,
         max_tension: 0.0,
     });
     let mut taut = vec![true; n];
     let mut tether_forces = vec![Vector3::<f64>::zeros(); n];
     let mut disturbances = vec![Vector3::<f64>::zeros(); n];
-    let payload_feedforward = scenario.payload.as_ref().is_some_and(|p| p.feedforward);
+    // What the autopilots may be handed of the simulator's truth (Observation's docs).
+    let true_state = scenario.feeds_true_state();
+    let true_tether_forces = scenario.feeds_true_tether_forces();
 
     for k in 0..=steps {
         let t = k as f64 / rate;
@@ -289,15 +294,22 @@ pub fn run_observed<A: Autopilot>(
                 }
                 Strategy::Decentralized | Strategy::Distributed => peers.extend(network.peers(i)),
             }
+            let spec = &scenario.vehicles[i];
             let observation = Observation {
                 vehicle: i,
                 t,
-                state: &state,
+                state: true_state.then_some(&state),
+                initial_position: spec.initial_position,
+                initial_yaw: spec.initial_yaw,
                 reference: &reference,
-                known_disturbance: match (scenario.known_disturbance_at(i, t), payload_feedforward)
-                {
+                known_disturbance: match (scenario.known_disturbance_at(i, t), true_tether_forces) {
                     (known, false) => known,
                     (known, true) => Some(known.unwrap_or_else(Vector3::zeros) + tether_forces[i]),
+                },
+                tether: if on_arrival {
+                    scenario.tether_plan_of_set(i, set)
+                } else {
+                    scenario.tether_plan_at(i, t)
                 },
                 peers: &peers,
                 coordination,
@@ -368,7 +380,7 @@ pub fn run_observed<A: Autopilot>(
         if k == steps {
             break;
         }
-        for _ in 0..sub {
+        for substep in 0..sub {
             world.step(&mut |out| match out {
                 WorldOutput::Contact(contact) => events.push(Event::GroundContact(contact)),
                 WorldOutput::Measurement(i, measurement) => {
@@ -386,6 +398,9 @@ pub fn run_observed<A: Autopilot>(
                     let now_taut = tension >= SLACK_TENSION;
                     if taut[i] && !now_taut {
                         trace.slack_events += 1;
+                        trace
+                            .slack_times
+                            .push(t + (substep + 1) as f64 / scenario.plant_rate_hz);
                     }
                     taut[i] = now_taut;
                 }

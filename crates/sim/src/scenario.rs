@@ -96,8 +96,20 @@ pub struct PayloadSpec {
     /// Desired poses; the vehicles' references and the formation distances are derived from
     /// them by inverse kinematics when the file does not give them.
     pub references: Vec<TimedPayloadPose>,
-    /// Pass the true tether forces to the autopilots as a known disturbance (3.36).
+    /// The mission's payload mass \[kg\]: what the vehicles believe (their tether plans'
+    /// tensions); `body.mass` is what the simulator flies. Equal unless the file gives
+    /// `mission_mass` (a mass-mismatch study).
+    pub mission_mass: f64,
+    /// Feed the planned tether pull forward (3.36) from the mission's payload model
+    /// ([`crate::Observation::tether`]): default true.
     pub feedforward: bool,
+    /// The named oracle mode, for comparison only: the autopilots are handed the simulator's
+    /// true state and, with `feedforward`, its true tether forces instead of the model's.
+    /// Required without `[sensors]` (the vehicles then fly on the true state); default false.
+    pub oracle: bool,
+    /// Each vehicle's tether plan at the initial pose (index 0) and at each reference (index
+    /// j + 1): inverse kinematics with [`PayloadSpec::mission_mass`].
+    pub tether_plans: Vec<Vec<crate::TetherPlan>>,
     /// Rapier solver substeps per plant step.
     pub solver_iterations: usize,
 }
@@ -214,7 +226,11 @@ struct RawPayload {
     #[serde(default)]
     initial_attitude: [f64; 3],
     #[serde(default)]
+    mission_mass: Option<f64>,
+    #[serde(default = "default_true")]
     feedforward: bool,
+    #[serde(default)]
+    oracle: bool,
     #[serde(default = "default_solver_iterations")]
     solver_iterations: usize,
     #[serde(default)]
@@ -388,7 +404,9 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("inertia", Leaf),
             ("initial_position", Leaf),
             ("initial_attitude", Leaf),
+            ("mission_mass", Leaf),
             ("feedforward", Leaf),
+            ("oracle", Leaf),
             ("solver_iterations", Leaf),
             ("references", Array(Kind::PayloadReference)),
         ],
@@ -685,6 +703,13 @@ fn payload_from_raw(p: &RawPayload, n_vehicles: usize) -> Result<PayloadSpec, (S
         .map(|j| nalgebra::Matrix3::from_diagonal(&Vector3::from(j)));
     let body = PayloadBody::new(p.mass, attachments, lengths, inertia)
         .map_err(|e| ("payload".to_string(), e))?;
+    let mission_mass = p.mission_mass.unwrap_or(p.mass);
+    if !(mission_mass.is_finite() && mission_mass > 0.0) {
+        return Err((
+            "payload.mission_mass".to_string(),
+            format!("the mass the mission believes must be finite and > 0 kg (is {mission_mass})"),
+        ));
+    }
     if !(1..=64).contains(&p.solver_iterations) {
         return Err((
             "payload.solver_iterations".to_string(),
@@ -702,9 +727,38 @@ fn payload_from_raw(p: &RawPayload, n_vehicles: usize) -> Result<PayloadSpec, (S
                 pose: pose_of(r.position, r.attitude),
             })
             .collect(),
+        mission_mass,
         feedforward: p.feedforward,
+        oracle: p.oracle,
+        tether_plans: Vec::new(),
         solver_iterations: p.solver_iterations,
     })
+}
+
+fn default_true() -> bool {
+    true
+}
+
+/// Each vehicle's [`crate::TetherPlan`] at `pose`: inverse kinematics of the payload with the
+/// mission's mass.
+fn tether_plans(
+    p: &PayloadSpec,
+    pose: &PayloadPose,
+    gravity: f64,
+) -> Result<Vec<crate::TetherPlan>, String> {
+    let mut believed = p.body.clone();
+    believed.mass = p.mission_mass;
+    let (agents, tensions) = inverse_kinematics(&believed, pose, gravity)?;
+    let attach = believed.attachment_points(pose);
+    Ok(agents
+        .iter()
+        .zip(&attach)
+        .zip(&tensions)
+        .map(|((agent, attachment), &tension)| crate::TetherPlan {
+            tension,
+            offset: attachment - agent,
+        })
+        .collect())
 }
 
 impl Scenario {
@@ -771,7 +825,7 @@ impl Scenario {
 
     fn from_raw(raw: RawScenario) -> Result<Self, (String, String)> {
         let n_vehicles = raw.vehicles.len();
-        let payload = match &raw.payload {
+        let mut payload = match &raw.payload {
             None => None,
             Some(p) => Some(payload_from_raw(p, n_vehicles)?),
         };
@@ -818,6 +872,23 @@ impl Scenario {
             });
         }
         let mut formation_from_payload = None;
+        if let Some(p) = &mut payload {
+            let gravity = vehicles.first().map_or(9.81, |v| v.params.gravity);
+            let poses: Vec<(String, PayloadPose)> =
+                core::iter::once(("payload.initial_position".to_string(), p.initial_pose))
+                    .chain(
+                        p.references
+                            .iter()
+                            .enumerate()
+                            .map(|(j, r)| (format!("payload.references[{j}]"), r.pose)),
+                    )
+                    .collect();
+            for (field, pose) in poses {
+                let plans = tether_plans(p, &pose, gravity)
+                    .map_err(|e| (field, format!("no hanging configuration: {e}")))?;
+                p.tether_plans.push(plans);
+            }
+        }
         if let Some(p) = &payload {
             let gravity = vehicles.first().map_or(9.81, |v| v.params.gravity);
             let place = |pose: &PayloadPose, field: String| {
@@ -1109,6 +1180,15 @@ impl Scenario {
             return Ok(());
         };
         let n = self.vehicles.len();
+        if self.sensors.imu.is_none() && !p.oracle {
+            return Err((
+                "payload.oracle".to_string(),
+                "without [sensors] the vehicles would fly on the simulator's true state: give \
+                 [sensors] (IMU and UWB) to fly on estimates, or set payload.oracle = true to \
+                 name the truth-fed comparison"
+                    .to_string(),
+            ));
+        }
         if p.body.tethers() != n {
             return Err((
                 "payload.attachments".to_string(),
@@ -1126,6 +1206,41 @@ impl Scenario {
                 "payload.initial_position".to_string(),
                 "the initial pose is not finite".to_string(),
             ));
+        }
+        // A planned pose must hang above the ground: its attachment points and the vehicles
+        // that hold it there.
+        for (j, r) in p.references.iter().enumerate() {
+            let at = format!("payload.references[{j}]");
+            if let Some((i, a)) = p
+                .body
+                .attachment_points(&r.pose)
+                .iter()
+                .enumerate()
+                .find(|(_, a)| a.z < 0.0)
+            {
+                return Err((
+                    at,
+                    format!(
+                        "the tethers cannot hold this pose: attachment point {i} would be below \
+                         the ground (z = {:.3})",
+                        a.z
+                    ),
+                ));
+            }
+            if let Some((i, v)) = self.vehicles.iter().enumerate().find(|(_, v)| {
+                v.references
+                    .get(j)
+                    .is_some_and(|x| x.reference.position.z < 0.0)
+            }) {
+                return Err((
+                    at,
+                    format!(
+                        "the tethers cannot hold this pose: vehicle {i} would be below the ground \
+                         (z = {:.3})",
+                        v.references[j].reference.position.z
+                    ),
+                ));
+            }
         }
         for (i, a) in p.body.attachment_points(&p.initial_pose).iter().enumerate() {
             if a.z < 0.0 {
@@ -1191,6 +1306,73 @@ impl Scenario {
                 .find(|r| r.t <= t + TIME_EPS)
                 .map_or(p.initial_pose, |r| r.pose),
         )
+    }
+
+    /// Vehicle `i`'s tether plan in force at `t`, when the payload's model is fed forward
+    /// (not in oracle mode, whose forces are the simulator's).
+    pub fn tether_plan_at(&self, i: usize, t: f64) -> Option<crate::TetherPlan> {
+        let p = self
+            .payload
+            .as_ref()
+            .filter(|p| p.feedforward && !p.oracle)?;
+        let index = p
+            .references
+            .iter()
+            .rposition(|r| r.t <= t + TIME_EPS)
+            .map_or(0, |j| j + 1);
+        p.tether_plans.get(index)?.get(i).copied()
+    }
+
+    /// Vehicle `i`'s tether plan of schedule set `set` (on-arrival schedules); see
+    /// [`Scenario::tether_plan_at`].
+    pub fn tether_plan_of_set(&self, i: usize, set: usize) -> Option<crate::TetherPlan> {
+        let p = self
+            .payload
+            .as_ref()
+            .filter(|p| p.feedforward && !p.oracle)?;
+        let index = if p.references.is_empty() {
+            0
+        } else {
+            set.min(p.references.len() - 1) + 1
+        };
+        p.tether_plans.get(index)?.get(i).copied()
+    }
+
+    /// Whether the autopilots are handed the simulator's true state: the full-state scenarios
+    /// of thesis 4.1 (no `[sensors.imu]`) and the oracle mode.
+    pub fn feeds_true_state(&self) -> bool {
+        self.sensors.imu.is_none() || self.payload.as_ref().is_some_and(|p| p.oracle)
+    }
+
+    /// What the autopilots fly on, in one line: for the run's printout and its log.
+    pub fn autopilot_inputs(&self) -> &'static str {
+        match (self.feeds_true_state(), self.payload.as_ref()) {
+            (true, Some(p)) if p.feedforward => {
+                "ORACLE (payload.oracle = true): the autopilots fly on the simulator's true state \
+                 and its true tether forces, a comparison, not what a vehicle can know"
+            }
+            (true, Some(_)) => {
+                "ORACLE (payload.oracle = true): the autopilots fly on the simulator's true state \
+                 without the tether pull, a comparison, not what a vehicle can know"
+            }
+            (true, None) => "full-state feedback: the autopilots fly on the true state (thesis 4.1)",
+            (false, Some(_)) => {
+                "on estimates: each autopilot flies on its own IMU and UWB, its peers' packets and \
+                 the mission's payload model (no simulator truth)"
+            }
+            (false, None) => {
+                "on estimates: each autopilot flies on its own IMU and UWB and its peers' packets \
+                 (no simulator truth)"
+            }
+        }
+    }
+
+    /// Whether the autopilots are handed the simulator's true tether forces (oracle mode with
+    /// the feed-forward).
+    pub fn feeds_true_tether_forces(&self) -> bool {
+        self.payload
+            .as_ref()
+            .is_some_and(|p| p.oracle && p.feedforward)
     }
 
     /// Payload pose reference of schedule set `set` (on-arrival schedules).

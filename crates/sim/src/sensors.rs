@@ -30,6 +30,9 @@ pub const GYRO_BIAS: [f64; 3] = [-0.000851, 0.000795, 0.000706];
 /// Table 3.7: accelerometer noise standard deviations √var, converted from g to m/s².
 pub const ACCEL_NOISE_STD: [f64; 3] = [1.6918e-3 * 9.81, 1.7116e-3 * 9.81, 1.9966e-3 * 9.81];
 
+/// The accelerometer ranges the MPU9250 can be set to (`ACCEL_CONFIG.ACCEL_FS_SEL`) \[g\].
+pub const ACCEL_RANGES_G: [f64; 4] = [2.0, 4.0, 8.0, 16.0];
+
 /// IMU model settings (`[sensors.imu]`).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -44,7 +47,8 @@ pub struct ImuConfig {
     pub accel_noise_std: [f64; 3],
     /// Accelerometer bias per axis \[m/s²\].
     pub accel_bias: [f64; 3],
-    /// Accelerometer range ±g·this per axis (the MPU9250's ±2 g setting).
+    /// Accelerometer range ±g·this per axis: one of [`ACCEL_RANGES_G`] (default 2, the
+    /// thesis'; a vehicle carrying a payload reads 1.8 g at hover and needs 8).
     pub accel_range_g: f64,
     /// The magnetometer; absent: not simulated (the thesis flew without one, 3.5.2).
     pub magnetometer: Option<MagnetometerConfig>,
@@ -181,10 +185,13 @@ impl SensorConfig {
             non_negative(&imu.accel_noise_std, "sensors.imu.accel_noise_std")?;
             finite(&imu.gyro_bias, "sensors.imu.gyro_bias")?;
             finite(&imu.accel_bias, "sensors.imu.accel_bias")?;
-            if !(imu.accel_range_g.is_finite() && imu.accel_range_g > 0.0) {
+            if !ACCEL_RANGES_G.contains(&imu.accel_range_g) {
                 return Err((
                     "sensors.imu.accel_range_g".into(),
-                    format!("must be > 0 (is {})", imu.accel_range_g),
+                    format!(
+                        "the MPU9250 sets ±2, ±4, ±8 or ±16 g (ACCEL_FS_SEL), not {}",
+                        imu.accel_range_g
+                    ),
                 ));
             }
             if let Some(mag) = &imu.magnetometer {

@@ -27,7 +27,9 @@ impl Autopilot for Pd {
 
     fn step(&mut self, o: &Observation<'_>) -> (Pwm, Self::Telemetry) {
         let p = &self.params;
-        let s = o.state;
+        let s = o
+            .state
+            .expect("a full-state scenario hands the autopilot the true state");
         let position = Vector3::new(s[0], s[1], s[2]);
         let velocity = Vector3::new(s[3], s[4], s[5]);
         let mut a = (o.reference.position - position) * KP - velocity * KD;

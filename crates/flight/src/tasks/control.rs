@@ -332,9 +332,13 @@ impl ControlLoop {
         let observation = Observation {
             vehicle,
             t,
-            state: &state,
+            // The sensor task's estimate: the control task flies on it.
+            state: Some(&state),
+            initial_position: state.fixed_rows::<3>(0).into(),
+            initial_yaw: state[8],
             reference: &reference,
             known_disturbance: disturbance,
+            tether: None,
             peers: &self.peer_list,
             coordination,
         };

@@ -430,9 +430,12 @@ fn fly_fallback(agent: &mut Agent, last: &mut Option<(f64, Pwm)>, input: Fallbac
     let observation = Observation {
         vehicle: input.vehicle,
         t: input.t,
-        state,
+        state: Some(state),
+        initial_position: state.fixed_rows::<3>(0).into(),
+        initial_yaw: state[8],
         reference: &reference,
         known_disturbance: input.disturbance,
+        tether: None,
         peers: &[],
         coordination: input.coordination,
     };
