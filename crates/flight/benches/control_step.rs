@@ -160,6 +160,30 @@ fn main() {
             black_box(agent.step(black_box(&observation)))
         })
     });
+    // The same step carrying a third of the thesis plate: the planned tether pull (3.36) fed
+    // forward as the control task does on board (the estimate given, the plan the mission's).
+    let plan = sim::TetherPlan {
+        tension: 9.81 / 3.0,
+        offset: Vector3::new(0.0, 0.0, -1.0),
+    };
+    let mut carrying = Agent::new(params, profile()).expect("agent");
+    criterion.bench_function("agent step (hover, warm, tether plan)", |b| {
+        b.iter(|| {
+            let observation = Observation {
+                vehicle: 0,
+                t: 0.0,
+                state: Some(&x),
+                initial_position: Vector3::new(0.0, 0.0, 2.0),
+                initial_yaw: 0.0,
+                reference: &reference,
+                known_disturbance: None,
+                tether: Some(black_box(plan)),
+                peers: &[],
+                coordination: &sim::Coordination::NONE,
+            };
+            black_box(carrying.step(black_box(&observation)))
+        })
+    });
     criterion.final_summary();
 
     let (mut times, newton_steps) = control_step_times(20_000);

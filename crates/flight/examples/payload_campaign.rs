@@ -13,10 +13,26 @@ use sim::{TransportBounds, TransportCheck};
 /// (scenario, bounds from [s], what it is).
 const ROWS: &[(&str, f64, &str)] = &[
     ("payload_transport_sensors", 1.0, "3 m level transport"),
-    ("payload_transport_tilted_sensors", 1.0, "3 m tilted transport"),
-    ("payload_obstacle_sensors", 1.0, "the flagship: 6 m past an obstacle"),
-    ("payload_light_sensors", 3.0, "0.7 kg plate, the mission believes 1 kg"),
-    ("payload_heavy_sensors", 3.0, "1.3 kg plate, the mission believes 1 kg"),
+    (
+        "payload_transport_tilted_sensors",
+        1.0,
+        "3 m tilted transport",
+    ),
+    (
+        "payload_obstacle_sensors",
+        1.0,
+        "the flagship: 6 m past an obstacle",
+    ),
+    (
+        "payload_light_sensors",
+        3.0,
+        "0.7 kg plate, the mission believes 1 kg",
+    ),
+    (
+        "payload_heavy_sensors",
+        3.0,
+        "1.3 kg plate, the mission believes 1 kg",
+    ),
     ("payload_gusts_sensors", 3.0, "gusts σ 0.05 N"),
 ];
 

@@ -324,6 +324,12 @@ pub struct ObserverSettings {
     pub calibration_samples: u32,
     /// UWB range standard deviation used for the least-squares weights \[m\].
     pub range_std: f64,
+    /// The fix rate the filter's position bandwidth is tuned for \[Hz\]: fixes that come
+    /// faster have their covariance scaled by `√(rate / this)` (the rate measured from the
+    /// samples). At 50 Hz with the per-fix covariance of 10 Hz the estimate's bandwidth, in the
+    /// loop with a hanging plate's lightly damped swing and torsion, pumped them until a 30 s
+    /// flight lost the plate (docs/deviations.md T8). Default 10 (the thesis' rate, 4.2.1).
+    pub fix_bandwidth_rate_hz: f64,
     /// Fixes whose RMS range residual exceeds this are refused \[m\]. With four anchors a
     /// single outlier range hardly shows in the residual (one redundant range), hence also:
     pub max_rms_residual: f64,
@@ -447,6 +453,7 @@ impl Default for ObserverSettings {
             level_at_calibration: true,
             calibration_samples: 45,
             range_std: 0.1,
+            fix_bandwidth_rate_hz: 10.0,
             max_rms_residual: 0.25,
             fix_gate: 16.27,
             // Half the failsafe's fix timeout (1 s): a filter locked out by its own drift
@@ -580,6 +587,10 @@ pub struct Observer {
     /// Innovation `fix − p̂` and its normalised square of the newest fix tested by the gate.
     last_innovation: Vector3<f64>,
     last_nis: f64,
+    /// Time of the previous UWB sample and the mean interval between samples (exponential,
+    /// weight 0.1) \[s\]: the measured fix rate ([`ObserverSettings::fix_bandwidth_rate_hz`]).
+    last_range_t: Option<f64>,
+    fix_interval: Option<f64>,
 }
 
 impl Observer {
@@ -640,6 +651,8 @@ impl Observer {
             tilt_corrected: Vector3::zeros(),
             last_innovation: Vector3::zeros(),
             last_nis: 0.0,
+            last_range_t: None,
+            fix_interval: None,
         })
     }
 
@@ -1128,6 +1141,16 @@ impl Observer {
             self.stats.ranges_rejected = self.stats.ranges_rejected.saturating_add(1);
             return;
         }
+        if let Some(previous) = self.last_range_t {
+            let dt = sample.t - previous;
+            if dt > 0.0 && dt < 1.0 {
+                let mean = self.fix_interval.get_or_insert(dt);
+                *mean += (dt - *mean) * 0.1;
+            }
+        }
+        if sample.t.is_finite() {
+            self.last_range_t = Some(sample.t);
+        }
         let w = 1.0 / (self.settings.range_std * self.settings.range_std);
         let weights = [w; MAX_ANCHORS];
         let solved = multilaterate(anchors, ranges, Some(&weights[..n]))
@@ -1219,9 +1242,21 @@ impl Observer {
                 jtj += u * u.transpose();
             }
         }
-        let var = self.settings.range_std * self.settings.range_std;
+        let var = self.settings.range_std * self.settings.range_std * self.fix_rate_scale();
         let r = jtj.try_inverse()?.diagonal().map(|v| (v * var).max(1e-6));
         r.iter().all(|v| v.is_finite()).then_some(r)
+    }
+
+    /// The factor on a fix's covariance for fixes faster than
+    /// [`ObserverSettings::fix_bandwidth_rate_hz`]: `√(rate / that)`, at least 1.
+    fn fix_rate_scale(&self) -> f64 {
+        let reference = self.settings.fix_bandwidth_rate_hz;
+        match self.fix_interval {
+            Some(interval) if interval > 0.0 && reference > 0.0 => {
+                (1.0 / (interval * reference)).max(1.0).sqrt()
+            }
+            _ => 1.0,
+        }
     }
 
     /// The normalised innovation square `Σᵢ (p_fix − p̂)ᵢ² / (Pᵢᵢ + Rᵢᵢ)` of a fix (∞ without

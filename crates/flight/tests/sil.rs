@@ -1,6 +1,7 @@
 //! `flight sil` end to end: the vehicles' sensor, control and comm processes over iceoryx2 and
 //! signed MAVLink on loopback, in real time against the simulator, with injected faults. Each
-//! test flies the three-vehicle `sil_formation` scenario for a few seconds.
+//! test flies the three-vehicle `sil_formation` scenario for a few seconds; one carries the
+//! plate (`sil_payload`, 30 s).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -597,4 +598,41 @@ fn ground_start_arms_takes_off_and_flies_the_mission() {
             "vehicle {v}: {m}"
         );
     }
+}
+
+/// The plate carried by nine task processes in real time, its tethers' pull reaching the
+/// vehicles only through the simulated IMU and the plant: it arrives within 0.10 m, no tether
+/// goes slack after 1 s, its tilt error stays below 5°, and its final error is within 50 % +
+/// 2 cm of the same scenario and seed flown in process.
+#[test]
+fn sil_payload_carries_the_plate_as_in_process() {
+    let _flight = one_at_a_time();
+    let outcome = fly_scenario("payload", "sil_payload", 30.0, &[]);
+    let transport = &outcome["transport"];
+    let final_sil = transport["final_error"]
+        .as_f64()
+        .expect("a payload outcome");
+    let options = flight::SimOptions {
+        no_log: true,
+        ..flight::SimOptions::default()
+    };
+    let in_process =
+        flight::run_scenario("sil_payload", &options, &mut |_| {}).expect("in process");
+    let final_in = in_process.run.metrics.payload.unwrap().final_position_error;
+    println!("payload final error SIL {final_sil:.3} / in process {final_in:.3} m; {transport}");
+    assert!(final_sil <= 0.10, "{transport}");
+    assert_eq!(transport["slack_events"].as_u64(), Some(0), "{transport}");
+    assert!(
+        transport["max_tilt_deg"].as_f64().unwrap() < 5.0,
+        "{transport}"
+    );
+    assert_eq!(
+        transport["ground_contacts"].as_u64(),
+        Some(0),
+        "{transport}"
+    );
+    assert!(
+        final_sil <= 1.5 * final_in + 0.02,
+        "SIL {final_sil} m against {final_in} m in process"
+    );
 }

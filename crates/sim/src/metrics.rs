@@ -767,7 +767,7 @@ mod tests {
 
 /// What a payload transport must meet (the bounds of a run flown on estimates; defaults: the
 /// cooperative-transport acceptance of `results/payload.md`).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct TransportBounds {
     /// The bounds on tilt, slack, altitude and PWM apply from this time on \[s\].
     pub from: f64,
@@ -798,7 +798,7 @@ impl Default for TransportBounds {
 
 /// How a payload run did against [`TransportBounds`], each figure over `t ≥ from` where the
 /// bound says so.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TransportCheck {
     /// The bounds checked.
     pub bounds: TransportBounds,

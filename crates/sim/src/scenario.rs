@@ -1355,7 +1355,9 @@ impl Scenario {
                 "ORACLE (payload.oracle = true): the autopilots fly on the simulator's true state \
                  without the tether pull, a comparison, not what a vehicle can know"
             }
-            (true, None) => "full-state feedback: the autopilots fly on the true state (thesis 4.1)",
+            (true, None) => {
+                "full-state feedback: the autopilots fly on the true state (thesis 4.1)"
+            }
             (false, Some(_)) => {
                 "on estimates: each autopilot flies on its own IMU and UWB, its peers' packets and \
                  the mission's payload model (no simulator truth)"

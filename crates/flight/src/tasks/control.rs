@@ -338,7 +338,8 @@ impl ControlLoop {
             initial_yaw: state[8],
             reference: &reference,
             known_disturbance: disturbance,
-            tether: None,
+            // The mission's plan: flown on when the estimate carries no disturbance.
+            tether: self.scenario.tether_plan_at(vehicle, t_mission),
             peers: &self.peer_list,
             coordination,
         };

@@ -84,7 +84,21 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     };
     let control_node = TaskKind::Control.node_name(vehicle);
 
-    let hover = hover_output(&params, fallback.cascade().last_output(), 0.0).pwm;
+    // The mission's payload model: the planned tether pull (3.36), which the observer's
+    // disturbance estimate is the residual of (`Observer::set_model_force`) and which the hover
+    // hold carries from the first command.
+    let planned_pull = |t: f64| {
+        scenario
+            .tether_plan_at(vehicle, t)
+            .map_or_else(Vector3::zeros, |plan| plan.force())
+    };
+    observer.set_model_force(&planned_pull(0.0));
+    let hover = hover_output(
+        &params,
+        fallback.cascade().last_output(),
+        planned_pull(0.0).z,
+    )
+    .pwm;
     let mut applied: Pwm = if plan.ground_start {
         Pwm::zeros()
     } else {
@@ -128,7 +142,8 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                 if pass_through && let Ok(pwm) = c.to_pwm() {
                     // The samples taken before this instant were flown on the previous command:
                     // the observer takes them first (its input is causal, `set_input`).
-                    let drained = feed_imu(&mut imu_in, &mut observer, plan, &mut report);
+                    let drained =
+                        feed_imu(&mut imu_in, &mut observer, plan, &planned_pull, &mut report);
                     if let Err(e) = drained {
                         ipc_error.get_or_insert(e);
                     }
@@ -160,7 +175,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         let t = plan.flight_time(tick.wake_ns);
 
         // 1. Inputs.
-        feed_imu(&mut imu_in, &mut observer, plan, &mut report)?;
+        feed_imu(&mut imu_in, &mut observer, plan, &planned_pull, &mut report)?;
         fixes.drain(|f| {
             let ok = match FixKind::try_from(f.kind) {
                 Ok(FixKind::Ranges) => match f.to_ranges() {
@@ -382,16 +397,19 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     Ok(report)
 }
 
-/// Feeds the IMU samples waiting on `hw/imu` to the observer, in flight time.
+/// Feeds the IMU samples waiting on `hw/imu` to the observer, in flight time, each with the
+/// model's force (`planned_pull`) in force at its time.
 fn feed_imu(
     imu_in: &mut TopicSubscriber<ImuSample>,
     observer: &mut Observer,
     plan: &Plan,
+    planned_pull: &dyn Fn(f64) -> Vector3<f64>,
     report: &mut TaskReport,
 ) -> Result<usize, crate::ipc::IpcError> {
     imu_in.drain(|m| match m.to_sim() {
         Ok(mut s) => {
             s.t = plan.flight_time(m.stamp.t_ns);
+            observer.set_model_force(&planned_pull(s.t));
             observer.sense(&Measurement::Imu(s));
             report.count("imu_samples", 1);
         }

@@ -23,7 +23,10 @@ use std::time::Duration;
 
 use link::{Link, LinkConfig, UdpLink};
 use serde::{Deserialize, Serialize};
-use sim::{Measurement, Metrics, Scenario, VehicleTrace, World, WorldOutput};
+use sim::{
+    Measurement, Metrics, Scenario, TransportBounds, TransportCheck, VehicleTrace, World,
+    WorldOutput,
+};
 
 use super::{Fault, POSITIONING_SYSTEM_ID, Plan, TaskError, TaskKind, TaskReport};
 use crate::failsafe::{Mode, Reaction, Trigger};
@@ -147,6 +150,11 @@ pub struct SilOutcome {
     /// Resident memory of the task processes, sampled every [`MEMORY_SAMPLE_PERIOD`] of
     /// flight time (empty with `--threads`).
     pub memory: Vec<MemorySample>,
+    /// With a payload: its trace at the control rate (and its metrics in `metrics.payload`).
+    #[serde(skip)]
+    pub payload: Option<sim::PayloadTrace>,
+    /// With a payload: the transport's figures against [`sim::TransportBounds`]' defaults.
+    pub transport: Option<sim::TransportCheck>,
 }
 
 /// Flight time between two memory samples of the task processes \[s\].
@@ -564,6 +572,17 @@ fn fly_world(
     let mut failure: Option<TaskError> = None;
     let mut memory = Vec::new();
     let memory_every = ((MEMORY_SAMPLE_PERIOD / h).round() as usize).max(1);
+    let mut payload_trace = world.payload().map(|p| sim::PayloadTrace {
+        body: p.body().clone(),
+        states: Vec::with_capacity(total_steps / sub + 1),
+        references: Vec::with_capacity(total_steps / sub + 1),
+        tensions: vec![Vec::with_capacity(total_steps / sub + 1); p.body().tethers()],
+        slack_events: 0,
+        slack_times: Vec::new(),
+        min_tension: f64::INFINITY,
+        max_tension: 0.0,
+    });
+    let mut taut = vec![true; scenario.vehicles.len()];
 
     sleep_until_ns(plan.epoch_ns);
     while world.steps() < total_steps && failure.is_none() {
@@ -654,6 +673,17 @@ fn fly_world(
                 trace.telemetry.push(());
                 trace.formation_references.push(None);
             }
+            if let (Some(p), Some(trace)) = (world.payload(), &mut payload_trace) {
+                trace.states.push(p.state());
+                trace.references.push(
+                    scenario
+                        .payload_reference_at(t)
+                        .unwrap_or_else(|| p.state().pose()),
+                );
+                for (series, &tension) in trace.tensions.iter_mut().zip(p.tensions()) {
+                    series.push(tension);
+                }
+            }
         }
         let mut publish_error = None;
         world.step(&mut |out| match out {
@@ -705,6 +735,18 @@ fn fly_world(
         if let Some(e) = publish_error {
             return Err(e.into());
         }
+        if let (Some(p), Some(trace)) = (world.payload(), &mut payload_trace) {
+            for (i, &tension) in p.tensions().iter().enumerate() {
+                trace.min_tension = trace.min_tension.min(tension);
+                trace.max_tension = trace.max_tension.max(tension);
+                let now_taut = tension >= sim::payload::SLACK_TENSION;
+                if taut[i] && !now_taut {
+                    trace.slack_events += 1;
+                    trace.slack_times.push(world.time());
+                }
+                taut[i] = now_taut;
+            }
+        }
     }
     if let Some(e) = failure {
         return Err(e);
@@ -713,7 +755,7 @@ fn fly_world(
     for (i, hw) in hardware.iter_mut().enumerate() {
         drain_transitions(hw, i, plan, &mut transitions)?;
     }
-    let metrics = Metrics::compute_with(
+    let mut metrics = Metrics::compute_with(
         &times,
         &traces,
         &events,
@@ -721,19 +763,48 @@ fn fly_world(
         scenario.coordination.schedule.vicinity,
         scenario.coordination.formation.as_deref(),
     );
-    let positions = traces
+    let obstacles = &scenario.coordination.obstacles;
+    if !obstacles.is_empty() {
+        metrics.min_obstacle_distance = traces
+            .iter()
+            .flat_map(|trace| trace.states.iter())
+            .flat_map(|x| {
+                obstacles
+                    .iter()
+                    .map(move |o| (x[0] - o[0]).hypot(x[1] - o[1]))
+            })
+            .reduce(f64::min);
+    }
+    if let Some(trace) = &payload_trace {
+        metrics.payload = Some(sim::metrics::payload_metrics(&times, trace));
+    }
+    let positions: Vec<Vec<[f64; 3]>> = traces
         .iter()
         .map(|t| t.states.iter().map(|s| [s[0], s[1], s[2]]).collect())
         .collect();
+    // The transport judged as `flight sim`'s runs are (sim::TransportCheck).
+    let run = sim::RunResult {
+        scenario: scenario.name.clone(),
+        seed: scenario.seed,
+        control_dt: scenario.control_dt(),
+        t: times,
+        vehicles: traces,
+        events,
+        metrics,
+        payload: payload_trace,
+    };
+    let transport = TransportCheck::of(&run, scenario, TransportBounds::default());
     Ok(SilOutcome {
         scenario: scenario.name.clone(),
-        metrics,
+        metrics: run.metrics,
         reports: Vec::new(),
         transitions,
         world_late_steps: late,
         measurements_sent: sent,
         positions,
-        t: times,
+        t: run.t,
         memory,
+        payload: run.payload,
+        transport,
     })
 }
