@@ -151,6 +151,23 @@ pub enum AccelRange {
 }
 
 impl AccelRange {
+    /// The range of ±`g` g, if the chip can be set to it (2, 4, 8 or 16).
+    pub fn from_g(g: f64) -> Option<Self> {
+        [Self::G2, Self::G4, Self::G8, Self::G16]
+            .into_iter()
+            .find(|range| range.g() == g)
+    }
+
+    /// The full scale \[g\].
+    pub fn g(self) -> f64 {
+        match self {
+            Self::G2 => 2.0,
+            Self::G4 => 4.0,
+            Self::G8 => 8.0,
+            Self::G16 => 16.0,
+        }
+    }
+
     /// `ACCEL_FS_SEL` (bits 4:3 of `ACCEL_CONFIG`).
     pub fn fs_sel(self) -> u8 {
         match self {

@@ -102,6 +102,7 @@ pub fn node_name(vehicle: usize) -> String {
 /// magnetometer = true
 /// mag_hard_iron = [0.0, 0.0, 0.0]
 /// mag_soft_iron = [1.0, 1.0, 1.0]
+/// accel_range_g = 8.0
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -140,6 +141,10 @@ pub struct HardwareSettings {
     /// Soft-iron scale per body axis, applied after the offset (the sphere's radius over each
     /// axis's half range); ones by default.
     pub mag_soft_iron: [f64; 3],
+    /// The accelerometer's full scale ±g: 2, 4, 8 or 16 (`ACCEL_FS_SEL`). Default 8: a vehicle
+    /// carrying its share of the thesis plate reads 1.8 g at hover (docs/deviations.md T3); a
+    /// mission with a payload is refused below 8.
+    pub accel_range_g: f64,
 }
 
 impl Default for HardwareSettings {
@@ -159,6 +164,7 @@ impl Default for HardwareSettings {
             magnetometer: true,
             mag_hard_iron: [0.0; 3],
             mag_soft_iron: [1.0; 3],
+            accel_range_g: 8.0,
         }
     }
 }
@@ -197,15 +203,18 @@ pub struct HardwareConfig {
     pub command_timeout_ns: u64,
     /// The AK8963's configuration (the IMU's axis map, the iron calibration), when it is read.
     pub magnetometer: Option<ak8963::Config>,
+    /// The accelerometer's full scale.
+    pub accel_range: mpu9250::AccelRange,
 }
 
 impl HardwareConfig {
-    /// The MPU9250 driver's configuration: its defaults (±500 °/s, ±2 g, 41 Hz DLPF, 100 Hz)
-    /// with this axis map and the vehicle's g.
+    /// The MPU9250 driver's configuration: its defaults (±500 °/s, 41 Hz DLPF, 100 Hz) with
+    /// this accelerometer range, axis map and the vehicle's g.
     pub fn imu_config(&self, gravity: f64) -> mpu9250::Config {
         mpu9250::Config {
             gravity,
             axes: self.imu_axes,
+            accel_range: self.accel_range,
             ..mpu9250::Config::default()
         }
     }
@@ -349,7 +358,17 @@ impl HardwareSettings {
         } else {
             None
         };
+        let accel_range = mpu9250::AccelRange::from_g(self.accel_range_g).ok_or_else(|| {
+            refuse(
+                "accel_range_g",
+                format!(
+                    "{}: the MPU9250 sets ±2, ±4, ±8 or ±16 g (ACCEL_FS_SEL)",
+                    self.accel_range_g
+                ),
+            )
+        })?;
         Ok(HardwareConfig {
+            accel_range,
             imu_address: self.imu_address,
             pwm_address: self.pwm_address,
             pwm_oscillator_hz: self.pwm_oscillator_hz,
@@ -1349,6 +1368,19 @@ mod tests {
     #[test]
     fn bad_values_are_refused_naming_the_field() {
         let field = |s: HardwareSettings| s.validate().expect_err("refused").field;
+        for range in [3.0, 0.0, f64::NAN, 32.0] {
+            assert_eq!(
+                field(settings_with(|s| s.accel_range_g = range)),
+                "accel_range_g",
+                "±{range} g"
+            );
+        }
+        assert_eq!(
+            settings_with(|s| s.accel_range_g = 16.0)
+                .resolve()
+                .map(|c| c.imu_config(9.81).accel_range),
+            Ok(mpu9250::AccelRange::G16)
+        );
         assert_eq!(
             field(settings_with(|s| s.imu_axes = axes(["+x", "+w", "+z"]))),
             "imu_axes"

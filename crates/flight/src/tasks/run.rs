@@ -210,6 +210,16 @@ impl VehicleConfig {
         self.hardware
             .validate()
             .map_err(|e| invalid("hardware", format!("{}: {}", e.field, e.reason)))?;
+        if mission.payload.is_some() && self.hardware.accel_range_g < 8.0 {
+            return Err(invalid(
+                "hardware",
+                format!(
+                    "accel_range_g: ±{} g saturates with the mission's payload (1.8 g at hover): \
+                     set 8 or 16",
+                    self.hardware.accel_range_g
+                ),
+            ));
+        }
         let text = std::fs::read_to_string(&self.key_file)
             .map_err(|e| invalid("key_file", format!("{}: {e}", self.key_file.display())))?;
         link::SigningKey::from_hex(&text).map_err(|e| {
@@ -429,6 +439,34 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`ground.key_file`"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_payload_mission_needs_an_accelerometer_range_it_does_not_saturate() {
+        let dir = fixture("payload");
+        let mission =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/sil_payload.toml");
+        let with = |hardware: &str| {
+            write(
+                &dir,
+                "vehicle.toml",
+                &format!(
+                    "vehicle = 0\nmission = {:?}\nkey_file = {:?}\n[network]\nlisten = \"0.0.0.0:14600\"\nvehicles = [{THREE}]\n{hardware}",
+                    mission.to_string_lossy(),
+                    dir.join("swarm.key").to_string_lossy()
+                ),
+            )
+        };
+        let e = VehicleConfig::load(&with("[hardware]\naccel_range_g = 2.0\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`hardware`") && e.contains("accel_range_g"),
+            "{e}"
+        );
+        // The default, ±8 g, carries the plate.
+        assert!(VehicleConfig::load(&with("")).is_ok());
         let _ = std::fs::remove_dir_all(&dir);
     }
 
