@@ -1680,12 +1680,13 @@ mod tests {
         );
     }
 
-    /// +1 g on sensor z and +250 °/s on sensor x (±2 g: 16384 LSB/g; ±500 °/s: 65.5 LSB/(°/s)).
+    /// +1 g on sensor z and +250 °/s on sensor x at the default ranges (±8 g: 4096 LSB/g;
+    /// ±500 °/s: 65.5 LSB/(°/s)).
     fn level_rolling(bus: &FakeBus) {
         let a = mpu9250::reg::ACCEL_XOUT_H;
         bus.set_word(a, 0);
         bus.set_word(a + 2, 0);
-        bus.set_word(a + 4, 16384);
+        bus.set_word(a + 4, 4096);
         bus.set_word(a + 6, 0);
         bus.set_word(a + 8, (250.0_f64 * 65.5) as i16);
         bus.set_word(a + 10, 0);
@@ -1695,6 +1696,13 @@ mod tests {
     #[test]
     fn samples_come_in_si_units_in_the_body_frame() {
         let (bus, mut bridge) = started(&HardwareSettings::default());
+        // The default range, ±8 g, is what the MPU9250 was set to.
+        assert_eq!(
+            HardwareSettings::default()
+                .resolve()
+                .map(|c| c.imu_config(9.81).accel_range),
+            Ok(mpu9250::AccelRange::G8)
+        );
         level_rolling(&bus);
         let m = bridge.sample(Stamp::new(42, 7)).expect("sample");
         assert_eq!(m.stamp, Stamp::new(42, 7));
@@ -1711,7 +1719,7 @@ mod tests {
         // Mounted turned 90° about z: body x reads −sensor y, body y reads +sensor x.
         let (bus, mut bridge) = started(&settings_with(|s| s.imu_axes = axes(["-y", "+x", "+z"])));
         level_rolling(&bus);
-        bus.set_word(mpu9250::reg::ACCEL_XOUT_H + 2, 8192); // +0.5 g on sensor y
+        bus.set_word(mpu9250::reg::ACCEL_XOUT_H + 2, 2048); // +0.5 g on sensor y
         let m = bridge.sample(Stamp::new(1, 0)).expect("sample");
         for (got, want) in m.accel.iter().zip([-9.81 / 2.0, 0.0, 9.81]) {
             assert!((got - want).abs() < 1e-9, "accel {:?}", m.accel);
@@ -1728,7 +1736,7 @@ mod tests {
         bus.set_word(mpu9250::reg::ACCEL_XOUT_H + 4, i16::MAX);
         let m = bridge.sample(Stamp::new(1, 0)).expect("sample");
         assert_eq!(m.saturation, imu_saturation::ACCEL_Z);
-        bus.set_word(mpu9250::reg::ACCEL_XOUT_H + 4, 16384);
+        bus.set_word(mpu9250::reg::ACCEL_XOUT_H + 4, 4096);
         bus.set_word(mpu9250::reg::ACCEL_XOUT_H, i16::MIN);
         bus.set_word(mpu9250::reg::ACCEL_XOUT_H + 10, i16::MAX); // gyro y
         let m = bridge.sample(Stamp::new(2, 1)).expect("sample");
