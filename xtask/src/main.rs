@@ -345,18 +345,28 @@ fn run_payload() -> Result<(), String> {
     let flight = root().join("target").join("release").join("flight");
     let seeds = std::env::var("PAYLOAD_SEEDS").unwrap_or_else(|_| "100".to_string());
     let started = std::time::Instant::now();
-    let table = output(cargo().args([
-        "run",
-        "--release",
-        "--quiet",
-        "-p",
-        "flight",
-        "--example",
-        "payload_campaign",
-        "--",
-        &seeds,
-    ]))
-    .ok_or("payload campaign: `cargo run --example payload_campaign` failed")?;
+    let campaign = cargo()
+        .args([
+            "run",
+            "--release",
+            "--quiet",
+            "-p",
+            "flight",
+            "--example",
+            "payload_campaign",
+            "--",
+            &seeds,
+        ])
+        .output()
+        .map_err(|e| format!("payload campaign: {e}"))?;
+    if !campaign.status.success() {
+        return Err(format!(
+            "payload campaign ({}): {}",
+            campaign.status,
+            String::from_utf8_lossy(&campaign.stderr).trim()
+        ));
+    }
+    let table = String::from_utf8_lossy(&campaign.stdout).into_owned();
     let campaign = format!(
         "`cargo run --release -p flight --example payload_campaign -- {seeds}` ({:.0} s):\n\n{table}",
         started.elapsed().as_secs_f64()

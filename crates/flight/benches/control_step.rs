@@ -143,22 +143,21 @@ fn main() {
         position: Vector3::new(0.0, 0.0, 2.0),
         yaw: 0.0,
     };
+    let alone = sim::Coordination::NONE;
+    let observation = |tether: Option<sim::TetherPlan>| Observation {
+        vehicle: 0,
+        t: 0.0,
+        state: Some(&x),
+        initial_position: Vector3::new(0.0, 0.0, 2.0),
+        initial_yaw: 0.0,
+        reference: &reference,
+        known_disturbance: None,
+        tether,
+        peers: &[],
+        coordination: &alone,
+    };
     criterion.bench_function("agent step (hover, warm)", |b| {
-        b.iter(|| {
-            let observation = Observation {
-                vehicle: 0,
-                t: 0.0,
-                state: Some(&x),
-                initial_position: Vector3::new(0.0, 0.0, 2.0),
-                initial_yaw: 0.0,
-                reference: &reference,
-                known_disturbance: None,
-                tether: None,
-                peers: &[],
-                coordination: &sim::Coordination::NONE,
-            };
-            black_box(agent.step(black_box(&observation)))
-        })
+        b.iter(|| black_box(agent.step(black_box(&observation(None)))))
     });
     // The same step carrying a third of the thesis plate: the planned tether pull (3.36) fed
     // forward as the control task does on board (the estimate given, the plan the mission's).
@@ -168,21 +167,7 @@ fn main() {
     };
     let mut carrying = Agent::new(params, profile()).expect("agent");
     criterion.bench_function("agent step (hover, warm, tether plan)", |b| {
-        b.iter(|| {
-            let observation = Observation {
-                vehicle: 0,
-                t: 0.0,
-                state: Some(&x),
-                initial_position: Vector3::new(0.0, 0.0, 2.0),
-                initial_yaw: 0.0,
-                reference: &reference,
-                known_disturbance: None,
-                tether: Some(black_box(plan)),
-                peers: &[],
-                coordination: &sim::Coordination::NONE,
-            };
-            black_box(carrying.step(black_box(&observation)))
-        })
+        b.iter(|| black_box(carrying.step(black_box(&observation(Some(black_box(plan)))))))
     });
     criterion.final_summary();
 

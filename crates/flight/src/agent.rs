@@ -335,14 +335,10 @@ impl Autopilot for Agent {
             .and_then(|o| o.state_at(observation.t));
         let given = observation.state.copied();
         let holding = given.is_none() && estimate.is_none();
-        let launch = {
-            let mut x = model::State::zeros();
-            x.fixed_rows_mut::<3>(0)
-                .copy_from(&observation.initial_position);
-            x[8] = observation.initial_yaw;
-            x
-        };
-        let state = given.or(estimate).or(self.last_estimate).unwrap_or(launch);
+        let state = given
+            .or(estimate)
+            .or(self.last_estimate)
+            .unwrap_or_else(|| observation.launch_state());
         let state = &state;
         let here = Vector2::new(state[0], state[1]);
         let ts = self.cascade.config().dt();

@@ -79,13 +79,7 @@ impl Autopilot for SimVehicle {
             .and_then(|o| o.state_at(t))
             .filter(|x| x.iter().all(|v| v.is_finite()))
             .or(observation.state.copied())
-            .unwrap_or_else(|| {
-                let mut x = model::State::zeros();
-                x.fixed_rows_mut::<3>(0)
-                    .copy_from(&observation.initial_position);
-                x[8] = observation.initial_yaw;
-                x
-            });
+            .unwrap_or_else(|| observation.launch_state());
         let position = Vector3::new(known[0], known[1], known[2]);
         let settings = self.settings;
         let failsafe = self

@@ -79,6 +79,17 @@ pub struct Observation<'a> {
     pub coordination: &'a Coordination,
 }
 
+impl Observation<'_> {
+    /// The state the mission placed the vehicle in: at rest and level at
+    /// [`Observation::initial_position`], heading [`Observation::initial_yaw`].
+    pub fn launch_state(&self) -> model::State {
+        let mut x = model::State::zeros();
+        x.fixed_rows_mut::<3>(0).copy_from(&self.initial_position);
+        x[8] = self.initial_yaw;
+        x
+    }
+}
+
 /// A vehicle's flight software as the simulator drives it, at the controller rate.
 pub trait Autopilot {
     /// Whatever the autopilot wants recorded each control step (setpoints, predictions …).

@@ -340,6 +340,19 @@ fn vehicle_metrics<T>(
     }
 }
 
+/// The closest any vehicle came to an obstacle's centre in x-y \[m\]; None without obstacles.
+pub fn min_obstacle_distance<T>(traces: &[VehicleTrace<T>], obstacles: &[[f64; 2]]) -> Option<f64> {
+    traces
+        .iter()
+        .flat_map(|trace| trace.states.iter())
+        .flat_map(|x| {
+            obstacles
+                .iter()
+                .map(move |o| (x[0] - o[0]).hypot(x[1] - o[1]))
+        })
+        .reduce(f64::min)
+}
+
 /// Payload metrics from its trace (`t`: the control-step times).
 pub fn payload_metrics(t: &[f64], trace: &crate::runner::PayloadTrace) -> PayloadMetrics {
     let errors: Vec<f64> = trace

@@ -4,7 +4,7 @@ use crate::SimError;
 use crate::autopilot::{Autopilot, Observation, Reference};
 use crate::metrics::Metrics;
 use crate::network::{Network, Packet, Strategy};
-use crate::payload::{PayloadBody, PayloadState, SLACK_TENSION};
+use crate::payload::{PayloadBody, PayloadState, PayloadWorld, SLACK_TENSION};
 use crate::plant::GroundContact;
 use crate::scenario::Scenario;
 use crate::sensors::Measurement;
@@ -116,6 +116,53 @@ pub struct PayloadTrace {
     pub min_tension: f64,
     /// Largest tension at the plant rate \[N\].
     pub max_tension: f64,
+    /// Whether each tether was taut after the last watched plant step.
+    taut: Vec<bool>,
+}
+
+impl PayloadTrace {
+    /// An empty record of `body`, with room for `steps` control steps; every tether taut.
+    pub fn new(body: PayloadBody, steps: usize) -> Self {
+        let tethers = body.tethers();
+        Self {
+            body,
+            states: Vec::with_capacity(steps),
+            references: Vec::with_capacity(steps),
+            tensions: vec![Vec::with_capacity(steps); tethers],
+            slack_events: 0,
+            slack_times: Vec::new(),
+            min_tension: f64::INFINITY,
+            max_tension: 0.0,
+            taut: vec![true; tethers],
+        }
+    }
+
+    /// Records a control step: the payload's state and tensions, and the pose reference in
+    /// force (the payload's own pose without one).
+    pub fn record(&mut self, payload: &PayloadWorld, reference: Option<PayloadPose>) {
+        let state = payload.state();
+        self.states.push(state);
+        self.references
+            .push(reference.unwrap_or_else(|| state.pose()));
+        for (series, &tension) in self.tensions.iter_mut().zip(payload.tensions()) {
+            series.push(tension);
+        }
+    }
+
+    /// Watches the tensions after a plant step ending at `t` \[s\]: their range, and each
+    /// tether going from taut to slack (below [`SLACK_TENSION`]).
+    pub fn watch(&mut self, payload: &PayloadWorld, t: f64) {
+        for (taut, &tension) in self.taut.iter_mut().zip(payload.tensions()) {
+            self.min_tension = self.min_tension.min(tension);
+            self.max_tension = self.max_tension.max(tension);
+            let now_taut = tension >= SLACK_TENSION;
+            if *taut && !now_taut {
+                self.slack_events += 1;
+                self.slack_times.push(t);
+            }
+            *taut = now_taut;
+        }
+    }
 }
 
 /// The record of a run.
@@ -217,17 +264,10 @@ pub fn run_observed<A: Autopilot>(
     let mut peers: Vec<Packet> = Vec::with_capacity(n);
     let on_arrival = scenario.advances_on_arrival();
     let mut set = 0usize;
-    let mut payload_trace = scenario.payload.as_ref().map(|p| PayloadTrace {
-        body: p.body.clone(),
-        states: Vec::with_capacity(steps + 1),
-        references: Vec::with_capacity(steps + 1),
-        tensions: vec![Vec::with_capacity(steps + 1); p.body.tethers()],
-        slack_events: 0,
-        slack_times: Vec::new(),
-        min_tension: f64::INFINITY,
-        max_tension: 0.0,
-    });
-    let mut taut = vec![true; n];
+    let mut payload_trace = scenario
+        .payload
+        .as_ref()
+        .map(|p| PayloadTrace::new(p.body.clone(), steps + 1));
     let mut tether_forces = vec![Vector3::<f64>::zeros(); n];
     let mut disturbances = vec![Vector3::<f64>::zeros(); n];
     // What the autopilots may be handed of the simulator's truth (Observation's docs).
@@ -244,18 +284,14 @@ pub fn run_observed<A: Autopilot>(
             });
         }
         if let (Some(payload), Some(trace)) = (world.payload(), &mut payload_trace) {
-            trace.states.push(payload.state());
-            let reference = if on_arrival {
-                scenario.payload_reference_of_set(set)
-            } else {
-                scenario.payload_reference_at(t)
-            };
-            trace
-                .references
-                .push(reference.unwrap_or_else(|| payload.state().pose()));
-            for (series, &tension) in trace.tensions.iter_mut().zip(payload.tensions()) {
-                series.push(tension);
-            }
+            trace.record(
+                payload,
+                if on_arrival {
+                    scenario.payload_reference_of_set(set)
+                } else {
+                    scenario.payload_reference_at(t)
+                },
+            );
         }
         network.deliver(k as u64);
         if strategy == Strategy::Centralized {
@@ -392,18 +428,7 @@ pub fn run_observed<A: Autopilot>(
                 }
             })?;
             if let (Some(payload), Some(trace)) = (world.payload(), &mut payload_trace) {
-                for (i, &tension) in payload.tensions().iter().enumerate() {
-                    trace.min_tension = trace.min_tension.min(tension);
-                    trace.max_tension = trace.max_tension.max(tension);
-                    let now_taut = tension >= SLACK_TENSION;
-                    if taut[i] && !now_taut {
-                        trace.slack_events += 1;
-                        trace
-                            .slack_times
-                            .push(t + (substep + 1) as f64 / scenario.plant_rate_hz);
-                    }
-                    taut[i] = now_taut;
-                }
+                trace.watch(payload, t + (substep + 1) as f64 / scenario.plant_rate_hz);
             }
         }
     }
@@ -430,18 +455,8 @@ pub fn run_observed<A: Autopilot>(
         scenario.coordination.schedule.vicinity,
         scenario.coordination.formation.as_deref(),
     );
-    let obstacles = &scenario.coordination.obstacles;
-    if !obstacles.is_empty() {
-        metrics.min_obstacle_distance = traces
-            .iter()
-            .flat_map(|trace| trace.states.iter())
-            .flat_map(|x| {
-                obstacles
-                    .iter()
-                    .map(move |o| (x[0] - o[0]).hypot(x[1] - o[1]))
-            })
-            .reduce(f64::min);
-    }
+    metrics.min_obstacle_distance =
+        crate::metrics::min_obstacle_distance(&traces, &scenario.coordination.obstacles);
     if let Some(trace) = &payload_trace {
         metrics.payload = Some(crate::metrics::payload_metrics(&times, trace));
     }

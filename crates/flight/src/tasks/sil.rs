@@ -572,17 +572,9 @@ fn fly_world(
     let mut failure: Option<TaskError> = None;
     let mut memory = Vec::new();
     let memory_every = ((MEMORY_SAMPLE_PERIOD / h).round() as usize).max(1);
-    let mut payload_trace = world.payload().map(|p| sim::PayloadTrace {
-        body: p.body().clone(),
-        states: Vec::with_capacity(total_steps / sub + 1),
-        references: Vec::with_capacity(total_steps / sub + 1),
-        tensions: vec![Vec::with_capacity(total_steps / sub + 1); p.body().tethers()],
-        slack_events: 0,
-        slack_times: Vec::new(),
-        min_tension: f64::INFINITY,
-        max_tension: 0.0,
-    });
-    let mut taut = vec![true; scenario.vehicles.len()];
+    let mut payload_trace = world
+        .payload()
+        .map(|p| sim::PayloadTrace::new(p.body().clone(), total_steps / sub + 1));
 
     sleep_until_ns(plan.epoch_ns);
     while world.steps() < total_steps && failure.is_none() {
@@ -674,15 +666,7 @@ fn fly_world(
                 trace.formation_references.push(None);
             }
             if let (Some(p), Some(trace)) = (world.payload(), &mut payload_trace) {
-                trace.states.push(p.state());
-                trace.references.push(
-                    scenario
-                        .payload_reference_at(t)
-                        .unwrap_or_else(|| p.state().pose()),
-                );
-                for (series, &tension) in trace.tensions.iter_mut().zip(p.tensions()) {
-                    series.push(tension);
-                }
+                trace.record(p, scenario.payload_reference_at(t));
             }
         }
         let mut publish_error = None;
@@ -736,16 +720,7 @@ fn fly_world(
             return Err(e.into());
         }
         if let (Some(p), Some(trace)) = (world.payload(), &mut payload_trace) {
-            for (i, &tension) in p.tensions().iter().enumerate() {
-                trace.min_tension = trace.min_tension.min(tension);
-                trace.max_tension = trace.max_tension.max(tension);
-                let now_taut = tension >= sim::payload::SLACK_TENSION;
-                if taut[i] && !now_taut {
-                    trace.slack_events += 1;
-                    trace.slack_times.push(world.time());
-                }
-                taut[i] = now_taut;
-            }
+            trace.watch(p, world.time());
         }
     }
     if let Some(e) = failure {
@@ -763,18 +738,8 @@ fn fly_world(
         scenario.coordination.schedule.vicinity,
         scenario.coordination.formation.as_deref(),
     );
-    let obstacles = &scenario.coordination.obstacles;
-    if !obstacles.is_empty() {
-        metrics.min_obstacle_distance = traces
-            .iter()
-            .flat_map(|trace| trace.states.iter())
-            .flat_map(|x| {
-                obstacles
-                    .iter()
-                    .map(move |o| (x[0] - o[0]).hypot(x[1] - o[1]))
-            })
-            .reduce(f64::min);
-    }
+    metrics.min_obstacle_distance =
+        sim::metrics::min_obstacle_distance(&traces, &scenario.coordination.obstacles);
     if let Some(trace) = &payload_trace {
         metrics.payload = Some(sim::metrics::payload_metrics(&times, trace));
     }
