@@ -5,6 +5,8 @@
 //!
 //! ```sh
 //! cargo run --release -p flight --example payload_campaign -- 100   # seeds per row (default 100)
+//! cargo run --release -p flight --example payload_campaign -- 10 --rows payload_heavy_sensors \
+//!     --mode estimates --set duration=45
 //! ```
 
 use flight::simulate::{fly, load_scenario};
@@ -46,22 +48,82 @@ fn quantile(values: &mut [f64], q: f64) -> f64 {
     values[rank - 1]
 }
 
-fn main() -> Result<(), String> {
-    let seeds: u64 = match std::env::args().nth(1) {
-        Some(text) => text
-            .parse()
-            .map_err(|_| format!("seeds: a positive count, not `{text}`"))?,
-        None => 100,
+/// What to fly: `[seeds] [--rows a,b] [--mode estimates|oracle] [--set key=value]…`.
+struct Options {
+    seeds: u64,
+    rows: Option<Vec<String>>,
+    modes: Vec<(&'static str, &'static str)>,
+    overrides: Vec<(String, String)>,
+}
+
+fn options() -> Result<Options, String> {
+    let mut options = Options {
+        seeds: 100,
+        rows: None,
+        modes: vec![("estimates", "false"), ("oracle", "true")],
+        overrides: Vec::new(),
     };
-    if seeds == 0 {
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        let mut value = |what: &str| args.next().ok_or(format!("{arg}: needs {what}"));
+        match arg.as_str() {
+            "--rows" => {
+                options.rows = Some(
+                    value("scenario names")?
+                        .split(',')
+                        .map(String::from)
+                        .collect(),
+                )
+            }
+            "--mode" => {
+                options.modes = match value("estimates or oracle")?.as_str() {
+                    "estimates" => vec![("estimates", "false")],
+                    "oracle" => vec![("oracle", "true")],
+                    other => return Err(format!("--mode: estimates or oracle, not `{other}`")),
+                }
+            }
+            "--set" => {
+                let pair = value("key=value")?;
+                let (key, v) = pair
+                    .split_once('=')
+                    .ok_or(format!("--set: key=value, not `{pair}`"))?;
+                options.overrides.push((key.to_string(), v.to_string()));
+            }
+            text => {
+                options.seeds = text
+                    .parse()
+                    .map_err(|_| format!("seeds: a positive count, not `{text}`"))?;
+            }
+        }
+    }
+    if options.seeds == 0 {
         return Err("seeds: at least one".into());
     }
+    if let Some(rows) = &options.rows
+        && let Some(unknown) = rows
+            .iter()
+            .find(|r| ROWS.iter().all(|(name, _, _)| name != r))
+    {
+        return Err(format!("--rows: no row `{unknown}`"));
+    }
+    Ok(options)
+}
+
+fn main() -> Result<(), String> {
+    let options = options()?;
+    let seeds = options.seeds;
     println!(
         "| scenario | what | mode | bounds from | success | final error p50 / p95 [m] | tilt max p50 / p95 [°] | PWM headroom min p50 / p5 [%] | first unmet bound (worst seed) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    for (name, from, what) in ROWS {
-        for (mode, oracle) in [("estimates", "false"), ("oracle", "true")] {
+    let chosen = ROWS.iter().filter(|(name, _, _)| {
+        options
+            .rows
+            .as_ref()
+            .is_none_or(|rows| rows.iter().any(|r| r == name))
+    });
+    for (name, from, what) in chosen {
+        for (mode, oracle) in options.modes.iter().copied() {
             let bounds = TransportBounds {
                 from: *from,
                 ..TransportBounds::default()
@@ -70,10 +132,11 @@ fn main() -> Result<(), String> {
             let mut met = 0;
             let mut worst: Option<(f64, String)> = None;
             for seed in 0..seeds {
-                let overrides = vec![
+                let mut overrides = vec![
                     ("seed".to_string(), seed.to_string()),
                     ("payload.oracle".to_string(), oracle.to_string()),
                 ];
+                overrides.extend(options.overrides.iter().cloned());
                 let (scenario, _) = load_scenario(name, &overrides).map_err(|e| e.to_string())?;
                 let (config, _) = flight::config::load_profile(&scenario.controller_profile)
                     .map_err(|e| e.to_string())?;

@@ -408,7 +408,8 @@ impl Autopilot for Agent {
         let mut avoidance = AvoidanceMode::Target;
         if count > 0 {
             let params = AvoidanceParams {
-                r_obs: coordination.planner.r_obs,
+                // The reference circles on r_obs + margin; r_obs stays the critical region.
+                r_obs: coordination.planner.r_obs + coordination.planner.avoidance_margin,
                 r_obs_lim: coordination.planner.r_obs_lim,
                 step: coordination.planner.avoidance_step,
                 ..AvoidanceParams::default()

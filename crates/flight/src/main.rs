@@ -42,6 +42,10 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Hand the autopilots the simulator's state and tether forces (`--set
+        /// payload.oracle=true`): the truth-fed comparison of a payload scenario on estimates.
+        #[arg(long)]
+        oracle: bool,
     },
     /// List the scenarios.
     Scenarios,
@@ -416,6 +420,7 @@ fn main() -> ExitCode {
         json: false,
         no_log: false,
         quiet: false,
+        oracle: false,
     });
     match command {
         Command::Soak {
@@ -743,7 +748,23 @@ fn main() -> ExitCode {
             json,
             no_log,
             quiet,
+            oracle,
         } => {
+            let mut overrides = overrides;
+            if oracle {
+                match flight::simulate::load_scenario(&scenario, &[]) {
+                    Ok((s, _)) if s.payload.is_none() => {
+                        eprintln!(
+                            "error: --oracle: scenario `{}` has no [payload] (the oracle mode \
+                             hands a payload scenario's autopilots the truth)",
+                            s.name
+                        );
+                        return ExitCode::from(2);
+                    }
+                    // An unreadable scenario is reported by the run below.
+                    _ => overrides.push("payload.oracle=true".to_string()),
+                }
+            }
             let parsed = match parse_overrides(overrides) {
                 Ok(o) => o,
                 Err(e) => {

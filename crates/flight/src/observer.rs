@@ -20,6 +20,9 @@
 //!    the commanded thrust, rotated to the world) is fused, by default for z only
 //!    ([`ObserverSettings::accel_disturbance_variance`]). Without it the vertical filter had to
 //!    learn d̃_z from the fixes, whose noise then double-integrated into a z error of ±0.1 m.
+//!    Horizontally the accelerometer's disturbance over the model's force is a known input of
+//!    d̃_x,y instead ([`ObserverSettings::fast_disturbance`]): a swinging payload's pull enters
+//!    the prediction at once, and d̃_x,y's random walk keeps the tilt error of the attitude.
 //!
 //! Per UWB fix (nominally 10 Hz): weighted least squares over the anchors
 //! ([`estimator::multilaterate`], weights `1/σ²`), refused when a range is not finite, when fewer
@@ -60,6 +63,9 @@ pub const HOLD_DISTURBANCE_TIME_CONSTANT: f64 = 0.03;
 
 /// Default [`ObserverSettings::feedforward_time_constant`] \[s\].
 pub const FEEDFORWARD_TIME_CONSTANT: f64 = 0.5;
+
+/// Default [`ObserverSettings::fast_feedforward_time_constant`] \[s\].
+pub const FAST_FEEDFORWARD_TIME_CONSTANT: f64 = 10.0;
 
 /// The command the agent holds while the observer initialises: hover thrust `m g` plus the
 /// vertical pull the accelerometer shows (`external_force_z`, negative when pulled down), zero
@@ -125,6 +131,14 @@ impl Filter {
         match self {
             Filter::Full(f) => f.update_disturbance(d, r).is_ok(),
             Filter::Decoupled(f) => f.update_disturbance(d, r).is_ok(),
+        }
+    }
+
+    /// A known change of d̃ ([`DecoupledEkf::shift_disturbance`]).
+    fn shift_disturbance(&mut self, delta: &Vector3<f64>) -> bool {
+        match self {
+            Filter::Full(f) => f.shift_disturbance(delta),
+            Filter::Decoupled(f) => f.shift_disturbance(delta),
         }
     }
 
@@ -211,8 +225,29 @@ impl Filter {
     /// The velocity variances raised to at least `v_var` (after a gap the model bridged), the
     /// velocity's cross-covariances dropped, so that the next fixes correct the velocity.
     fn inflate_velocity(&mut self, v_var: f64) {
-        fn inflate<const N: usize>(cov: &mut nalgebra::SMatrix<f64, N, N>, v0: usize, v_var: f64) {
-            for i in v0..v0 + 3 {
+        self.inflate(3, 3, v_var);
+    }
+
+    /// d̃_x,y at least `d_var` \[(m/s²)²\], its cross-covariances dropped: after an IMU gap
+    /// the attitude is off by what the vehicle turned, and d̃_x,y must take up that tilt
+    /// error times T/m within a few fixes.
+    fn inflate_horizontal_disturbance(&mut self, d_var: f64) {
+        match self {
+            Filter::Full(_) => self.inflate(12, 2, d_var),
+            Filter::Decoupled(_) => self.inflate(6, 2, d_var),
+        }
+    }
+
+    /// Components `first..first + count` of the position filter (for the 15-state filter,
+    /// its state index) at least `var`, their cross-covariances dropped.
+    fn inflate(&mut self, first: usize, count: usize, var: f64) {
+        fn inflate<const N: usize>(
+            cov: &mut nalgebra::SMatrix<f64, N, N>,
+            v0: usize,
+            count: usize,
+            v_var: f64,
+        ) {
+            for i in v0..v0 + count {
                 let old = cov[(i, i)];
                 for j in 0..N {
                     cov[(i, j)] = 0.0;
@@ -222,8 +257,8 @@ impl Filter {
             }
         }
         match self {
-            Filter::Full(f) => inflate(&mut f.p, 3, v_var),
-            Filter::Decoupled(f) => inflate(&mut f.p_pos, 3, v_var),
+            Filter::Full(f) => inflate(&mut f.p, first, count, var),
+            Filter::Decoupled(f) => inflate(&mut f.p_pos, first, count, var),
         }
     }
 
@@ -324,12 +359,6 @@ pub struct ObserverSettings {
     pub calibration_samples: u32,
     /// UWB range standard deviation used for the least-squares weights \[m\].
     pub range_std: f64,
-    /// The fix rate the filter's position bandwidth is tuned for \[Hz\]: fixes that come
-    /// faster have their covariance scaled by `√(rate / this)` (the rate measured from the
-    /// samples). At 50 Hz with the per-fix covariance of 10 Hz the estimate's bandwidth, in the
-    /// loop with a hanging plate's lightly damped swing and torsion, pumped them until a 30 s
-    /// flight lost the plate (docs/deviations.md T8). Default 10 (the thesis' rate, 4.2.1).
-    pub fix_bandwidth_rate_hz: f64,
     /// Fixes whose RMS range residual exceeds this are refused \[m\]. With four anchors a
     /// single outlier range hardly shows in the residual (one redundant range), hence also:
     pub max_rms_residual: f64,
@@ -344,6 +373,13 @@ pub struct ObserverSettings {
     pub recover_after: f64,
     /// Velocity variance after a lock-out recovery \[(m/s)²\].
     pub recovery_velocity_variance: f64,
+    /// d̃_x,y variance after an IMU gap of 0.5 s or more (less in proportion)
+    /// \[(m/s)²\]: the attitude, held through the gap, is off by what the vehicle turned in
+    /// it (0.13-0.2 rad after 0.5 s, measured), and d̃_x,y must take up that tilt error times
+    /// T/m within a few fixes. Default 1 ≈ (T/m · 0.1 rad)². Before, with d̃'s variance
+    /// left as it was, the vehicle flew on the tilted estimate and away, 5-100 m within 20 s
+    /// of a 0.5 s dropout on seeds 1-3 of `sil_formation` in process.
+    pub recovery_disturbance_variance: f64,
     /// A lock-out recovery re-initialises only at a fix whose RMS range residual is at most
     /// this \[m\] (1.5 σ of the ranges: four ranges of pure noise leave about σ/2).
     pub recovery_max_rms: f64,
@@ -386,6 +422,23 @@ pub struct ObserverSettings {
     /// error (an unmodelled motor lag) would return as a thrust command at once: a loop that
     /// diverged with 20 ms of unmodelled lag (measured).
     pub feedforward_time_constant: f64,
+    /// The horizontal force as the accelerometer shows it, carried in the prediction: the
+    /// accelerometer's horizontal disturbance over the model's force (`d_acc − D_model/m`,
+    /// [`estimator::ekf::accelerometer_disturbance`]) is a known input of d̃_x,y, which is
+    /// moved by each of its changes ([`estimator::DecoupledEkf::shift_disturbance`]); the
+    /// random walk of (3.74) keeps only what the accelerometer does not show, the attitude's
+    /// tilt error (which the tilt loop then reads from it directly). After Sun et al. 2025,
+    /// who observe a cable's pull from the accelerometer and the thrust model. Without it a
+    /// swinging plate's pull (±2 m/s² at 0.4 Hz) reached d̃ only through the fixes, seconds
+    /// late: the estimate swung 0.2 m off and pumped the swing (docs/deviations.md T7).
+    pub fast_disturbance: bool,
+    /// Time constant of the low-pass between that accelerometer part and the controller's
+    /// feed-forward \[s\] (default 10). Slow on purpose: the mean of a steady force (a wind,
+    /// a plate heavier than planned) is fed forward, but a swing's pull is not, so the
+    /// vehicle gives way to it and the position loop's damping takes the swing's energy; fed
+    /// forward faster (3-5 s), the team held a configuration the obstacle had distorted, and
+    /// the flagship ended 0.4 m short (docs/deviations.md T7).
+    pub fast_feedforward_time_constant: f64,
 }
 
 impl Default for ObserverSettings {
@@ -412,7 +465,11 @@ impl Default for ObserverSettings {
         process_noise[5] = 5e-7;
         process_noise[14] = 1e-4;
         let mut initial_covariance = defaults.initial_covariance;
-        // The vehicle holds still until initialisation: zero velocity is known to ~1 cm/s.
+        // The vehicle holds still until initialisation, to ~3 cm/s: with a payload the hold
+        // sinks while it takes up the pull (0.15 m/s), and the dead reckoning the EKF starts
+        // from knows that speed to a few cm/s. With 1 cm/s (1e-4) the filter kept a 5 cm/s
+        // vertical error for seconds: 0.15-0.25 m of altitude error on 2 of 100 seeds of the
+        // payload scenarios (docs/deviations.md T5).
         for i in 3..6 {
             initial_covariance[i] = 1e-4;
         }
@@ -453,7 +510,6 @@ impl Default for ObserverSettings {
             level_at_calibration: true,
             calibration_samples: 45,
             range_std: 0.1,
-            fix_bandwidth_rate_hz: 10.0,
             max_rms_residual: 0.25,
             fix_gate: 16.27,
             // Half the failsafe's fix timeout (1 s): a filter locked out by its own drift
@@ -461,6 +517,7 @@ impl Default for ObserverSettings {
             // IMU gap after 10 min of hover, P tiny, the fixes gated, a descent at 1 s).
             recover_after: 0.5,
             recovery_velocity_variance: 0.04,
+            recovery_disturbance_variance: 1.0,
             recovery_max_rms: 0.15,
             contact_velocity_noise: 1e-4,
             tilt_gain: 0.3,
@@ -474,6 +531,8 @@ impl Default for ObserverSettings {
             field_heading: 0.0,
             max_field_deviation: 0.2,
             feedforward_time_constant: FEEDFORWARD_TIME_CONSTANT,
+            fast_disturbance: true,
+            fast_feedforward_time_constant: FAST_FEEDFORWARD_TIME_CONSTANT,
         }
     }
 }
@@ -572,6 +631,12 @@ pub struct Observer {
     /// The residual of the EKF's d̃ over the model's force (`d̃ − D_model/m`), low-passed for
     /// the feed-forward ([`ObserverSettings::feedforward_time_constant`]).
     feedforward_disturbance: Option<Vector3<f64>>,
+    /// The fast part, low-passed for the feed-forward
+    /// ([`ObserverSettings::fast_feedforward_time_constant`]) \[m/s²\].
+    fast_feedforward: Vector3<f64>,
+    /// The accelerometer's horizontal disturbance over its low-pass: the fast part d̃_x,y
+    /// carries ([`ObserverSettings::fast_disturbance`]) \[m/s²\].
+    fast_disturbance: Vector3<f64>,
     /// The external force the mission's model feeds forward ([`Observer::set_model_force`])
     /// \[N, world frame\].
     model_force: Vector3<f64>,
@@ -587,10 +652,6 @@ pub struct Observer {
     /// Innovation `fix − p̂` and its normalised square of the newest fix tested by the gate.
     last_innovation: Vector3<f64>,
     last_nis: f64,
-    /// Time of the previous UWB sample and the mean interval between samples (exponential,
-    /// weight 0.1) \[s\]: the measured fix rate ([`ObserverSettings::fix_bandwidth_rate_hz`]).
-    last_range_t: Option<f64>,
-    fix_interval: Option<f64>,
 }
 
 impl Observer {
@@ -643,7 +704,9 @@ impl Observer {
             last_accepted_fix_t: f64::NEG_INFINITY,
             last_thrust: None,
             accel_disturbance_lp: None,
+            fast_disturbance: Vector3::zeros(),
             feedforward_disturbance: None,
+            fast_feedforward: Vector3::zeros(),
             model_force: Vector3::zeros(),
             on_ground: false,
             expect_contact: false,
@@ -651,8 +714,6 @@ impl Observer {
             tilt_corrected: Vector3::zeros(),
             last_innovation: Vector3::zeros(),
             last_nis: 0.0,
-            last_range_t: None,
-            fix_interval: None,
         })
     }
 
@@ -791,6 +852,9 @@ impl Observer {
             // Over the gap the velocity drifted by what the model missed (the held attitude's
             // error times g): as uncertain as after a lock-out.
             ekf.inflate_velocity(self.settings.recovery_velocity_variance * (gap / 0.5).min(1.0));
+            ekf.inflate_horizontal_disturbance(
+                self.settings.recovery_disturbance_variance * (gap / 0.5).min(1.0),
+            );
             self.ekf = Some(ekf);
             self.stats.imu_gaps = self.stats.imu_gaps.saturating_add(1);
         }
@@ -913,6 +977,16 @@ impl Observer {
                         if h > 0.0 && h <= 0.1 {
                             *lp += (d - *lp) * (h / (self.settings.tilt_time_constant + h));
                         }
+                        // The horizontal force over the model's, as the accelerometer shows it:
+                        // d̃_x,y is moved by each of its changes, so that the prediction carries
+                        // a swinging load's pull at once, and the random walk keeps what the
+                        // accelerometer does not show (the attitude's tilt error).
+                        if self.settings.fast_disturbance {
+                            let model = self.model_force / self.params.mass;
+                            let fast = Vector3::new(d.x - model.x, d.y - model.y, 0.0);
+                            ekf.shift_disturbance(&(fast - self.fast_disturbance));
+                            self.fast_disturbance = fast;
+                        }
                     }
                 }
                 // Tilt-error loop: d̃_x,y minus what the accelerometer shows is the tilt error
@@ -928,7 +1002,13 @@ impl Observer {
                     let out = ekf.output();
                     let yaw = out.state[8];
                     let (sp, cp) = yaw.sin_cos();
-                    let diff = out.disturbance - lp;
+                    let diff = if self.settings.fast_disturbance {
+                        out.disturbance
+                            - self.model_force / self.params.mass
+                            - self.fast_disturbance
+                    } else {
+                        out.disturbance - lp
+                    };
                     // Heading frame; R e₃ ≈ (θ, −φ, 1) there.
                     let (hx, hy) = (cp * diff.x + sp * diff.y, -sp * diff.x + cp * diff.y);
                     let d_roll = (hy / tm).clamp(-0.05, 0.05);
@@ -960,21 +1040,30 @@ impl Observer {
                     let x = ekf.output().state;
                     let tilt = x[6].cos() * x[7].cos();
                     ekf.rest(self.params.gravity - thrust_now / self.params.mass * tilt);
+                    if self.settings.fast_disturbance {
+                        // d̃_x,y keeps its known input: the random walk's part is what rest zeroes.
+                        let known = self.model_force / self.params.mass + self.fast_disturbance;
+                        ekf.shift_disturbance(&Vector3::new(known.x, known.y, 0.0));
+                    }
                 }
                 // The residual over the model's force: the part the filter learned.
                 let model = self.model_force / self.params.mass;
                 let d = if self.on_ground || self.touched_down {
                     -model // the ground's push is no disturbance to fly against
                 } else {
-                    ekf.output().disturbance - model
+                    ekf.output().disturbance - model - self.fast_disturbance
                 };
                 if self.on_ground || self.touched_down {
                     self.feedforward_disturbance = Some(d);
+                    self.fast_feedforward = Vector3::zeros();
                 } else if d.iter().all(|v| v.is_finite()) {
                     let lp = self.feedforward_disturbance.get_or_insert(d);
                     if h > 0.0 && h <= 0.1 {
                         let tau = self.settings.feedforward_time_constant.max(0.0);
                         *lp += (d - *lp) * (h / (tau + h));
+                        let tau = self.settings.fast_feedforward_time_constant.max(0.0);
+                        self.fast_feedforward +=
+                            (self.fast_disturbance - self.fast_feedforward) * (h / (tau + h));
                     }
                 }
             }
@@ -1066,7 +1155,10 @@ impl Observer {
                     f
                 });
                 match filter {
-                    Ok(ekf) => self.ekf = Some(ekf),
+                    Ok(ekf) => {
+                        self.ekf = Some(ekf);
+                        self.fast_disturbance = Vector3::zeros();
+                    }
                     Err(_) => self.stats.ekf_failures = self.stats.ekf_failures.saturating_add(1),
                 }
             }
@@ -1140,16 +1232,6 @@ impl Observer {
         if !ok {
             self.stats.ranges_rejected = self.stats.ranges_rejected.saturating_add(1);
             return;
-        }
-        if let Some(previous) = self.last_range_t {
-            let dt = sample.t - previous;
-            if dt > 0.0 && dt < 1.0 {
-                let mean = self.fix_interval.get_or_insert(dt);
-                *mean += (dt - *mean) * 0.1;
-            }
-        }
-        if sample.t.is_finite() {
-            self.last_range_t = Some(sample.t);
         }
         let w = 1.0 / (self.settings.range_std * self.settings.range_std);
         let weights = [w; MAX_ANCHORS];
@@ -1242,21 +1324,9 @@ impl Observer {
                 jtj += u * u.transpose();
             }
         }
-        let var = self.settings.range_std * self.settings.range_std * self.fix_rate_scale();
+        let var = self.settings.range_std * self.settings.range_std;
         let r = jtj.try_inverse()?.diagonal().map(|v| (v * var).max(1e-6));
         r.iter().all(|v| v.is_finite()).then_some(r)
-    }
-
-    /// The factor on a fix's covariance for fixes faster than
-    /// [`ObserverSettings::fix_bandwidth_rate_hz`]: `√(rate / that)`, at least 1.
-    fn fix_rate_scale(&self) -> f64 {
-        let reference = self.settings.fix_bandwidth_rate_hz;
-        match self.fix_interval {
-            Some(interval) if interval > 0.0 && reference > 0.0 => {
-                (1.0 / (interval * reference)).max(1.0).sqrt()
-            }
-            _ => 1.0,
-        }
     }
 
     /// The normalised innovation square `Σᵢ (p_fix − p̂)ᵢ² / (Pᵢᵢ + Rᵢᵢ)` of a fix (∞ without
@@ -1403,7 +1473,7 @@ impl Observer {
     /// this is the low-passed `m d̃`.
     pub fn disturbance_force(&self) -> Option<Vector3<f64>> {
         self.feedforward_disturbance
-            .map(|d| self.model_force + d * self.params.mass)
+            .map(|d| self.model_force + (d + self.fast_feedforward) * self.params.mass)
     }
 
     /// The external force the mission's model predicts for the coming period \[N, world
@@ -1419,10 +1489,7 @@ impl Observer {
         }
         let delta = (force - self.model_force) / self.params.mass;
         match &mut self.ekf {
-            Some(Filter::Full(f)) => {
-                f.shift_disturbance(&delta);
-            }
-            Some(Filter::Decoupled(f)) => {
+            Some(f) => {
                 f.shift_disturbance(&delta);
             }
             None if self.stats.imu_samples == 0 => {

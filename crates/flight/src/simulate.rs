@@ -10,7 +10,7 @@ use sim::{RunResult, Scenario, SimError};
 use std::path::{Path, PathBuf};
 
 /// The scenario run when none is named: the most complete one that exists.
-pub const FLAGSHIP_SCENARIO: &str = "payload_obstacle";
+pub const FLAGSHIP_SCENARIO: &str = "payload_obstacle_sensors";
 
 /// Why a simulation could not be run.
 #[derive(Debug, thiserror::Error)]

@@ -116,33 +116,57 @@ fn constant_push_is_rejected_by_the_feedforward() {
     );
 }
 
-#[test]
-fn flagship_scenario_flies_three_vehicles_within_bounds() {
-    let out = fly(flight::FLAGSHIP_SCENARIO, SimOptions::default());
-    assert_bounded(&out);
+/// Three quadcopters carrying the payload in formation past an obstacle: the plate at its
+/// target, taut, level within 5°, the obstacle's r_obs kept; each vehicle within `own_target`
+/// of its own target at the end, and the vehicles at least `separation` apart.
+fn assert_carries_the_plate_past_the_obstacle(out: &SimOutcome, own_target: f64, separation: f64) {
+    assert_bounded(out);
     assert_eq!(out.run.vehicles.len(), 3);
     for m in &out.run.metrics.vehicles {
         assert!(
-            m.x.steady_state_error < 0.01 && m.yaw.steady_state_error < 0.02,
+            m.x.steady_state_error < own_target
+                && m.y.steady_state_error < own_target
+                && m.yaw.steady_state_error < 0.02,
             "{m:?}"
         );
         assert_eq!(m.ground_contacts, 0);
     }
-    assert!(out.run.metrics.min_inter_vehicle_distance.unwrap() > 3.0);
-    // Three quadcopters carrying the payload in formation past an obstacle.
+    let closest = out.run.metrics.min_inter_vehicle_distance.unwrap();
+    assert!(closest > separation, "{closest} m");
     let payload = out
         .run
         .metrics
         .payload
+        .as_ref()
         .expect("the flagship carries the payload");
     assert!(payload.final_position_error < 0.1, "{payload:?}");
     assert_eq!(payload.slack_events, 0);
     assert!(payload.max_tilt_error_deg < 5.0, "{payload:?}");
     let obstacle = out.run.metrics.min_obstacle_distance.unwrap();
     assert!(
-        obstacle >= out.scenario.coordination.planner.r_obs - 0.05,
+        obstacle >= out.scenario.coordination.planner.r_obs,
         "{obstacle}"
     );
+}
+
+/// The flagship (the README's default run) flies on the vehicles' own estimates. The plate
+/// ends on its target; the vehicles, which give way to the plate's pull (the accelerometer's
+/// part of the feed-forward is slow, docs/deviations.md T7), end within 0.2 m of their own;
+/// the formation, 3.46 m a side, closes to 2.87 m while one vehicle goes round the obstacle.
+#[test]
+fn flagship_scenario_flies_three_vehicles_within_bounds() {
+    let out = fly(flight::FLAGSHIP_SCENARIO, SimOptions::default());
+    assert!(!out.scenario.feeds_true_state() && !out.scenario.feeds_true_tether_forces());
+    assert_carries_the_plate_past_the_obstacle(&out, 0.2, 2.5);
+}
+
+/// Its truth-fed comparison: on the simulator's state and tether forces every vehicle ends
+/// within 1 cm of its target.
+#[test]
+fn the_truth_fed_flagship_flies_to_within_a_centimetre() {
+    let out = fly("payload_obstacle", SimOptions::default());
+    assert!(out.scenario.feeds_true_state());
+    assert_carries_the_plate_past_the_obstacle(&out, 0.01, 3.0);
 }
 
 #[test]

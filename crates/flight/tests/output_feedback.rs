@@ -295,7 +295,10 @@ fn long_hover_on_estimates_does_not_diverge() {
     // Regression: the estimate used to drift from the truth over longer runs (0.58 m in x
     // after 15 s): the uncalibrated gyro bias tilted the attitude estimate, d̃_x,y could not
     // follow the growing tilt, and the fix gate then locked the fixes out. 30 s, seeds 0-4:
-    // estimate error RMS < 0.05 m per axis over the last 10 s and position std < 0.05 m.
+    // estimate error RMS < 0.05 m per axis over the last 10 s and position std < 0.06 m. (The
+    // std was below 0.05 m until the accelerometer's horizontal force entered the prediction
+    // (docs/deviations.md T7): 0.052 m on seed 0, 15 % above before, in exchange for a
+    // steady push and a swinging payload the estimate follows.)
     for seed in SEEDS {
         let out = fly_long("hover_sensors", seed, 30.0);
         let err = estimate_error_rms(&out, 20.0);
@@ -311,7 +314,7 @@ fn long_hover_on_estimates_does_not_diverge() {
                 "seed {seed}: axis {i} estimate error RMS {} m",
                 err[i]
             );
-            assert!(std[i] < 0.05, "seed {seed}: axis {i} std {} m", std[i]);
+            assert!(std[i] < 0.06, "seed {seed}: axis {i} std {} m", std[i]);
         }
     }
 }
@@ -586,4 +589,44 @@ fn the_magnetometer_gives_and_holds_the_heading() {
     let (_, _, heading) = obs.madgwick_attitude();
     assert!((heading - yaw).abs() < 0.01, "{heading}");
     assert!(obs.state().unwrap().iter().all(|v| v.is_finite()));
+}
+
+/// `hover_sensors` with `extra` TOML appended, flown for `duration` s at `seed`.
+fn fly_hover_with(extra: &str, name: &str, seed: u64, duration: f64) -> SimOutcome {
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/hover_sensors.toml"),
+    )
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("output_feedback_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, format!("{base}\n{extra}\n")).unwrap();
+    let out = fly_long(path.to_str().unwrap(), seed, duration);
+    let _ = std::fs::remove_file(&path);
+    out
+}
+
+#[test]
+fn a_steady_push_on_estimates_is_taken_up() {
+    // A 0.5 N push in x (0.12 g on the 0.42 kg vehicle) from 5 s, never fed forward: the
+    // accelerometer shows it and the estimate follows; the slow part of the feed-forward
+    // (10 s) takes it up: 0.26 m off at most, about 0.1 m after 15 s (0.19 m steady with none
+    // of it fed forward). Before, d̃_x,y learnt it only from the fixes and the vehicle drifted
+    // 18 m off (measured).
+    let out = fly_hover_with(
+        "[[disturbances]]\nvehicle = 0\nforce = [0.5, 0.0, 0.0]\nstart = 5.0\nend = 1.0e9\n\
+         feedforward = false",
+        "push",
+        0,
+        25.0,
+    );
+    let trace = &out.run.vehicles[0];
+    let target = trace.references.last().unwrap().position;
+    for (t, x) in out.run.t.iter().zip(&trace.states) {
+        let off = ((x[0] - target.x).powi(2) + (x[1] - target.y).powi(2)).sqrt();
+        assert!(off < 0.4, "{off} m off at {t} s");
+        if *t > 20.0 {
+            assert!(off < 0.15, "{off} m off at {t} s");
+        }
+    }
 }

@@ -145,55 +145,75 @@ fn check_seeds(
         .collect()
 }
 
-/// The bounds on seeds 0-9: level and tilted transport (tilt from the start, the rest from
-/// 1 s) and the 0.7 kg plate the mission believes is 1 kg (from 3 s), 30 s each.
-#[test]
-fn the_plate_is_carried_on_estimates_level_tilted_and_lighter_than_believed() {
-    for (name, from) in [
-        ("payload_transport_sensors", 1.0),
-        ("payload_transport_tilted_sensors", 1.0),
-        ("payload_light_sensors", 3.0),
-    ] {
-        let bounds = TransportBounds {
-            from,
-            ..TransportBounds::default()
-        };
-        for (seed, (check, whole)) in check_seeds(name, 10, bounds).iter().enumerate() {
-            assert!(
-                check.violations().is_empty(),
-                "{name} seed {seed}: {:?} ({check:?})",
-                check.violations()
-            );
-            if from <= 1.0 {
-                assert!(whole.max_tilt_deg < 5.0, "{name} seed {seed}: {whole:?}");
-            }
+/// Asserts every bound of `bounds` on each of `name`'s seeds 0-9, and with `tilt_from_start` the
+/// tilt bound from t = 0 as well.
+fn assert_bounds_on_ten_seeds(name: &str, from: f64, tilt_from_start: bool) {
+    let bounds = TransportBounds {
+        from,
+        ..TransportBounds::default()
+    };
+    for (seed, (check, whole)) in check_seeds(name, 10, bounds).iter().enumerate() {
+        assert!(
+            check.violations().is_empty(),
+            "{name} seed {seed}: {:?} ({check:?})",
+            check.violations()
+        );
+        if tilt_from_start {
+            assert!(whole.max_tilt_deg < 5.0, "{name} seed {seed}: {whole:?}");
         }
     }
 }
 
-/// The flagship on estimates, as it flies today (docs/deviations.md T7): no slack, tilt below
-/// 5°, no ground contact, PWM headroom and separation kept on seeds 0-9, but the vehicle that
-/// avoids passes 0.35-0.38 m from the obstacle's centre (r_obs 0.5 m; truth-fed 0.48 m), the
-/// plate ends 0.16-0.22 m off after 30 s and one seed's altitude error reaches 0.152 m. Pinned
-/// as measured, so that a regression shows; the README keeps the truth-fed flagship as its
-/// default until every bound holds.
+/// Transport on estimates, seeds 0-9, 30 s: the plate within 0.10 m of its target at the end,
+/// tilt error below 5° throughout, no slack after 1 s, no ground contact, every altitude error
+/// below 0.15 m and PWM headroom at least 5 % after 1 s, the vehicles at least 1 m apart.
+#[test]
+fn the_plate_is_carried_on_estimates_level_and_tilted() {
+    assert_bounds_on_ten_seeds("payload_transport_sensors", 1.0, true);
+    assert_bounds_on_ten_seeds("payload_transport_tilted_sensors", 1.0, true);
+}
+
+/// The flagship on estimates, seeds 0-9: the transport's bounds, and the vehicle that avoids
+/// keeps r_obs (0.5 m) from the obstacle's centre.
 #[test]
 fn the_flagship_on_estimates_carries_the_plate_past_the_obstacle() {
-    for (seed, (check, _)) in
-        check_seeds("payload_obstacle_sensors", 10, TransportBounds::default())
-            .iter()
-            .enumerate()
-    {
-        assert!(check.max_tilt_deg < 5.0, "seed {seed}: {check:?}");
-        assert_eq!(check.slack_events, 0, "seed {seed}: {check:?}");
-        assert_eq!(check.ground_contacts, 0, "seed {seed}: {check:?}");
-        assert!(check.min_pwm_headroom >= 5.0, "seed {seed}: {check:?}");
-        assert!(
-            check.min_separation.unwrap() >= 1.0,
-            "seed {seed}: {check:?}"
+    assert_bounds_on_ten_seeds("payload_obstacle_sensors", 1.0, true);
+}
+
+/// The plate 0.7 and 1.3 kg while the mission believes 1 kg, and gusts of σ 0.05 N: the same
+/// bounds from t = 3 s, once the estimator has taken up the residual.
+#[test]
+fn the_plate_is_carried_on_estimates_with_a_wrong_mass_and_through_gusts() {
+    for name in [
+        "payload_light_sensors",
+        "payload_heavy_sensors",
+        "payload_gusts_sensors",
+    ] {
+        assert_bounds_on_ten_seeds(name, 3.0, false);
+    }
+}
+
+/// A minute of flight: the plate's swing does not grow (before the accelerometer carried the
+/// swing's pull, the level transport lost the plate between 30 and 60 s on every seed).
+#[test]
+fn a_minute_with_the_plate_on_estimates_stays_within_the_bounds() {
+    for seed in 0..2 {
+        let s = scenario(
+            "payload_transport_sensors",
+            &[("seed", &seed.to_string()), ("duration", "60")],
         );
-        assert!(check.max_altitude_error < 0.2, "seed {seed}: {check:?}");
-        assert!(check.final_error < 0.3, "seed {seed}: {check:?}");
-        assert!(check.obstacle.unwrap().0 > 0.3, "seed {seed}: {check:?}");
+        let (config, _) = flight::config::load_profile(&s.controller_profile).unwrap();
+        let (run, _) = fly(&s, config, &mut |_| {}).unwrap();
+        let check = TransportCheck::of(&run, &s, TransportBounds::default()).unwrap();
+        assert!(
+            check.violations().is_empty(),
+            "seed {seed}: {:?} ({check:?})",
+            check.violations()
+        );
+        let swing = run.payload.as_ref().unwrap().states.last().unwrap();
+        assert!(
+            swing.angular_velocity.norm() < 0.1,
+            "seed {seed}: {swing:?}"
+        );
     }
 }

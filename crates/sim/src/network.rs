@@ -171,16 +171,24 @@ pub struct PlannerConfig {
     /// Step α of the temporary reference around the circle \[m\]; default 0.1 (with 0.2 the
     /// MPC-flown agent cut into the critical region by up to 0.08 m).
     pub avoidance_step: f64,
+    /// Margin \[m\] between the critical region r_obs and the circle the temporary reference
+    /// runs on (r_obs + margin); default 0 (the thesis: the trajectory on r_obs). A vehicle
+    /// tracks that circle only as well as it knows where it is and as its load lets it: the
+    /// payload's flagship on estimates cut up to 5 cm into r_obs with no margin
+    /// (`docs/deviations.md` T9). r_obs + margin must stay below r_obs,lim.
+    pub avoidance_margin: f64,
 }
 
 impl PlannerConfig {
-    /// Defaults: no ramp, α = 0.2 m, r_obs = 0.5 m, r_obs,lim = 0.8 m (`docs/deviations.md`, P7).
+    /// Defaults: no ramp, α = 0.2 m, r_obs = 0.5 m, r_obs,lim = 0.8 m (`docs/deviations.md`, P7),
+    /// no avoidance margin.
     pub const DEFAULT: PlannerConfig = PlannerConfig {
         ramp: false,
         ramp_step: 0.2,
         r_obs: 0.5,
         r_obs_lim: 0.8,
         avoidance_step: 0.1,
+        avoidance_margin: 0.0,
     };
 }
 

@@ -426,6 +426,7 @@ fn schema(kind: Kind) -> Vec<(&'static str, Child)> {
             ("r_obs", Leaf),
             ("r_obs_lim", Leaf),
             ("avoidance_step", Leaf),
+            ("avoidance_margin", Leaf),
         ],
         Kind::Schedule => vec![("advance", Leaf), ("vicinity", Leaf)],
         Kind::Sensors => vec![("imu", Table(Kind::Imu)), ("uwb", Table(Kind::Uwb))],
@@ -1429,6 +1430,23 @@ impl Scenario {
                 format!(
                     "must exceed planner.r_obs = {} (is {})",
                     c.planner.r_obs, c.planner.r_obs_lim
+                ),
+            ));
+        }
+        let margin = c.planner.avoidance_margin;
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err((
+                "planner.avoidance_margin".to_string(),
+                format!("must be finite and ≥ 0 (is {margin})"),
+            ));
+        }
+        if !(c.planner.r_obs + margin < c.planner.r_obs_lim) {
+            return Err((
+                "planner.avoidance_margin".to_string(),
+                format!(
+                    "r_obs + margin = {} must stay below planner.r_obs_lim = {} (is {margin})",
+                    c.planner.r_obs + margin,
+                    c.planner.r_obs_lim
                 ),
             ));
         }

@@ -1,7 +1,7 @@
 """Figures of a flight: a scenario log, a SIL flight, or a :class:`pyquad.sim.SimResult`.
 
     from pyquad import plots
-    flight = plots.load("results/logs/payload_obstacle.mcap")   # or a SIL report dir, a Log, a SimResult
+    flight = plots.load("results/logs/payload_obstacle_sensors.mcap")   # or a SIL report dir, a Log, a SimResult
     fig = plots.tracking(flight, vehicle=0)                      # a matplotlib Figure
     for name, title, fig in plots.figures(flight): ...           # every figure the data allows
 
