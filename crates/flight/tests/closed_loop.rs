@@ -187,6 +187,14 @@ fn bad_scenarios_are_rejected_naming_the_problem() {
     };
     assert!(err(&[("no_such_key", "1")]).contains("no_such_key"));
     assert!(err(&[("duration", "nan")]).contains("duration"));
+    // The avoidance margin: not negative, and the circle it puts the reference on stays inside
+    // the vicinity that arms the avoidance.
+    assert!(err(&[("planner.avoidance_margin", "-0.1")]).contains("planner.avoidance_margin"));
+    let e = err(&[("planner.avoidance_margin", "0.3")]);
+    assert!(
+        e.contains("planner.avoidance_margin") && e.contains("r_obs_lim"),
+        "{e}"
+    );
     assert!(
         err(&[("vehicles[0].references[0].position", "[0.0, 0.0, -1.0]")]).contains("position")
     );

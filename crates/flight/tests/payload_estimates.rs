@@ -217,3 +217,33 @@ fn a_minute_with_the_plate_on_estimates_stays_within_the_bounds() {
         );
     }
 }
+
+/// `flight sim` with no scenario flies the flagship on estimates and says so; `--oracle` is its
+/// truth-fed comparison and says that; `--oracle` on a scenario without a payload is refused.
+#[test]
+fn the_default_run_is_the_flagship_on_estimates_and_the_oracle_one_flag_away() {
+    let sim = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_flight"))
+            .arg("sim")
+            .args(args)
+            .args(["--no-log", "--quiet", "--set", "duration=2"])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        (out.status.code(), text)
+    };
+    let (code, text) = sim(&[]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("payload_obstacle_sensors"), "{text}");
+    assert!(text.contains("autopilots: on estimates"), "{text}");
+    let (code, text) = sim(&["--oracle"]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("autopilots: ORACLE"), "{text}");
+    let (code, text) = sim(&["hover", "--oracle"]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(
+        text.contains("--oracle") && text.contains("no [payload]"),
+        "{text}"
+    );
+}
