@@ -168,6 +168,19 @@ impl VehicleConfig {
         let mission = crate::simulate::load_scenario(&self.mission.to_string_lossy(), &[])
             .map_err(|e| invalid("mission", e.to_string()))?
             .0;
+        if !mission.faults.is_empty() {
+            // The tasks inject a mission's faults (deadline misses, packet loss, dropped
+            // sensors): a simulator's and the SIL's test, never a real vehicle's flight.
+            return Err(invalid(
+                "mission",
+                format!(
+                    "`faults`: {} [[faults]] in {}; fault injection is for `flight sim` and \
+                     `flight sil`, not a vehicle: remove them",
+                    mission.faults.len(),
+                    self.mission.display()
+                ),
+            ));
+        }
         let n = mission.vehicles.len();
         if self.vehicle >= n {
             return Err(invalid(
@@ -467,6 +480,34 @@ mod tests {
         );
         // The default, ±8 g, carries the plate.
         assert!(VehicleConfig::load(&with("")).is_ok());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_mission_with_faults_is_refused_naming_them() {
+        let dir = fixture("faults");
+        let base = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/sil_formation.toml"),
+        )
+        .unwrap();
+        let mission = write(
+            &dir,
+            "mission.toml",
+            &format!(
+                "{base}\n[[faults]]\nkind = \"packet_loss\"\nvehicle = 0\nstart = 5.0\nduration = 5.0\nprobability = 0.5\n"
+            ),
+        );
+        let vehicle = write(
+            &dir,
+            "vehicle.toml",
+            &format!(
+                "vehicle = 0\nmission = {:?}\nkey_file = {:?}\n[network]\nlisten = \"0.0.0.0:14600\"\nvehicles = [{THREE}]\n",
+                mission.to_string_lossy(),
+                dir.join("swarm.key").to_string_lossy()
+            ),
+        );
+        let e = VehicleConfig::load(&vehicle).unwrap_err().to_string();
+        assert!(e.contains("`mission`") && e.contains("faults"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
