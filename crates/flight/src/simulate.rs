@@ -6,7 +6,7 @@ use crate::agent::{Agent, AgentTelemetry};
 use crate::config::{ConfigError, load_profile};
 use crate::failsafe::FailsafeSettings;
 use crate::log::{LogError, RunLogStream, write_run};
-use sim::{RunResult, Scenario, SimError};
+use sim::{MissionError, RunResult, Scenario, SimError};
 use std::path::{Path, PathBuf};
 
 /// The scenario run when none is named: the most complete one that exists.
@@ -32,6 +32,12 @@ pub enum SimulateError {
     /// The log could not be written.
     #[error(transparent)]
     Log(#[from] LogError),
+}
+
+impl From<MissionError> for SimulateError {
+    fn from(e: MissionError) -> Self {
+        SimulateError::Scenario(SimError::Mission(e))
+    }
 }
 
 /// How to run a scenario.
@@ -255,7 +261,7 @@ pub fn rerun_log(
     parameter_sets: &[(String, f64)],
     out: &Path,
 ) -> Result<SimOutcome, SimulateError> {
-    let missing = |key: &str| SimError::Invalid {
+    let missing = |key: &str| MissionError::Invalid {
         origin: "log metadata `run`".to_owned(),
         field: key.to_owned(),
         message: "missing: not a log of `flight sim`".to_owned(),
@@ -285,7 +291,7 @@ pub fn rerun_log(
     let mut agents = vehicles(&scenario, |vehicle, spec| {
         let mut table = crate::parameters::ParameterTable::new(spec.params, config);
         for (name, value) in parameter_sets {
-            table.set(name, *value).map_err(|e| SimError::Invalid {
+            table.set(name, *value).map_err(|e| MissionError::Invalid {
                 origin: "--set".to_owned(),
                 field: name.clone(),
                 message: format!("{value}: {e}"),

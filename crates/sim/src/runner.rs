@@ -233,12 +233,12 @@ pub fn run_observed<A: Autopilot>(
         .iter()
         .position(|f| matches!(f.kind, crate::FaultKind::TaskKill { .. }))
     {
-        return Err(SimError::Invalid {
+        return Err(SimError::Mission(crate::MissionError::Invalid {
             origin: format!("`{}`", scenario.name),
             field: format!("faults[{i}].kind"),
             message: "`task_kill` kills a flight process: fly this scenario with `flight sil`"
                 .to_string(),
-        });
+        }));
     }
     let sub = scenario.plant_steps_per_control();
     let steps = scenario.control_steps();

@@ -104,7 +104,7 @@ impl<'a> World<'a> {
                         h,
                         p.solver_iterations,
                     )
-                    .map_err(|message| SimError::Invalid {
+                    .map_err(|message| crate::MissionError::Invalid {
                         origin: format!("`{}`", scenario.name),
                         field: "payload".to_string(),
                         message,

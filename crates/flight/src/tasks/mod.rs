@@ -277,6 +277,12 @@ pub enum TaskError {
     Invalid(String),
 }
 
+impl From<sim::MissionError> for TaskError {
+    fn from(e: sim::MissionError) -> Self {
+        TaskError::Scenario(sim::SimError::Mission(e))
+    }
+}
+
 impl Plan {
     /// Reads a plan file.
     pub fn load(path: &Path) -> Result<Self, TaskError> {

@@ -1,7 +1,7 @@
 //! The `[payload]` table of scenarios: derivation of the vehicles from the payload's inverse
 //! kinematics, and refusal of impossible payloads before a run starts.
 
-use sim::{Scenario, SimError};
+use mission::{MissionError, Scenario};
 
 const HOVER: &str = r#"
 name = "t"
@@ -22,7 +22,7 @@ position = [3.0, 0.0, 1.0]
 
 fn invalid(text: &str, overrides: &[(&str, &str)]) -> (String, String) {
     match Scenario::from_toml_str_with_overrides(text, overrides) {
-        Err(e @ SimError::Invalid { .. }) => (e.field().unwrap().to_string(), e.to_string()),
+        Err(e @ MissionError::Invalid { .. }) => (e.field().unwrap().to_string(), e.to_string()),
         Err(e) => panic!("expected an invalid field, got {e}"),
         Ok(_) => panic!("accepted {overrides:?}"),
     }

@@ -3,7 +3,7 @@
 //! The simulator never depends on the `flight` crate: it drives anything that implements
 //! [`Autopilot`], once per control step (see the timing model in the crate docs).
 
-use crate::network::{Coordination, Packet};
+use crate::coordination::{Coordination, Packet};
 use nalgebra::Vector3;
 
 /// Target reference of one vehicle (piecewise constant, from the scenario).
@@ -73,7 +73,7 @@ pub struct Observation<'a> {
     pub tether: Option<TetherPlan>,
     /// The newest delivered packet of each peer (by sender index; peers that have not delivered
     /// yet are absent), or the current packets for the centralized strategy; empty without a
-    /// network (see [`crate::network`]).
+    /// network (see [`crate::coordination`] and `sim::network`).
     pub peers: &'a [Packet],
     /// The scenario's strategy, formation, planner and schedule settings.
     pub coordination: &'a Coordination,

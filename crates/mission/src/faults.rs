@@ -1,20 +1,20 @@
 //! Fault injection: the `[[faults]]` of a scenario file, each a [`FaultKind`] on one vehicle
 //! during `[start, start + duration)`. The same list acts on the in-process runner
-//! ([`crate::run`]) and on `flight sil`:
+//! (`sim::run`) and on `flight sil`:
 //!
 //! | kind | fields | acts in | what happens |
 //! |---|---|---|---|
-//! | `imu_nan` | | [`crate::World`] | every IMU sample reads NaN (gyro and accelerometer) |
-//! | `imu_dropout` | | [`crate::World`] | no IMU samples |
-//! | `accel_saturation` | | [`crate::World`] | every accelerometer axis reads its range limit (±`accel_range_g`) with the sign of the true value, flagged saturated |
-//! | `uwb_outliers` | `magnitude` \[m\] (default 2) | [`crate::World`] | every fix has one range (cycling through the anchors) longer by `magnitude` |
-//! | `fix_loss` | | [`crate::World`] | no UWB fixes |
-//! | `delay_spike` | `steps` (default 30) | [`crate::Network`] / comm task | the vehicle's packets take `steps` control steps |
-//! | `packet_loss` | `probability` (default 0.5) | [`crate::Network`] / comm task | each packet of the vehicle is lost with `probability` |
-//! | `reordering` | `steps` (default 5) | [`crate::Network`] / comm task | each packet of the vehicle takes up to `steps` extra steps (uniform), so they arrive out of order |
-//! | `peer_vanish` | | [`crate::Network`] / comm task | the vehicle sends nothing |
-//! | `motor_loss` | `motor` (0–3), `thrust_factor` (default 0.7) | [`crate::Plant`] | that motor gives `thrust_factor` of its thrust (and torque) |
-//! | `deadline_misses` | | [`crate::run`] / control task | every control step of the window misses its deadline: the previous command is held ([`crate::Autopilot::missed_deadline`]) |
+//! | `imu_nan` | | `sim::World` | every IMU sample reads NaN (gyro and accelerometer) |
+//! | `imu_dropout` | | `sim::World` | no IMU samples |
+//! | `accel_saturation` | | `sim::World` | every accelerometer axis reads its range limit (±`accel_range_g`) with the sign of the true value, flagged saturated |
+//! | `uwb_outliers` | `magnitude` \[m\] (default 2) | `sim::World` | every fix has one range (cycling through the anchors) longer by `magnitude` |
+//! | `fix_loss` | | `sim::World` | no UWB fixes |
+//! | `delay_spike` | `steps` (default 30) | `sim::Network` / comm task | the vehicle's packets take `steps` control steps |
+//! | `packet_loss` | `probability` (default 0.5) | `sim::Network` / comm task | each packet of the vehicle is lost with `probability` |
+//! | `reordering` | `steps` (default 5) | `sim::Network` / comm task | each packet of the vehicle takes up to `steps` extra steps (uniform), so they arrive out of order |
+//! | `peer_vanish` | | `sim::Network` / comm task | the vehicle sends nothing |
+//! | `motor_loss` | `motor` (0–3), `thrust_factor` (default 0.7) | `sim::Plant` | that motor gives `thrust_factor` of its thrust (and torque) |
+//! | `deadline_misses` | | `sim::run` / control task | every control step of the window misses its deadline: the previous command is held ([`crate::Autopilot::missed_deadline`]) |
 //! | `task_kill` | `restart_after` \[s\] (optional) | `flight sil` only | the vehicle's control process is killed (SIGKILL), and restarted after `restart_after` |
 //!
 //! `duration` defaults to the rest of the run. Random choices (loss, reordering) draw from the

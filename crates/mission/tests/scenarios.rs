@@ -1,6 +1,6 @@
 //! Scenario loading, validation and overrides.
 
-use sim::{Scenario, SimError, list_scenarios, scenarios_dir};
+use mission::{MissionError, Scenario, list_scenarios, scenarios_dir};
 
 const SHIPPED: [&str; 6] = [
     "disturbance_feedforward",
@@ -197,11 +197,11 @@ fn invalid_params_are_named() {
 fn syntax_and_type_errors_are_parse_errors() {
     assert!(matches!(
         Scenario::from_toml_str("name = "),
-        Err(SimError::Parse { .. })
+        Err(MissionError::Parse { .. })
     ));
     let err = Scenario::from_toml_str(&BASE.replace("duration = 2.0", "duration = \"long\""))
         .unwrap_err();
-    assert!(matches!(err, SimError::Parse { .. }), "{err}");
+    assert!(matches!(err, MissionError::Parse { .. }), "{err}");
     assert!(err.to_string().contains("duration"), "{err}");
 }
 
@@ -270,7 +270,7 @@ fn bad_overrides_are_refused() {
 #[test]
 fn missing_file_is_an_io_error() {
     let err = Scenario::load(scenarios_dir().join("no_such_scenario.toml")).unwrap_err();
-    assert!(matches!(err, SimError::Io { .. }), "{err}");
+    assert!(matches!(err, MissionError::Io { .. }), "{err}");
 }
 
 #[test]

@@ -1,9 +1,9 @@
 //! Scenarios: TOML files under the workspace folder `scenarios/`, validated, every error naming
 //! the offending field path (the schema is in the crate docs and `scenarios/README.md`).
 
-use crate::SimError;
+use crate::MissionError;
 use crate::autopilot::Reference;
-use crate::network::{
+use crate::coordination::{
     Advance, Coordination, NetworkConfig, PlannerConfig, ScheduleConfig, regular_polygon_distances,
 };
 use crate::payload::{PayloadBody, inverse_kinematics};
@@ -618,8 +618,8 @@ fn apply_override(
 
 // ---------------------------------------------------------------------------------------------
 
-fn invalid(origin: &str, (field, message): (String, String)) -> SimError {
-    SimError::Invalid {
+fn invalid(origin: &str, (field, message): (String, String)) -> MissionError {
+    MissionError::Invalid {
         origin: origin.to_string(),
         field,
         message,
@@ -764,12 +764,12 @@ fn tether_plans(
 
 impl Scenario {
     /// Parses and validates a scenario from TOML text.
-    pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
+    pub fn from_toml_str(text: &str) -> Result<Self, MissionError> {
         Self::from_text(text, "<text>", &[])
     }
 
     /// Loads and validates a scenario file.
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, SimError> {
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, MissionError> {
         Self::load_with_overrides(path, &[])
     }
 
@@ -780,9 +780,9 @@ impl Scenario {
     pub fn load_with_overrides(
         path: impl AsRef<Path>,
         overrides: &[(&str, &str)],
-    ) -> Result<Self, SimError> {
+    ) -> Result<Self, MissionError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+        let text = std::fs::read_to_string(path).map_err(|source| MissionError::Io {
             path: path.display().to_string(),
             source,
         })?;
@@ -793,19 +793,23 @@ impl Scenario {
     pub fn from_toml_str_with_overrides(
         text: &str,
         overrides: &[(&str, &str)],
-    ) -> Result<Self, SimError> {
+    ) -> Result<Self, MissionError> {
         Self::from_text(text, "<text>", overrides)
     }
 
-    fn from_text(text: &str, origin: &str, overrides: &[(&str, &str)]) -> Result<Self, SimError> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| SimError::Parse {
+    fn from_text(
+        text: &str,
+        origin: &str,
+        overrides: &[(&str, &str)],
+    ) -> Result<Self, MissionError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| MissionError::Parse {
             origin: origin.to_string(),
             message: e.to_string(),
         })?;
         check_keys(&table, Kind::Root, "").map_err(|e| invalid(origin, e))?;
         for (key, value) in overrides {
             apply_override(&mut table, key, parse_value(value)).map_err(|(field, message)| {
-                SimError::Invalid {
+                MissionError::Invalid {
                     origin: format!("{origin} (override `{key}={value}`)"),
                     field,
                     message,
@@ -815,7 +819,7 @@ impl Scenario {
         let raw: RawScenario =
             toml::Value::Table(table)
                 .try_into()
-                .map_err(|e: toml::de::Error| SimError::Parse {
+                .map_err(|e: toml::de::Error| MissionError::Parse {
                     origin: origin.to_string(),
                     message: e.to_string(),
                 })?;
@@ -1006,7 +1010,7 @@ impl Scenario {
 
     /// Validates a scenario built in code (files are validated when loaded). Field paths are
     /// those of the TOML schema.
-    pub fn validate(&self) -> Result<(), SimError> {
+    pub fn validate(&self) -> Result<(), MissionError> {
         self.check()
             .map_err(|e| invalid(&format!("`{}`", self.name), e))
     }
