@@ -18,7 +18,7 @@
 //! # Planner (thesis 2.3, 3.2.6, 3.3.1, 3.3.3)
 //!
 //! Each step, when the observation carries peers and the scenario a formation
-//! ([`sim::Coordination`]), the agent computes its formation reference x_i,ref with
+//! ([`mission::Coordination`]), the agent computes its formation reference x_i,ref with
 //! [`planner::formation_reference`] from the peers' positions, chosen by the strategy:
 //!
 //! * decentralized: each peer's delayed packet state `x_{j, k − t_z}` (2.3.2, Fig. 4.2);
@@ -53,13 +53,15 @@
 
 use fmpc::DynHorizon;
 use fmpc::cascade::{Cascade, CascadeConfig, CascadeError, CascadeOutput, Target};
+use mission::{
+    Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference, Strategy,
+};
 use model::{Params, Pwm};
 use nalgebra::{SVector, Vector2, Vector3};
 use planner::{
     AgentState, AvoidanceMode, AvoidanceParams, AvoidanceState, DesiredDistances, FormationParams,
     Obstacle, PeerInfo, Point, PredictionParams, PredictionShift, RampParams,
 };
-use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference, Strategy};
 
 use crate::observer::{Observer, ObserverSettings};
 
@@ -270,8 +272,8 @@ fn peer_position(peer: &Packet, now: f64, coordination: &Coordination, ts: f64) 
             let params = PredictionParams {
                 ts,
                 shift: match coordination.network.prediction_index {
-                    sim::PredictionIndex::Delay => PredictionShift::Delay,
-                    sim::PredictionIndex::DelayMinusOne => PredictionShift::DelayMinusOne,
+                    mission::PredictionIndex::Delay => PredictionShift::Delay,
+                    mission::PredictionIndex::DelayMinusOne => PredictionShift::DelayMinusOne,
                 },
             };
             let selected = planner::select_prediction(&info, us(now), &params);
@@ -529,7 +531,7 @@ impl Autopilot for Agent {
         )
     }
 
-    fn sense(&mut self, measurement: &sim::Measurement) {
+    fn sense(&mut self, measurement: &mission::Measurement) {
         if self.observer.is_none() {
             let (params, yaw) = (*self.cascade.params(), self.launch_yaw.unwrap_or(0.0));
             // The command in force since t = 0 (the first step ran before any measurement).

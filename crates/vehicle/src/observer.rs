@@ -46,9 +46,9 @@ use estimator::{
     DecoupledEkf, Ekf15, EkfSettings, GyroBiasCalibrator, Madgwick, MadgwickError,
     MadgwickSettings, Measurement, multilaterate,
 };
+use mission::sensors::{ImuSample, MAX_ANCHORS, RangeSample};
 use model::{Input, Params, State};
 use nalgebra::Vector3;
-use sim::sensors::{ImuSample, MAX_ANCHORS, RangeSample};
 
 /// Seconds after its first IMU sample within which the observer is expected to initialise.
 /// The sensor task holds the hover command until then; past it (no UWB, or every fix refused)
@@ -801,10 +801,10 @@ impl Observer {
     }
 
     /// Feeds one sensor measurement.
-    pub fn sense(&mut self, measurement: &sim::Measurement) {
+    pub fn sense(&mut self, measurement: &mission::Measurement) {
         match measurement {
-            sim::Measurement::Imu(s) => self.imu(s),
-            sim::Measurement::Ranges(r) => self.ranges(r),
+            mission::Measurement::Imu(s) => self.imu(s),
+            mission::Measurement::Ranges(r) => self.ranges(r),
         }
     }
 
