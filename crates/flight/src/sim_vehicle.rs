@@ -16,10 +16,7 @@ use nalgebra::Vector3;
 use sim::{Autopilot, Coordination, Measurement, Observation, Packet, Reference};
 
 use crate::agent::{Agent, AgentTelemetry, MAX_PEERS};
-use crate::failsafe::{Failsafe, FailsafeSettings, Mode, Setpoint, Transition};
-
-/// Below this estimated altitude a landing expects the ground ([`crate::Observer::set_expect_contact`]) \[m\].
-pub const CONTACT_ALTITUDE: f64 = 1.0;
+use crate::failsafe::{Failsafe, FailsafeSettings, Setpoint, Transition};
 
 /// The [`Agent`] of a vehicle with its failsafe (module docs).
 #[derive(Clone, Debug)]
@@ -106,8 +103,7 @@ impl Autopilot for SimVehicle {
         // What the sensor task tells its observer: resting on the ground, or a landing near it.
         let mode = failsafe.mode();
         if let Some(observer) = self.agent.observer_mut() {
-            observer.set_on_ground(matches!(mode, Mode::Disarmed | Mode::Armed | Mode::Landed));
-            observer.set_expect_contact(mode == Mode::Landing && position.z < CONTACT_ALTITUDE);
+            observer.follow_mode(mode, position.z);
         }
         self.agent
             .set_sink_limit(failsafe.settings().sink_limit(mode));

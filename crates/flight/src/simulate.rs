@@ -84,29 +84,7 @@ fn vehicles(
         .collect()
 }
 
-/// The file of scenario `name_or_path`: a path to a `.toml` file, or a name in `scenarios/`.
-pub fn scenario_path(name_or_path: &str) -> PathBuf {
-    let as_path = Path::new(name_or_path);
-    if as_path.extension().is_some_and(|e| e == "toml") {
-        as_path.to_path_buf()
-    } else {
-        sim::scenarios_dir().join(format!("{name_or_path}.toml"))
-    }
-}
-
-/// Loads scenario `name_or_path` ([`scenario_path`]) with `--set` style overrides; returns it
-/// and its file.
-pub fn load_scenario(
-    name_or_path: &str,
-    overrides: &[(String, String)],
-) -> Result<(Scenario, PathBuf), SimError> {
-    let path = scenario_path(name_or_path);
-    let pairs: Vec<(&str, &str)> = overrides
-        .iter()
-        .map(|(k, v)| (k.as_str(), v.as_str()))
-        .collect();
-    Ok((Scenario::load_with_overrides(&path, &pairs)?, path))
-}
+pub use mission::scenario::{load_scenario, scenario_path};
 
 /// Flies a loaded `scenario` in process with controller `config` (its rate set to the
 /// scenario's): every vehicle as [`SimVehicle`]. Returns the run and each vehicle's failsafe

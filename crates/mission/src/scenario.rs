@@ -1606,3 +1606,28 @@ pub fn list_scenarios() -> Vec<(String, String, PathBuf)> {
         })
         .collect()
 }
+
+/// The file of scenario `name_or_path`: a path to a `.toml` file, or a name in
+/// [`scenarios_dir`].
+pub fn scenario_path(name_or_path: &str) -> PathBuf {
+    let as_path = Path::new(name_or_path);
+    if as_path.extension().is_some_and(|e| e == "toml") {
+        as_path.to_path_buf()
+    } else {
+        scenarios_dir().join(format!("{name_or_path}.toml"))
+    }
+}
+
+/// Loads scenario `name_or_path` ([`scenario_path`]) with `--set` style overrides; returns it
+/// and its file.
+pub fn load_scenario(
+    name_or_path: &str,
+    overrides: &[(String, String)],
+) -> Result<(Scenario, PathBuf), MissionError> {
+    let path = scenario_path(name_or_path);
+    let pairs: Vec<(&str, &str)> = overrides
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    Ok((Scenario::load_with_overrides(&path, &pairs)?, path))
+}

@@ -50,6 +50,10 @@ use mission::sensors::{ImuSample, MAX_ANCHORS, RangeSample};
 use model::{Input, Params, State};
 use nalgebra::Vector3;
 
+/// Below this estimated altitude a landing expects the ground
+/// ([`Observer::set_expect_contact`]) \[m\].
+pub const CONTACT_ALTITUDE: f64 = 1.0;
+
 /// Seconds after its first IMU sample within which the observer is expected to initialise.
 /// The sensor task holds the hover command until then; past it (no UWB, or every fix refused)
 /// it flies on the estimate it has. The in-process [`crate::Agent`] holds until the observer
@@ -762,6 +766,17 @@ impl Observer {
             };
             segment(self.actuator, c, h)
         }
+    }
+
+    /// Tells the observer what the failsafe's `mode` means for it, at the estimated
+    /// `altitude` \[m\]: on the ground when disarmed, armed at idle or landed
+    /// ([`Observer::set_on_ground`]); expecting the ground in a landing below
+    /// [`CONTACT_ALTITUDE`] ([`Observer::set_expect_contact`]). The sensor task and the
+    /// simulator's in-process vehicle both call it, so they cannot disagree.
+    pub fn follow_mode(&mut self, mode: crate::failsafe::Mode, altitude: f64) {
+        use crate::failsafe::Mode;
+        self.set_on_ground(matches!(mode, Mode::Disarmed | Mode::Armed | Mode::Landed));
+        self.set_expect_contact(mode == Mode::Landing && altitude < CONTACT_ALTITUDE);
     }
 
     /// Whether the vehicle rests on the ground (disarmed, armed at idle, landed: the failsafe

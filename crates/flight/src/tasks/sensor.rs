@@ -213,14 +213,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         }
 
         // 2. The estimate.
-        observer.set_on_ground(matches!(
-            failsafe.mode(),
-            Mode::Disarmed | Mode::Armed | Mode::Landed
-        ));
-        observer.set_expect_contact(
-            failsafe.mode() == Mode::Landing
-                && last_position.z < crate::sim_vehicle::CONTACT_ALTITUDE,
-        );
+        observer.follow_mode(failsafe.mode(), last_position.z);
         let estimate = observer.state_at(t);
         if let Some(x) = &estimate
             && x.iter().all(|v| v.is_finite())
