@@ -1,5 +1,6 @@
-//! `cargo xtask cross [--release] [--qemu]`: the `flight` binary cross-built for the Raspberry Pi
-//! (`aarch64-unknown-linux-gnu`), and with `--qemu` smoke-run under `qemu-aarch64`.
+//! `cargo xtask cross [--release] [--qemu]`: the vehicle's `onboard` binary (no simulator) and
+//! the `flight` CLI cross-built for the Raspberry Pi (`aarch64-unknown-linux-gnu`), and with
+//! `--qemu` smoke-run under `qemu-aarch64`.
 //!
 //! Installs what it needs when missing: the rustup target, Debian's `gcc-aarch64-linux-gnu`
 //! (linker and C compiler: mcap's zstd and lz4 compile C code) with `libc6-dev-arm64-cross`
@@ -30,26 +31,37 @@ const LINKER: &str = "aarch64-linux-gnu-gcc";
 const ARCHIVER: &str = "aarch64-linux-gnu-ar";
 const QEMU: &str = "qemu-aarch64";
 
-/// The smoke commands run under qemu (`flight <args>`, from the workspace root); each must exit 0.
-/// Append new ones here.
-const SMOKE_COMMANDS: &[&[&str]] = &[
-    &["--version"],
-    &["scenarios"],
-    &["sim", "hover", "--no-log", "--quiet", "--set", "duration=2"],
+/// The binaries built: the vehicle's (what goes on the Pi) and the CLI (for the SIL smoke run).
+const BINARIES: [(&str, &str); 2] = [("onboard", "onboard"), ("flight", "flight")];
+
+/// The smoke commands run under qemu (`<binary> <args>`, from the workspace root); each must
+/// exit 0. Append new ones here.
+const SMOKE_COMMANDS: &[(&str, &[&str])] = &[
+    ("onboard", &["--version"]),
+    ("onboard", &["run", "--help"]),
+    ("flight", &["--version"]),
+    ("flight", &["scenarios"]),
+    (
+        "flight",
+        &["sim", "hover", "--no-log", "--quiet", "--set", "duration=2"],
+    ),
     // A short SIL flight: nine task processes (started through FLIGHT_TASK_WRAPPER, so under
     // qemu too) over iceoryx2 and signed MAVLink; a longer start-up for qemu's slow start.
-    &[
-        "sil",
-        "--duration",
-        "3",
-        "--startup",
-        "4",
-        "--report-dir",
-        "target/cross/sil",
-    ],
+    (
+        "flight",
+        &[
+            "sil",
+            "--duration",
+            "3",
+            "--startup",
+            "4",
+            "--report-dir",
+            "target/cross/sil",
+        ],
+    ),
 ];
 
-/// Cross-builds `flight` for [`TARGET`] and, with `qemu`, runs [`SMOKE_COMMANDS`] under qemu.
+/// Cross-builds [`BINARIES`] for [`TARGET`] and, with `qemu`, runs [`SMOKE_COMMANDS`] under qemu.
 pub fn cross(release: bool, qemu: bool) -> Result<(), String> {
     ensure_target()?;
     // (program or file, Debian package); the C library is only a Recommends of the compiler.
@@ -77,17 +89,20 @@ pub fn cross(release: bool, qemu: bool) -> Result<(), String> {
         ));
     }
 
-    let binary = build(release)?;
-    let size = std::fs::metadata(&binary)
-        .map_err(|e| format!("no binary at {}: {e}", binary.display()))?
-        .len();
-    println!(
-        "cross binary: {} ({:.1} MiB)",
-        binary.display(),
-        size as f64 / (1024.0 * 1024.0)
-    );
+    let dir = build(release)?;
+    for (_, binary) in BINARIES {
+        let path = dir.join(binary);
+        let size = std::fs::metadata(&path)
+            .map_err(|e| format!("no binary at {}: {e}", path.display()))?
+            .len();
+        println!(
+            "cross binary: {} ({:.1} MiB)",
+            path.display(),
+            size as f64 / (1024.0 * 1024.0)
+        );
+    }
     if qemu {
-        smoke(&binary)?;
+        smoke(&dir)?;
     }
     Ok(())
 }
@@ -167,12 +182,14 @@ fn target_dir() -> PathBuf {
     root().join("target").join("cross")
 }
 
-/// Builds the `flight` binary for [`TARGET`]; returns its path.
+/// Builds [`BINARIES`] for [`TARGET`]; returns the folder they are in.
 fn build(release: bool) -> Result<PathBuf, String> {
     let mut cmd = cargo();
-    cmd.args([
-        "build", "-p", "flight", "--bin", "flight", "--target", TARGET,
-    ]);
+    cmd.arg("build");
+    for (package, binary) in BINARIES {
+        cmd.args(["-p", package, "--bin", binary]);
+    }
+    cmd.args(["--target", TARGET]);
     if release {
         cmd.arg("--release");
     }
@@ -180,14 +197,13 @@ fn build(release: bool) -> Result<PathBuf, String> {
     let profile = if release { "release" } else { "dev" };
     let started = Instant::now();
     run(
-        &format!("cross build of flight for {TARGET} ({profile})"),
+        &format!("cross build of onboard and flight for {TARGET} ({profile})"),
         &mut cmd,
     )?;
     eprintln!("built in {:.1} s", started.elapsed().as_secs_f64());
     Ok(target_dir()
         .join(TARGET)
-        .join(if release { "release" } else { "debug" })
-        .join("flight"))
+        .join(if release { "release" } else { "debug" }))
 }
 
 /// Whether the kernel runs aarch64 executables itself (a `qemu-aarch64` entry in `binfmt_misc`).
@@ -196,8 +212,8 @@ fn binfmt_registered() -> bool {
         .is_ok_and(|entry| entry.lines().next() == Some("enabled"))
 }
 
-/// Runs every [`SMOKE_COMMANDS`] entry under qemu from the workspace root.
-fn smoke(binary: &Path) -> Result<(), String> {
+/// Runs every [`SMOKE_COMMANDS`] entry under qemu from the workspace root, the binaries in `dir`.
+fn smoke(dir: &Path) -> Result<(), String> {
     if binfmt_registered() {
         eprintln!(
             "binfmt_misc runs aarch64 executables: processes flight spawns of itself run too"
@@ -208,13 +224,13 @@ fn smoke(binary: &Path) -> Result<(), String> {
              would fail with \"Exec format error\" (only the commands themselves run under qemu)"
         );
     }
-    for args in SMOKE_COMMANDS {
+    for (binary, args) in SMOKE_COMMANDS {
         let started = Instant::now();
         run(
-            &format!("qemu: flight {}", args.join(" ")),
+            &format!("qemu: {binary} {}", args.join(" ")),
             Command::new(QEMU)
                 .args(["-L", SYSROOT])
-                .arg(binary)
+                .arg(dir.join(binary))
                 .args(*args)
                 .current_dir(root())
                 // For the children the binary spawns of itself: `flight sil` starts its task

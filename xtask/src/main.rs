@@ -7,6 +7,7 @@
 //! * `payload`: the tethered-payload scenarios, `results/payload.md` and their figures.
 
 mod cross;
+mod deps;
 mod payload;
 mod reliability;
 mod thesis;
@@ -208,6 +209,8 @@ fn test(no_python: bool, no_cross: bool) -> Result<(), String> {
             "warnings",
         ]),
     )?;
+    eprintln!("==> the on-board runtime's dependencies (no sim, no rapier3d)");
+    deps::check_onboard()?;
     run("tests", cargo().args(["test", "--workspace"]))?;
     for krate in NO_STD_CRATES {
         run(

@@ -123,7 +123,7 @@ fn main() -> Result<(), String> {
             .is_none_or(|rows| rows.iter().any(|r| r == name))
     });
     for (name, from, what) in chosen {
-        for (mode, oracle) in options.modes.iter().copied() {
+        for &(mode, oracle) in &options.modes {
             let bounds = TransportBounds {
                 from: *from,
                 ..TransportBounds::default()

@@ -442,25 +442,7 @@ fn main() -> ExitCode {
             kind,
             plan,
             vehicle,
-        } => {
-            let kind: flight::tasks::TaskKind = match kind.parse() {
-                Ok(k) => k,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            flight::tasks::install_stop_handler();
-            let result = flight::tasks::Plan::load(&plan)
-                .and_then(|plan| flight::tasks::run_task(kind, &plan, vehicle));
-            match result {
-                Ok(_) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("error: the {} task of vehicle {vehicle}: {e}", kind.name());
-                    ExitCode::FAILURE
-                }
-            }
-        }
+        } => onboard::cli::task(&kind, &plan, vehicle),
         Command::Sil {
             scenario,
             overrides,
@@ -574,80 +556,13 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::Run { config } => {
-            flight::tasks::install_stop_handler();
-            match flight::tasks::run::run(&config) {
-                Ok(outcome) => {
-                    for (kind, code) in &outcome.exits {
-                        println!(
-                            "{}: {}",
-                            kind.name(),
-                            code.map_or("killed by a signal".to_owned(), |c| format!("exit {c}"))
-                        );
-                    }
-                    println!("reports in {}", outcome.report_dir.display());
-                    if outcome.success() {
-                        ExitCode::SUCCESS
-                    } else {
-                        ExitCode::FAILURE
-                    }
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
-            }
-        }
+        Command::Run { config } => onboard::cli::run(&config),
         Command::Operator {
             command,
             vehicle,
             plan,
             wait,
-        } => {
-            let command = match flight::tasks::operator::parse_command(&command) {
-                Ok(c) => c,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let wait = std::time::Duration::from_secs_f64(if wait.is_finite() {
-                wait.clamp(0.0, 60.0)
-            } else {
-                1.0
-            });
-            let answer = flight::tasks::Plan::load(&plan).and_then(|plan| {
-                flight::tasks::operator::send_command(&plan, vehicle, command, wait)
-            });
-            match answer {
-                Ok(flight::tasks::operator::Answer::Transition {
-                    previous,
-                    mode,
-                    trigger,
-                    reaction,
-                    t,
-                }) => {
-                    println!(
-                        "vehicle {vehicle}: {command:?} accepted at {t:.2} s: {previous:?} -> {mode:?} ({trigger:?}, {reaction:?})"
-                    );
-                    ExitCode::SUCCESS
-                }
-                Ok(flight::tasks::operator::Answer::Refused { mode, reason }) => {
-                    eprintln!("vehicle {vehicle}: {command:?} refused in mode {mode:?}: {reason}");
-                    ExitCode::FAILURE
-                }
-                Ok(flight::tasks::operator::Answer::NoAnswer) => {
-                    eprintln!(
-                        "vehicle {vehicle}: {command:?} got no answer (no sensor task runs in this flight?)"
-                    );
-                    ExitCode::FAILURE
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::FAILURE
-                }
-            }
-        }
+        } => onboard::cli::operator(&command, vehicle, &plan, wait),
         Command::Ground {
             listen,
             key,

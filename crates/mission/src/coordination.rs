@@ -7,8 +7,10 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Capacity of a packet's shared prediction (the position MPC horizon T = 20 of Table 4.1).
-pub const PREDICTION_CAPACITY: usize = 20;
+/// Capacity of a packet's shared prediction: the planner's horizon (the position MPC horizon
+/// T = 20 of Table 4.1), the one prediction length of the stack (the MAVLink dialect's array,
+/// `link::messages::PREDICTION_POINTS`, is checked against it at compile time in `onboard`).
+pub const PREDICTION_CAPACITY: usize = planner::HORIZON;
 
 /// What one vehicle tells the others each control step.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -49,7 +49,7 @@
 //! [`Autopilot::step`] allocates nothing (the real-time control task of the flight binary calls
 //! it): peers, obstacles, formation positions and the telemetry's lists live in fixed-capacity
 //! storage ([`FixedList`]) bounded by [`MAX_PEERS`], [`MAX_OBSTACLES`], [`MAX_FORMATION`] and
-//! [`MAX_PREDICTION`]. Asserted for every shipped scenario by `tests/no_alloc.rs`.
+//! [`MAX_TELEMETRY_PREDICTION`]. Asserted for every shipped scenario by `tests/no_alloc.rs`.
 
 use fmpc::DynHorizon;
 use fmpc::cascade::{Cascade, CascadeConfig, CascadeError, CascadeOutput, Target};
@@ -77,8 +77,9 @@ pub const MAX_FORMATION: usize = 8;
 pub const MAX_PEERS: usize = 16;
 
 /// Predicted positions kept in [`AgentTelemetry::prediction`]: the first stages of the position
-/// horizon (all of them for the shipped profiles' T = 20).
-pub const MAX_PREDICTION: usize = 64;
+/// horizon (all of them for the shipped profiles' T = 20). What the vehicle shares with its peers
+/// is the first [`mission::PREDICTION_CAPACITY`] of them.
+pub const MAX_TELEMETRY_PREDICTION: usize = 64;
 
 /// A list of at most `N` values stored inline, so that filling it never allocates. Reads as a
 /// slice (`Deref<Target = [T]>`); [`FixedList::push`] refuses values beyond the capacity.
@@ -168,8 +169,8 @@ pub struct AgentTelemetry {
     pub output: CascadeOutput,
     /// The target it flew to (the scenario reference, ramped (3.68) when the planner ramps).
     pub target: Reference,
-    /// Predicted x-y positions of the position MPC, `x_1 … x_T` (at most [`MAX_PREDICTION`]).
-    pub prediction: FixedList<[f64; 2], MAX_PREDICTION>,
+    /// Predicted x-y positions of the position MPC, `x_1 … x_T` (at most [`MAX_TELEMETRY_PREDICTION`]).
+    pub prediction: FixedList<[f64; 2], MAX_TELEMETRY_PREDICTION>,
     /// The scenario's reference (the final target of the ramp).
     pub final_target: Reference,
     /// The formation reference x_i,ref (x-y) given to the position MPC, if any.
@@ -497,7 +498,7 @@ impl Autopilot for Agent {
             self.cascade.position_prediction(0),
             self.cascade.position_prediction(1),
         );
-        let mut prediction = FixedList::<[f64; 2], MAX_PREDICTION>::new();
+        let mut prediction = FixedList::<[f64; 2], MAX_TELEMETRY_PREDICTION>::new();
         for (x, y) in xs.iter().zip(ys) {
             if !prediction.push([x[0], y[0]]) {
                 break;

@@ -18,7 +18,6 @@
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use link::{Link, LinkConfig, UdpLink};
@@ -34,9 +33,8 @@ use crate::ipc::{TaskNode, TopicPublisher, TopicSubscriber};
 use crate::rt::{now_ns, sleep_until_ns};
 use crate::topics::{FailsafeEvent, ImuSample, PwmCommand, Stamp, service};
 
-/// Environment variable with a command (and arguments) to start the task processes under, e.g.
-/// `qemu-aarch64 -L /usr/aarch64-linux-gnu` for the cross-built binary.
-pub const TASK_WRAPPER_ENV: &str = "FLIGHT_TASK_WRAPPER";
+pub use onboard::tasks::process::TASK_WRAPPER_ENV;
+use onboard::tasks::process::{Running, start_task};
 
 /// How to fly a SIL run.
 #[derive(Debug, Clone)]
@@ -214,51 +212,12 @@ impl SilOutcome {
     }
 }
 
-/// One task as the supervisor started it.
-pub(super) enum Running {
-    Process(Child),
-    Thread(std::thread::JoinHandle<Result<TaskReport, TaskError>>),
-}
-
-pub(super) fn start_task(
-    kind: TaskKind,
-    vehicle: usize,
-    plan: &Plan,
-    plan_path: &Path,
-    threads: bool,
-) -> Result<Running, TaskError> {
-    if threads {
-        let plan = plan.clone();
-        return Ok(Running::Thread(std::thread::spawn(move || {
-            super::run_task(kind, &plan, vehicle)
-        })));
+/// A world's error as the supervisor reports it: the scenario's own errors as they are.
+fn world_error(e: sim::SimError) -> TaskError {
+    match e {
+        sim::SimError::Mission(e) => TaskError::Scenario(e),
+        e => TaskError::World(e.to_string()),
     }
-    let exe = std::env::current_exe().map_err(|source| TaskError::Io {
-        what: "finding the flight binary".into(),
-        source,
-    })?;
-    let wrapper = std::env::var(TASK_WRAPPER_ENV).unwrap_or_default();
-    let mut words = wrapper.split_whitespace();
-    let mut command = match words.next() {
-        Some(program) => {
-            let mut c = Command::new(program);
-            c.args(words).arg(&exe);
-            c
-        }
-        None => Command::new(&exe),
-    };
-    command
-        .args(["task", kind.name(), "--plan"])
-        .arg(plan_path)
-        .args(["--vehicle", &vehicle.to_string()])
-        .stdin(Stdio::null());
-    command
-        .spawn()
-        .map(Running::Process)
-        .map_err(|source| TaskError::Io {
-            what: format!("starting the {} task of vehicle {vehicle}", kind.name()),
-            source,
-        })
 }
 
 /// Free UDP ports on loopback (bound and released; the tasks bind them right after).
@@ -553,7 +512,7 @@ fn fly_world(
     options: &SilOptions,
     plan_path: &Path,
 ) -> Result<SilOutcome, TaskError> {
-    let mut world = World::new(scenario)?;
+    let mut world = World::new(scenario).map_err(world_error)?;
     let h = world.dt();
     let h_ns = (h * 1e9).round() as u64;
     let sub = scenario.plant_steps_per_control();
@@ -670,52 +629,54 @@ fn fly_world(
             }
         }
         let mut publish_error = None;
-        world.step(&mut |out| match out {
-            WorldOutput::Contact(c) => events.push(sim::Event::GroundContact(c)),
-            WorldOutput::Measurement(i, Measurement::Imu(s)) => {
-                let hw = &mut hardware[i];
-                // Stamped with the sample's instant on the common clock (flight time + epoch).
-                if let Ok(mut m) = ImuSample::from_sim(&s, hw.imu_seq) {
-                    m.stamp = Stamp::new(plan.instant(s.t), hw.imu_seq);
-                    hw.imu_seq += 1;
-                    if let Err(e) = hw.imu.send(&m) {
-                        publish_error.get_or_insert(e);
+        world
+            .step(&mut |out| match out {
+                WorldOutput::Contact(c) => events.push(sim::Event::GroundContact(c)),
+                WorldOutput::Measurement(i, Measurement::Imu(s)) => {
+                    let hw = &mut hardware[i];
+                    // Stamped with the sample's instant on the common clock (flight time + epoch).
+                    if let Ok(mut m) = ImuSample::from_sim(&s, hw.imu_seq) {
+                        m.stamp = Stamp::new(plan.instant(s.t), hw.imu_seq);
+                        hw.imu_seq += 1;
+                        if let Err(e) = hw.imu.send(&m) {
+                            publish_error.get_or_insert(e);
+                        }
+                        sent += 1;
+                        traces[i].imu_samples += 1;
                     }
-                    sent += 1;
-                    traces[i].imu_samples += 1;
                 }
-            }
-            WorldOutput::Measurement(i, Measurement::Ranges(r)) => {
-                let withheld = options.faults.iter().any(|f| match *f {
-                    Fault::FixLoss {
-                        vehicle,
-                        t: at,
-                        duration,
-                    } => vehicle == i && r.t >= at && r.t < at + duration,
-                    _ => false,
-                });
-                if withheld {
-                    return;
+                WorldOutput::Measurement(i, Measurement::Ranges(r)) => {
+                    let withheld = options.faults.iter().any(|f| match *f {
+                        Fault::FixLoss {
+                            vehicle,
+                            t: at,
+                            duration,
+                        } => vehicle == i && r.t >= at && r.t < at + duration,
+                        _ => false,
+                    });
+                    if withheld {
+                        return;
+                    }
+                    let mut ranges = link::AnchorRanges {
+                        sender: POSITIONING_SYSTEM_ID,
+                        // (wire times are UNIX time: docs/link.md)
+                        t_us: crate::rt::ClockPair::now().to_unix_ns(plan.instant(r.t)) / 1000,
+                        anchor_ids: [0; link::messages::MAX_ANCHORS],
+                        ranges: [0.0; link::messages::MAX_ANCHORS],
+                        count: r.count.min(link::messages::MAX_ANCHORS),
+                    };
+                    for k in 0..ranges.count {
+                        ranges.anchor_ids[k] = k as u16;
+                        ranges.ranges[k] = r.ranges[k];
+                    }
+                    if let Ok(msg) = ranges.to_message() {
+                        let _ = positioning.send_to(&msg, hardware[i].comm);
+                        sent += 1;
+                        traces[i].range_fixes += 1;
+                    }
                 }
-                let mut ranges = link::AnchorRanges {
-                    sender: POSITIONING_SYSTEM_ID,
-                    // (wire times are UNIX time: docs/link.md)
-                    t_us: crate::rt::ClockPair::now().to_unix_ns(plan.instant(r.t)) / 1000,
-                    anchor_ids: [0; link::messages::MAX_ANCHORS],
-                    ranges: [0.0; link::messages::MAX_ANCHORS],
-                    count: r.count.min(link::messages::MAX_ANCHORS),
-                };
-                for k in 0..ranges.count {
-                    ranges.anchor_ids[k] = k as u16;
-                    ranges.ranges[k] = r.ranges[k];
-                }
-                if let Ok(msg) = ranges.to_message() {
-                    let _ = positioning.send_to(&msg, hardware[i].comm);
-                    sent += 1;
-                    traces[i].range_fixes += 1;
-                }
-            }
-        })?;
+            })
+            .map_err(world_error)?;
         if let Some(e) = publish_error {
             return Err(e.into());
         }

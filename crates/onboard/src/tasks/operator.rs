@@ -6,9 +6,9 @@
 use std::time::{Duration, Instant};
 
 use super::{Plan, TaskError};
-use crate::failsafe::{Command, Mode, Reaction, Trigger};
 use crate::ipc::TaskNode;
 use crate::topics::{CommandAnswer, FailsafeEvent, OperatorCommand, Stamp, answer_codes};
+use vehicle::failsafe::{Command, Mode, Reaction, Trigger};
 
 /// What became of a command.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -12,14 +12,14 @@
 //! they write conforms to the schema.
 
 /// A value that writes itself as compact JSON, exactly as `serde_json::to_writer` would.
-pub(crate) trait WriteJson {
+pub trait WriteJson {
     /// Appends the value's JSON to `out`.
     fn write_json(&self, out: &mut Vec<u8>);
 }
 
 /// A type's JSON schema, generated from the declaration its [`WriteJson`] comes from, so a
 /// message and its schema cannot drift apart.
-pub(crate) trait JsonSchema {
+pub trait JsonSchema {
     /// The schema of the type's JSON (an `f64` is a `number`; a non-finite one is written as
     /// `null`).
     fn json_schema() -> serde_json::Value;
@@ -46,13 +46,13 @@ impl JsonSchema for () {
 }
 
 /// The schema key listing the fields a message has but its schema does not describe.
-pub(crate) const UNDESCRIBED: &str = "x-undescribed";
+pub const UNDESCRIBED: &str = "x-undescribed";
 
 /// Whether Foxglove's JSON-schema reader takes `schema` as a field's type: booleans, strings,
 /// numbers, integers, objects, and arrays of those — not arrays of arrays (it refuses the
 /// whole channel then). A field it would refuse is left out of its message's `properties`
 /// (JSON schema allows fields it does not describe) and named under [`UNDESCRIBED`].
-pub(crate) fn foxglove_field(schema: &serde_json::Value) -> bool {
+pub fn foxglove_field(schema: &serde_json::Value) -> bool {
     let scalar_or_object = |s: &serde_json::Value| {
         matches!(
             s["type"].as_str(),
@@ -77,7 +77,7 @@ fn array_schema<T: JsonSchema>() -> serde_json::Value {
 
 /// `{"type": kind, key: inner}`, with `inner` moved in: `json!` would copy it by serializing
 /// it, once per level of nesting (the scene's schema cost a log ≈ 0.4 ms that way).
-pub(crate) fn object_schema(kind: &str, key: &str, inner: serde_json::Value) -> serde_json::Value {
+pub fn object_schema(kind: &str, key: &str, inner: serde_json::Value) -> serde_json::Value {
     let mut schema = serde_json::Map::new();
     schema.insert("type".to_owned(), kind.into());
     schema.insert(key.to_owned(), inner);
@@ -275,8 +275,7 @@ pub(crate) use {json_key, json_messages};
 
 /// Whether `value` has the shape `schema` describes (the subset of JSON schema generated
 /// here); `null` stands in for a non-finite number.
-#[cfg(test)]
-pub(crate) fn conforms(value: &serde_json::Value, schema: &serde_json::Value) -> bool {
+pub fn conforms(value: &serde_json::Value, schema: &serde_json::Value) -> bool {
     use serde_json::Value;
     match (schema["type"].as_str(), value) {
         (Some("number"), Value::Number(_) | Value::Null) => true,
@@ -308,8 +307,7 @@ pub(crate) fn conforms(value: &serde_json::Value, schema: &serde_json::Value) ->
 
 /// `Ok` when Foxglove's JSON-schema reader (`parseJsonSchema` of its `mcap-support`) takes
 /// `schema` as a message's; else the path of the first field it would refuse.
-#[cfg(test)]
-pub(crate) fn foxglove_readable(schema: &serde_json::Value) -> Result<(), String> {
+pub fn foxglove_readable(schema: &serde_json::Value) -> Result<(), String> {
     fn object(schema: &serde_json::Value, path: &str) -> Result<(), String> {
         if schema["type"] != "object" {
             return Err(format!("{path}: not an object"));

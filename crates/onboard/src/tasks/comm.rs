@@ -85,7 +85,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         _ => None,
     });
 
-    // The scenario's network faults on this vehicle's packets ([`sim::faults`]): judged at the
+    // The scenario's network faults on this vehicle's packets ([`mission::faults`]): judged at the
     // send time, drawn from a generator seeded like the simulator's.
     let mut network_faults = NetworkFaults::new(&scenario, vehicle, control_dt);
     let mut seq_peer = 0u64;
@@ -164,13 +164,13 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
                         report.count("anchor_ranges_restamped", 1);
                         now_ns()
                     });
-                    let mut sample = sim::RangeSample {
+                    let mut sample = mission::RangeSample {
                         t: measured_ns as f64 * 1e-9,
                         count: 0,
-                        anchors: [Vector3::zeros(); sim::sensors::MAX_ANCHORS],
-                        ranges: [0.0; sim::sensors::MAX_ANCHORS],
+                        anchors: [Vector3::zeros(); mission::sensors::MAX_ANCHORS],
+                        ranges: [0.0; mission::sensors::MAX_ANCHORS],
                     };
-                    for k in 0..a.count.min(sim::sensors::MAX_ANCHORS) {
+                    for k in 0..a.count.min(mission::sensors::MAX_ANCHORS) {
                         if let Some(anchor) = anchors.get(usize::from(a.anchor_ids[k])) {
                             sample.anchors[sample.count] = Vector3::from(*anchor);
                             sample.ranges[sample.count] = a.ranges[k];
@@ -286,7 +286,7 @@ enum Fate {
 /// The `delay_spike`, `packet_loss`, `reordering` and `peer_vanish` faults of one vehicle's
 /// comm task, with the packets they hold back.
 struct NetworkFaults {
-    faults: Vec<sim::Fault>,
+    faults: Vec<mission::Fault>,
     vehicle: usize,
     control_dt_ns: u64,
     rng: rand::rngs::SmallRng,
@@ -294,7 +294,7 @@ struct NetworkFaults {
 }
 
 impl NetworkFaults {
-    fn new(scenario: &sim::Scenario, vehicle: usize, control_dt: f64) -> Self {
+    fn new(scenario: &mission::Scenario, vehicle: usize, control_dt: f64) -> Self {
         use rand::SeedableRng;
         Self {
             faults: scenario.faults.clone(),
@@ -310,10 +310,10 @@ impl NetworkFaults {
     /// The fate of a packet sent at flight time `t`. A link already takes about one control
     /// step, so a spike to `steps` holds the packet `steps - 1` more.
     fn fate(&mut self, t: f64) -> Fate {
+        use mission::FaultKind;
         use rand::Rng;
-        use sim::FaultKind;
         let mut fate = Fate::Sent;
-        for kind in sim::faults::active(&self.faults, self.vehicle, t) {
+        for kind in mission::faults::active(&self.faults, self.vehicle, t) {
             match *kind {
                 FaultKind::PeerVanish => return Fate::Withheld,
                 FaultKind::PacketLoss { probability } if self.rng.random::<f64>() < probability => {

@@ -4,9 +4,9 @@
 //! 1. reads the IMU (in SIL the `hw/imu` topic stands in for the MPU9250 driver), the position
 //!    fixes or anchor ranges from the comm task, the control task's PWM command, the peers'
 //!    packets (only to see they are alive) and the operator's commands;
-//! 2. runs the observer (gyro calibration, Madgwick, multilateration, EKF: [`crate::Observer`])
+//! 2. runs the observer (gyro calibration, Madgwick, multilateration, EKF: [`vehicle::Observer`])
 //!    and publishes the estimate;
-//! 3. feeds the failsafe ([`crate::failsafe`]) and publishes each of its transitions;
+//! 3. feeds the failsafe ([`vehicle::failsafe`]) and publishes each of its transitions;
 //! 4. writes the PWM (in SIL the `hw/motors` topic stands in for the PCA9685): motors off or
 //!    idle when the failsafe says so; the hover hold while the observer initialises; the
 //!    control task's command while it is alive; otherwise the fallback autopilot — the same
@@ -16,15 +16,12 @@
 //! second, iceoryx2's view of its node: a dead node's stale resources are cleaned up at once so
 //! that a restarted control task can take its publisher slots.
 
+use mission::{Autopilot, Coordination, Measurement, Observation, Reference, Strategy};
 use model::Pwm;
 use nalgebra::Vector3;
-use sim::{Autopilot, Coordination, Measurement, Observation, Reference, Strategy};
 
 use super::{Plan, TaskError, TaskKind, TaskReport};
-use crate::Agent;
-use crate::failsafe::{Failsafe, FailsafeSettings, Mode, Setpoint};
 use crate::ipc::TopicSubscriber;
-use crate::observer::{INIT_TIMEOUT, Observer, ObserverSettings, hover_output};
 use crate::rt::{PeriodicLoop, now_ns, period, priority};
 use crate::topics::ESTIMATED;
 use crate::topics::{
@@ -32,6 +29,9 @@ use crate::topics::{
     ParameterValues, PeerState, PositionFix, PwmCommand, Stamp, StateEstimate, estimate_flags,
     service,
 };
+use vehicle::Agent;
+use vehicle::failsafe::{Failsafe, FailsafeSettings, Mode, Setpoint};
+use vehicle::observer::{INIT_TIMEOUT, Observer, ObserverSettings, hover_output};
 
 /// The estimate's covariance is not reported yet: +∞ ("unobserved") rather than a made-up
 /// number.
@@ -47,7 +47,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         mut report,
     } = super::TaskContext::new(plan, TaskKind::Sensor, vehicle, priority::SENSOR_FUSION)?;
     let mut parameter_values = node.subscriber::<ParameterValues>()?;
-    let mut parameters = crate::parameters::ParameterTable::new(params, config);
+    let mut parameters = vehicle::parameters::ParameterTable::new(params, config);
     let mut pending_parameters: Option<ParameterValues> = None;
     let mut imu_in = node.subscriber_on::<ImuSample>(service::HW_IMU)?;
     let mut motors = node.publisher_on::<PwmCommand>(service::HW_MOTORS)?;
@@ -68,7 +68,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
     let mut fallback = Agent::new(params, config)?;
     // The fallback flies alone: no peers, no formation, the scenario's obstacles kept.
     let solo = Coordination {
-        network: sim::NetworkConfig {
+        network: mission::NetworkConfig {
             strategy: Strategy::None,
             ..scenario.coordination.network
         },
@@ -231,7 +231,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
             if force.is_some() && matches!(failsafe.mode(), Mode::Flying | Mode::Landing) {
                 flags |= estimate_flags::DISTURBANCE_VALID;
             }
-            if failsafe.reaction() == crate::failsafe::Reaction::Descend {
+            if failsafe.reaction() == vehicle::failsafe::Reaction::Descend {
                 flags |= estimate_flags::POSITION_STALE;
             }
             // Stamped at publication: the control task measures the latency from it.
@@ -292,7 +292,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         // physical parameters restart the observer (it calibrates again before arming).
         parameter_values.drain(|v| pending_parameters = Some(v))?;
         if let Some(values) = pending_parameters
-            && crate::parameters::applies_in(failsafe.mode())
+            && vehicle::parameters::applies_in(failsafe.mode())
         {
             pending_parameters = None;
             match values.apply_to(&mut parameters) {
@@ -458,7 +458,7 @@ fn fly_fallback(agent: &mut Agent, last: &mut Option<(f64, Pwm)>, input: Fallbac
 fn publish(
     events: &mut crate::ipc::TopicPublisher<FailsafeEvent>,
     seq: &mut u64,
-    tr: &crate::failsafe::Transition,
+    tr: &vehicle::failsafe::Transition,
 ) -> Result<(), TaskError> {
     let mut m = FailsafeEvent::new(
         Stamp::now(*seq),

@@ -1,5 +1,5 @@
 //! The control task (thesis 3.7: the control thread, priority 60 of Table 3.14), 40 Hz: the
-//! planner and the fast-MPC cascade ([`crate::Agent`]) on the newest state estimate, the
+//! planner and the fast-MPC cascade ([`vehicle::Agent`]) on the newest state estimate, the
 //! peers' newest packets and the failsafe's setpoint; publishes the PWM command (with its
 //! deadline-miss streak, which the failsafe watches) and the predicted trajectory for the comm
 //! task.
@@ -9,22 +9,22 @@
 //! stamp to receipt); the control step itself runs on the deadline grid aligned to the flight's
 //! epoch, so a restarted control task keeps the phase of the others.
 
+use mission::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference};
 use model::Pwm;
 use nalgebra::Vector3;
-use sim::{Autopilot, Coordination, Observation, PREDICTION_CAPACITY, Packet, Reference};
 
 use super::{Plan, TaskError, TaskKind, TaskReport};
-use crate::Agent;
-use crate::failsafe::{FailsafeSettings, Mode, Reaction, Setpoint, setpoint};
 use crate::rt::{Histogram, PeriodicLoop, priority};
 use crate::topics::{
     ControlStep, ControlTarget, FailsafeEvent, LoopId, LoopTiming, NO_MESSAGE, ParameterValues,
     PeerState, Prediction, PwmCommand, STATES, Stamp, StateEstimate, TargetReference, Trajectory,
     control_inputs, estimate_flags,
 };
+use vehicle::Agent;
+use vehicle::failsafe::{FailsafeSettings, Mode, Reaction, Setpoint, setpoint};
 
 /// Peers the control task keeps (by vehicle index).
-const MAX_PEERS: usize = crate::agent::MAX_PEERS;
+const MAX_PEERS: usize = vehicle::agent::MAX_PEERS;
 
 /// What one control step publishes.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,10 +48,10 @@ pub struct ControlLoop {
     // The flight's clock (epoch) and start.
     plan: Plan,
     period_ns: u64,
-    scenario: sim::Scenario,
+    scenario: mission::Scenario,
     params: model::Params,
     config: fmpc::cascade::CascadeConfig,
-    parameters: crate::parameters::ParameterTable,
+    parameters: vehicle::parameters::ParameterTable,
     pending_parameters: Option<ParameterValues>,
     agent: Agent,
     // The operator's newest target (ground link), flown in place of the mission's reference:
@@ -88,7 +88,7 @@ impl ControlLoop {
     pub fn new(
         plan: &Plan,
         vehicle: usize,
-        scenario: sim::Scenario,
+        scenario: mission::Scenario,
         params: model::Params,
         config: fmpc::cascade::CascadeConfig,
     ) -> Result<Self, TaskError> {
@@ -109,7 +109,7 @@ impl ControlLoop {
             period_ns: (config.dt() * 1e9).round() as u64,
             params,
             config,
-            parameters: crate::parameters::ParameterTable::new(params, config),
+            parameters: vehicle::parameters::ParameterTable::new(params, config),
             pending_parameters: None,
             agent: Agent::new(params, config)?,
             operator_target: None,
@@ -135,7 +135,7 @@ impl ControlLoop {
     }
 
     /// The parameters of the controller flying now.
-    pub fn parameter_table(&self) -> &crate::parameters::ParameterTable {
+    pub fn parameter_table(&self) -> &vehicle::parameters::ParameterTable {
         &self.parameters
     }
 
@@ -206,7 +206,7 @@ impl ControlLoop {
         // Parameters set over the ground link: a new controller, built on the ground (motors
         // off), so no flight sees its warm starts and integrators reset.
         if let Some(values) = self.pending_parameters
-            && crate::parameters::applies_in(self.mode.0)
+            && vehicle::parameters::applies_in(self.mode.0)
         {
             self.pending_parameters = None;
             match values.apply_to(&mut self.parameters) {
@@ -475,7 +475,9 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         // A `deadline_misses` fault of the scenario: this step overruns into the next period,
         // as a step that took too long would; the loop then counts the missed deadline.
         let t = plan.flight_time(tick.wake_ns);
-        if sim::faults::active(&faults, vehicle, t).any(|k| *k == sim::FaultKind::DeadlineMisses) {
+        if mission::faults::active(&faults, vehicle, t)
+            .any(|k| *k == mission::FaultKind::DeadlineMisses)
+        {
             crate::rt::sleep_until_ns(tick.wake_ns + period_ns + period_ns / 2);
             report.count("deadline_misses_injected", 1);
         }

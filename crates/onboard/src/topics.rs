@@ -11,7 +11,7 @@
 //! Units are SI, radians, world frame z up, PWM in percent (the project's conventions). Every
 //! topic implements [`Topic`]: its service name and a validation run at the boundary (finite
 //! values, codes in range), so a task never acts on a corrupt message. Conversions from the
-//! in-crate types ([`sim::ImuSample`], [`model::Pwm`], [`model::State`], [`sim::RangeSample`],
+//! in-crate types ([`mission::ImuSample`], [`model::Pwm`], [`model::State`], [`mission::RangeSample`],
 //! [`planner::PeerInfo`]) validate too and return a typed [`TopicError`].
 //!
 //! Changing a layout means bumping the `.vN` suffix of its `type_name`: processes built from
@@ -22,10 +22,17 @@ use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::{Vector3, Vector4};
 
-/// Maximum number of points of a shared prediction: the position-MPC horizon T = 20 (Table 4.1).
-pub const MAX_PREDICTION: usize = planner::HORIZON;
+/// Maximum number of points of a shared prediction: the position-MPC horizon T = 20 (Table 4.1),
+/// [`mission::PREDICTION_CAPACITY`].
+pub const MAX_PREDICTION: usize = mission::PREDICTION_CAPACITY;
+
+// One prediction length from the planner to the wire: the MAVLink dialect's array holds it.
+const _: () = assert!(
+    link::messages::PREDICTION_POINTS == MAX_PREDICTION,
+    "the dialect's prediction array differs from the planner's horizon"
+);
 /// Maximum number of UWB anchors in a [`PositionFix`] (as the simulator's UWB model).
-pub const MAX_ANCHORS: usize = sim::sensors::MAX_ANCHORS;
+pub const MAX_ANCHORS: usize = mission::sensors::MAX_ANCHORS;
 /// States of the model (3.11)–(3.22): x, y, z, v_x, v_y, v_z, φ, θ, ψ, ω_φ, ω_θ, ω_ψ.
 pub const STATES: usize = 12;
 /// Estimated states plus the 3 world-frame disturbance accelerations of the EKF (3.4.2).
@@ -272,7 +279,7 @@ impl Topic for ImuSample {
 
 impl ImuSample {
     /// From the simulator's sample (its time `t` \[s\] becomes the stamp), validated.
-    pub fn from_sim(s: &sim::ImuSample, seq: u64) -> Result<Self, TopicError> {
+    pub fn from_sim(s: &mission::ImuSample, seq: u64) -> Result<Self, TopicError> {
         let mut saturation = 0;
         for (i, bit) in [
             imu_saturation::ACCEL_X,
@@ -300,10 +307,10 @@ impl ImuSample {
     }
 
     /// To the simulator's sample (what the observer consumes), validated.
-    pub fn to_sim(&self) -> Result<sim::ImuSample, TopicError> {
+    pub fn to_sim(&self) -> Result<mission::ImuSample, TopicError> {
         self.validate()?;
         let sat = |bit: u8| self.saturation & bit != 0;
-        Ok(sim::ImuSample {
+        Ok(mission::ImuSample {
             t: self.stamp.seconds(),
             gyro: Vector3::from(self.gyro),
             accel: Vector3::from(self.accel),
@@ -317,15 +324,15 @@ impl ImuSample {
     }
 }
 
-impl TryFrom<&sim::ImuSample> for ImuSample {
+impl TryFrom<&mission::ImuSample> for ImuSample {
     type Error = TopicError;
     /// [`ImuSample::from_sim`] with sequence number 0.
-    fn try_from(s: &sim::ImuSample) -> Result<Self, TopicError> {
+    fn try_from(s: &mission::ImuSample) -> Result<Self, TopicError> {
         Self::from_sim(s, 0)
     }
 }
 
-impl TryFrom<&ImuSample> for sim::ImuSample {
+impl TryFrom<&ImuSample> for mission::ImuSample {
     type Error = TopicError;
     fn try_from(m: &ImuSample) -> Result<Self, TopicError> {
         m.to_sim()
@@ -803,7 +810,7 @@ impl PositionFix {
     }
 
     /// From the simulator's UWB ranges (its time `t` \[s\] becomes the stamp), validated.
-    pub fn from_ranges(s: &sim::RangeSample, seq: u64) -> Result<Self, TopicError> {
+    pub fn from_ranges(s: &mission::RangeSample, seq: u64) -> Result<Self, TopicError> {
         let n = s.count.min(MAX_ANCHORS);
         if s.count > MAX_ANCHORS {
             return Err(TopicError::TooLong {
@@ -828,7 +835,7 @@ impl PositionFix {
     }
 
     /// The simulator's range sample (kind 2 only), validated.
-    pub fn to_ranges(&self) -> Result<sim::RangeSample, TopicError> {
+    pub fn to_ranges(&self) -> Result<mission::RangeSample, TopicError> {
         self.validate()?;
         if self.kind != FixKind::Ranges as u8 {
             return Err(TopicError::InvalidCode {
@@ -838,7 +845,7 @@ impl PositionFix {
             });
         }
         let n = self.anchor_count as usize;
-        let mut s = sim::RangeSample {
+        let mut s = mission::RangeSample {
             t: self.stamp.seconds(),
             count: n,
             anchors: [Vector3::zeros(); MAX_ANCHORS],
@@ -856,7 +863,7 @@ impl PositionFix {
 // Failsafe
 // ---------------------------------------------------------------------------------------------
 
-pub use crate::failsafe::{Mode, Reaction, Trigger};
+pub use vehicle::failsafe::{Mode, Reaction, Trigger};
 
 /// A mode change of the failsafe state machine; the task that decides → all tasks and the logger.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -928,7 +935,7 @@ impl FailsafeEvent {
     }
 }
 
-/// An operator's command to the failsafe state machine ([`crate::failsafe::Command`]); the
+/// An operator's command to the failsafe state machine ([`vehicle::failsafe::Command`]); the
 /// ground link or the SIL supervisor → sensor task.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -957,8 +964,8 @@ impl Topic for OperatorCommand {
 
 impl OperatorCommand {
     /// The message for `command`.
-    pub fn new(stamp: Stamp, command: crate::failsafe::Command) -> Self {
-        use crate::failsafe::Command as C;
+    pub fn new(stamp: Stamp, command: vehicle::failsafe::Command) -> Self {
+        use vehicle::failsafe::Command as C;
         let code = match command {
             C::Arm => 1,
             C::Disarm => 2,
@@ -975,7 +982,7 @@ impl OperatorCommand {
     }
 
     /// The message for `command` with the sender's `request_id`.
-    pub fn request(stamp: Stamp, command: crate::failsafe::Command, request_id: u64) -> Self {
+    pub fn request(stamp: Stamp, command: vehicle::failsafe::Command, request_id: u64) -> Self {
         Self {
             request_id,
             ..Self::new(stamp, command)
@@ -983,8 +990,8 @@ impl OperatorCommand {
     }
 
     /// The command, if the code names one.
-    pub fn decode(&self) -> Result<crate::failsafe::Command, TopicError> {
-        use crate::failsafe::Command as C;
+    pub fn decode(&self) -> Result<vehicle::failsafe::Command, TopicError> {
+        use vehicle::failsafe::Command as C;
         Ok(match self.command {
             1 => C::Arm,
             2 => C::Disarm,
@@ -1056,10 +1063,10 @@ impl CommandAnswer {
     pub fn new(
         stamp: Stamp,
         command: &OperatorCommand,
-        result: Result<(), crate::failsafe::Refusal>,
+        result: Result<(), vehicle::failsafe::Refusal>,
         mode: Mode,
     ) -> Self {
-        use crate::failsafe::Refusal;
+        use vehicle::failsafe::Refusal;
         Self {
             stamp,
             request_id: command.request_id,
@@ -1234,7 +1241,7 @@ impl Topic for ControlStep {
 /// Most parameters a [`ParameterValues`] carries (the table has about 50).
 pub const MAX_PARAMETERS: usize = 64;
 
-/// Every value of the vehicle's [`crate::parameters::ParameterTable`], in its order, after a
+/// Every value of the vehicle's [`vehicle::parameters::ParameterTable`], in its order, after a
 /// parameter was set over the ground link; comm task → control and sensor tasks, which apply
 /// them on the ground.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -1284,7 +1291,7 @@ impl Topic for ParameterValues {
 
 impl ParameterValues {
     /// The values of `table` (at most [`MAX_PARAMETERS`]).
-    pub fn of(stamp: Stamp, table: &crate::parameters::ParameterTable) -> Self {
+    pub fn of(stamp: Stamp, table: &vehicle::parameters::ParameterTable) -> Self {
         let mut m = Self {
             stamp,
             ..Self::default()
@@ -1297,13 +1304,13 @@ impl ParameterValues {
         m
     }
 
-    /// Applies the values to `table`, all at once ([`crate::parameters::ParameterTable::set_all`]).
+    /// Applies the values to `table`, all at once ([`vehicle::parameters::ParameterTable::set_all`]).
     /// Returns whether anything changed; a message for another table or a refused set is an
     /// error, and the table keeps what it had.
     pub fn apply_to(
         &self,
-        table: &mut crate::parameters::ParameterTable,
-    ) -> Result<bool, crate::parameters::ParameterError> {
+        table: &mut vehicle::parameters::ParameterTable,
+    ) -> Result<bool, vehicle::parameters::ParameterError> {
         let n = (self.count as usize).min(MAX_PARAMETERS);
         table.set_all(&self.values[..n])
     }
@@ -1462,7 +1469,7 @@ mod tests {
     fn parameter_values_carry_a_set_to_another_table() {
         let params = model::Params::default();
         let config = fmpc::cascade::CascadeConfig::thesis_simulation();
-        let mut ground = crate::parameters::ParameterTable::new(params, config);
+        let mut ground = vehicle::parameters::ParameterTable::new(params, config);
         let mut control = ground.clone();
         ground.set("MPC_MAX_TILT", 12.0).unwrap();
         ground.set("MASS", 0.5).unwrap();

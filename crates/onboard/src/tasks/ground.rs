@@ -25,14 +25,14 @@ use link::{Inbound, Link, LinkConfig, UdpLink, WorldConvention};
 use serde::{Deserialize, Serialize};
 
 use super::{Plan, TaskError, TaskReport};
-use crate::failsafe::{Command, Mode, Reaction, Trigger};
 use crate::ipc::{TaskNode, TopicPublisher, TopicSubscriber};
-use crate::parameters::{ParameterError, ParameterTable, from_wire};
 use crate::rt::now_ns;
 use crate::topics::{
     CommandAnswer, ControlTarget, FailsafeEvent, OperatorCommand, ParameterValues, PwmCommand,
     Stamp, StateEstimate, TargetReference, Topic, answer_codes, estimate_flags, service,
 };
+use vehicle::failsafe::{Command, Mode, Reaction, Trigger};
+use vehicle::parameters::{ParameterError, ParameterTable, from_wire};
 
 /// Link id of the ground link in the vehicle's signatures (docs/link.md).
 pub const GROUND_LINK_ID: u8 = 2;

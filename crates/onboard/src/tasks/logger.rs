@@ -61,7 +61,6 @@ use mcap::records::{MessageHeader, Metadata};
 use serde_json::{Value, json};
 
 use super::{Plan, TaskError, TaskKind, TaskReport};
-use crate::failsafe::Command;
 use crate::ipc::{TaskNode, TopicSubscriber};
 use crate::log::LogError;
 use crate::rt::{PeriodicLoop, now_ns, rt_flags};
@@ -71,6 +70,7 @@ use crate::topics::{
     PwmCommand, STATES, Stamp, StateEstimate, TargetReference, Topic, Trajectory, control_inputs,
     estimate_flags, service, service_name,
 };
+use vehicle::failsafe::Command;
 
 /// How often the logger drains its subscribers.
 pub const POLL_PERIOD: Duration = Duration::from_millis(10);
@@ -133,7 +133,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         .profile
         .clone()
         .unwrap_or_else(|| scenario.controller_profile.clone());
-    let profile_text = crate::config::load_profile(&profile)
+    let profile_text = vehicle::config::load_profile(&profile)
         .map(|(_, text)| text)
         .unwrap_or_default();
     // The plan without the swarm's signing key: a log is for sharing.
@@ -287,7 +287,7 @@ fn lower_priority() -> (String, bool) {
 /// channel ids and `run` metadata; metadata `segment` says its place in the chain and, when it
 /// is closed, `segment_next` names the next file ([`segment_path`]), which
 /// [`crate::log_reader::read`] follows.
-pub(crate) struct FlightLog {
+pub struct FlightLog {
     first_path: PathBuf,
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
@@ -333,7 +333,7 @@ fn open_writer(path: &Path) -> Result<mcap::Writer<BufWriter<File>>, LogError> {
 
 impl FlightLog {
     /// One file, never split (a replay's output).
-    pub(crate) fn create(path: &Path) -> Result<Self, LogError> {
+    pub fn create(path: &Path) -> Result<Self, LogError> {
         Ok(Self {
             first_path: path.to_path_buf(),
             path: path.to_path_buf(),
@@ -350,7 +350,7 @@ impl FlightLog {
 
     /// A log that goes on in a new file ([`segment_path`]) once a segment has lasted
     /// `segment_ns` of `now_ns` ([`FlightLog::rotate_if_due`]; [`segment_ns`] checks a length).
-    pub(crate) fn segmented(path: &Path, segment_ns: u64, now_ns: u64) -> Result<Self, LogError> {
+    pub fn segmented(path: &Path, segment_ns: u64, now_ns: u64) -> Result<Self, LogError> {
         let mut log = Self::create(path)?;
         log.segment_ns = Some(segment_ns.max(1));
         log.segment_started_ns = now_ns;
@@ -399,11 +399,7 @@ impl FlightLog {
     }
 
     /// The channel of `topic`, with the schema of `T`.
-    pub(crate) fn channel<T: Logged>(
-        &mut self,
-        topic: &str,
-        service: String,
-    ) -> Result<u16, LogError> {
+    pub fn channel<T: Logged>(&mut self, topic: &str, service: String) -> Result<u16, LogError> {
         let schema_id = self.schema_id(T::SCHEMA, || T::schema().to_string())?;
         self.add_channel(
             schema_id,
@@ -419,7 +415,8 @@ impl FlightLog {
         self.add_channel(schema_id, topic, BTreeMap::new())
     }
 
-    pub(crate) fn write(
+    /// Writes one message of `plan`'s flight on channel `channel_id`.
+    pub fn write(
         &mut self,
         channel_id: u16,
         plan: &Plan,
@@ -432,7 +429,7 @@ impl FlightLog {
     }
 
     /// [`FlightLog::write`] of a message already serialized as JSON.
-    pub(crate) fn write_bytes(
+    pub fn write_bytes(
         &mut self,
         channel_id: u16,
         plan: &Plan,
@@ -462,11 +459,8 @@ impl FlightLog {
         }
     }
 
-    pub(crate) fn metadata(
-        &mut self,
-        name: &str,
-        entries: &[(&str, String)],
-    ) -> Result<(), LogError> {
+    /// Writes metadata record `name` with `entries`.
+    pub fn metadata(&mut self, name: &str, entries: &[(&str, String)]) -> Result<(), LogError> {
         let record = Self::metadata_record(name, entries);
         self.writer
             .write_metadata(&record)
@@ -475,7 +469,7 @@ impl FlightLog {
 
     /// A metadata record that every later segment repeats (the `run` record: each file says
     /// what was flown).
-    pub(crate) fn metadata_every_segment(
+    pub fn metadata_every_segment(
         &mut self,
         name: &str,
         entries: &[(&str, String)],
@@ -514,7 +508,7 @@ impl FlightLog {
     /// Goes on in the next segment if this one has lasted its length at `now_ns`; returns
     /// whether it did. The closed file is complete (summary, footer); the new one starts with
     /// the schemas, channels and repeated metadata, so it reads on its own.
-    pub(crate) fn rotate_if_due(&mut self, now_ns: u64) -> Result<bool, LogError> {
+    pub fn rotate_if_due(&mut self, now_ns: u64) -> Result<bool, LogError> {
         let Some(length) = self.segment_ns else {
             return Ok(false);
         };
@@ -556,7 +550,7 @@ impl FlightLog {
     }
 
     /// Writes the summary and the footer; returns the last segment's file.
-    pub(crate) fn finish(mut self) -> Result<PathBuf, LogError> {
+    pub fn finish(mut self) -> Result<PathBuf, LogError> {
         self.writer.finish().map_err(|e| self.error(e))?;
         Ok(self.path)
     }
@@ -578,7 +572,7 @@ pub fn segment_ns(segment_s: f64) -> Result<u64, String> {
 // ---------------------------------------------------------------------------------------------
 
 /// A topic as the logger writes it.
-pub(crate) trait Logged: Topic {
+pub trait Logged: Topic {
     /// The schema's name.
     const SCHEMA: &'static str;
     /// The JSON schema of [`Logged::to_json`]'s messages.
@@ -1277,7 +1271,7 @@ impl Logged for CommandAnswer {
         } else {
             super::operator::refusal_reason(self.outcome)
         };
-        let mode = crate::failsafe::Mode::try_from(self.mode)
+        let mode = vehicle::failsafe::Mode::try_from(self.mode)
             .map_or_else(|c| c.to_string(), |m| format!("{m:?}"));
         json!({
             "t": flight_time(epoch_ns, self.stamp.t_ns), "stamp": stamp(self.stamp),

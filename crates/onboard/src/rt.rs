@@ -411,7 +411,7 @@ pub struct Tick {
 /// A periodic loop on absolute deadlines `start + (k + 1)·T` of `CLOCK_MONOTONIC`.
 ///
 /// ```no_run
-/// # use flight::rt::{PeriodicLoop, period};
+/// # use onboard::rt::{PeriodicLoop, period};
 /// let mut lp = PeriodicLoop::new(period::SENSOR_FUSION).unwrap();
 /// for _ in 0..100 {
 ///     let tick = lp.wait();   // sleeps until the next deadline

@@ -28,7 +28,7 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use super::hardware::HardwareSettings;
-use super::sil::{Running, start_task};
+use super::process::{Running, start_task};
 use super::{Plan, TaskError, TaskKind};
 use crate::rt::now_ns;
 
@@ -165,7 +165,7 @@ impl VehicleConfig {
             key,
             reason,
         };
-        let mission = crate::simulate::load_scenario(&self.mission.to_string_lossy(), &[])
+        let mission = mission::scenario::load_scenario(&self.mission.to_string_lossy(), &[])
             .map_err(|e| invalid("mission", e.to_string()))?
             .0;
         if !mission.faults.is_empty() {
