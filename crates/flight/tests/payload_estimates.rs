@@ -218,6 +218,27 @@ fn a_minute_with_the_plate_on_estimates_stays_within_the_bounds() {
     }
 }
 
+/// The named oracle comparison is a fair one: handed the true state and the true tether pull
+/// (its 10 s mean, as the vehicles feed forward theirs), the flagship and the level transport
+/// meet every bound the estimate runs meet (one seed: the truth has no noise). Fed the pull of
+/// each step, the swing was pumped and the truth-fed flagship ended 0.36 m short
+/// (`docs/deviations.md` T11).
+#[test]
+fn the_truth_fed_comparison_meets_the_bounds_of_the_runs_on_estimates() {
+    for name in ["payload_obstacle_sensors", "payload_transport_sensors"] {
+        let s = scenario(name, &[("payload.oracle", "true")]);
+        assert!(s.feeds_true_tether_forces(), "{name}");
+        let (config, _) = flight::config::load_profile(&s.controller_profile).unwrap();
+        let (run, _) = fly(&s, config, &mut |_| {}).unwrap();
+        let check = TransportCheck::of(&run, &s, TransportBounds::default()).unwrap();
+        assert!(
+            check.violations().is_empty(),
+            "{name} in oracle mode: {:?} ({check:?})",
+            check.violations()
+        );
+    }
+}
+
 /// `flight sim` with no scenario flies the flagship on estimates and says so; `--oracle` is its
 /// truth-fed comparison and says that; `--oracle` on a scenario without a payload is refused.
 #[test]

@@ -66,7 +66,8 @@ pub struct Observation<'a> {
     pub reference: &'a Reference,
     /// An external force the mission declares and feeds forward (`[[disturbances]]` with
     /// `feedforward = true`) [N, world frame]; in oracle mode also the simulator's true
-    /// tether force. None otherwise.
+    /// tether force (its mean over [`crate::payload::ORACLE_TETHER_MEAN_TIME_CONSTANT`]). None
+    /// otherwise.
     pub known_disturbance: Option<Vector3<f64>>,
     /// The mission's plan of this vehicle's tether at the payload pose in force, when the
     /// scenario carries a payload with the model feed-forward (`[payload] feedforward`).

@@ -10,6 +10,14 @@ use nalgebra::{Matrix3, Vector3};
 /// the default of a scenario's `[payload] solver_iterations`, read by the world.
 pub const DEFAULT_SOLVER_ITERATIONS: usize = 4;
 
+/// The time constant \[s\] of the mean of the true tether pull that the named oracle mode
+/// (`[payload] oracle = true`) feeds forward: the observer's on estimates
+/// (`vehicle::ObserverSettings::fast_feedforward_time_constant`). Fed forward at once, the
+/// swing's pull pumps the plate's pendulum mode (2 s period on 1 m tethers) under the `flight`
+/// profile's soft position loop: the truth-fed flagship ended 0.36 m short, worse than on
+/// estimates (`docs/deviations.md` T7, T11).
+pub const ORACLE_TETHER_MEAN_TIME_CONSTANT: f64 = 10.0;
+
 /// Physical description of a payload and its tethers (validated by [`PayloadBody::new`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PayloadBody {

@@ -104,7 +104,9 @@ pub struct PayloadSpec {
     /// ([`crate::Observation::tether`]): default true.
     pub feedforward: bool,
     /// The named oracle mode, for comparison only: the autopilots are handed the simulator's
-    /// true state and, with `feedforward`, its true tether forces instead of the model's.
+    /// true state and, with `feedforward`, its true tether forces instead of the model's (their
+    /// mean over [`crate::payload::ORACLE_TETHER_MEAN_TIME_CONSTANT`], as the observer feeds
+    /// forward its estimate's).
     /// Required without `[sensors]` (the vehicles then fly on the true state); default false.
     pub oracle: bool,
     /// Each vehicle's tether plan at the initial pose (index 0) and at each reference (index
@@ -1354,7 +1356,8 @@ impl Scenario {
         match (self.feeds_true_state(), self.payload.as_ref()) {
             (true, Some(p)) if p.feedforward => {
                 "ORACLE (payload.oracle = true): the autopilots fly on the simulator's true state \
-                 and its true tether forces, a comparison, not what a vehicle can know"
+                 and its true tether forces (their 10 s mean), a comparison, not what a vehicle \
+                 can know"
             }
             (true, Some(_)) => {
                 "ORACLE (payload.oracle = true): the autopilots fly on the simulator's true state \

@@ -273,6 +273,10 @@ pub fn run_observed<A: Autopilot>(
     // What the autopilots may be handed of the simulator's truth (Observation's docs).
     let true_state = scenario.feeds_true_state();
     let true_tether_forces = scenario.feeds_true_tether_forces();
+    // The oracle's tether feed-forward: the true pull's mean over
+    // ORACLE_TETHER_MEAN_TIME_CONSTANT, as the observer feeds forward its estimate's.
+    let mut tether_means = vec![Vector3::<f64>::zeros(); n];
+    let tether_mean_gain = 1.0 / (mission::payload::ORACLE_TETHER_MEAN_TIME_CONSTANT * rate + 1.0);
 
     for k in 0..=steps {
         let t = k as f64 / rate;
@@ -307,6 +311,13 @@ pub fn run_observed<A: Autopilot>(
         }
         // The plants are borrowed mutably below; the tether forces of this step are copied.
         tether_forces.copy_from_slice(world.tether_forces());
+        for (mean, force) in tether_means.iter_mut().zip(&tether_forces) {
+            *mean = if k == 0 {
+                *force
+            } else {
+                *mean + (force - *mean) * tether_mean_gain
+            };
+        }
         for (i, d) in disturbances.iter_mut().enumerate() {
             *d = world.disturbance(i, t);
         }
@@ -340,7 +351,7 @@ pub fn run_observed<A: Autopilot>(
                 reference: &reference,
                 known_disturbance: match (scenario.known_disturbance_at(i, t), true_tether_forces) {
                     (known, false) => known,
-                    (known, true) => Some(known.unwrap_or_else(Vector3::zeros) + tether_forces[i]),
+                    (known, true) => Some(known.unwrap_or_else(Vector3::zeros) + tether_means[i]),
                 },
                 tether: if on_arrival {
                     scenario.tether_plan_of_set(i, set)
