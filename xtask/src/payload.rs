@@ -162,8 +162,8 @@ pub fn payload(root: &Path, flight: &Path, campaign: &str) -> Result<PathBuf, St
         report,
         "\n## On estimates, seed by seed (issue 25)\n\n\
          Each row flies its scenario on the vehicles' own IMU and UWB (`estimates`) and again in\n\
-         the named oracle mode (`payload.oracle=true`: the true state and the true tether forces, a\n\
-         comparison only). Success: every bound of `sim::TransportBounds` met — the plate within\n\
+         the named oracle mode (`payload.oracle=true`: the true state and the true tether forces'\n\
+         10 s mean, as the vehicles feed forward theirs, docs/deviations.md T11; a comparison only). Success: every bound of `sim::TransportBounds` met — the plate within\n\
          0.10 m of its target at the end, tilt error < 5°, no tether slack, no ground contact, every\n\
          altitude error < 0.15 m and PWM headroom ≥ 5 % from the time in `bounds from` on, r_obs kept\n\
          from an obstacle and the vehicles ≥ 1 m apart. PWM headroom: p50 and the 5 % of seeds with\n\
