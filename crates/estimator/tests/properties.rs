@@ -1,4 +1,4 @@
-//! Properties of the estimators over arbitrary finite input (issue 11): a filter either takes a
+//! Properties of the estimators over arbitrary finite input (hostile input hardening): a filter either takes a
 //! sample or refuses it with a typed error; its estimate is never NaN or infinite.
 
 use estimator::ekf::{DecoupledEkf, Ekf15, EkfSettings, Measurement};

@@ -1,6 +1,6 @@
 //! One full control step of the agent (three MPCs, feed-forward, bounds, mixer) in a closed loop
 //! on the nonlinear plant; scenarios' speed against real time, and what their MCAP log adds to
-//! their wall time (issue 10: < 5 %).
+//! their wall time (the budget: < 5 %).
 //!
 //! Prints a markdown table and writes it to `target/flight-bench.md` (`cargo xtask bench` shows it).
 //!

@@ -57,7 +57,7 @@ pub struct Trial {
     pub expected: Expected,
 }
 
-/// The standard faults of issue 11, on `vehicle` from `start` \[s\].
+/// The standard fault trials (one of each kind the runner injects, `mission::faults`), on `vehicle` from `start` \[s\].
 pub fn standard_trials(vehicle: usize, start: f64) -> Vec<Trial> {
     let trial = |name: &str, body: &str, expected| Trial {
         name: name.to_string(),

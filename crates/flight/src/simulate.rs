@@ -214,8 +214,8 @@ pub fn run_scenario(
             "not applicable (simulation)".to_string(),
         ),
     ];
-    // The log is written on a thread of its own while the simulation runs (issue 10: logging
-    // must not slow a scenario down).
+    // The log is written on a thread of its own while the simulation runs: logging must not
+    // slow a scenario down (under 5 % of its wall time, `cargo xtask bench`).
     let mut stream = RunLogStream::start(&target, &scenario, &metadata)?;
     let (run, transitions) =
         fly_observed(&scenario, config, progress, &mut |view| stream.send(&view))?;

@@ -1,4 +1,4 @@
-//! The soak of issue 11: the three-vehicle `sil_formation` flown for minutes (or an hour in
+//! The soak: the three-vehicle `sil_formation` flown for minutes (or an hour in
 //! process) with random faults at a fixed seed — recoverable ones through the flight, then,
 //! near the end, a peer vanishing (its peers hold) and a 3 s fix loss (that vehicle lands) —
 //! judged on what must hold over a long flight: no crash or NaN, PWM in \[0, 100\] %, no

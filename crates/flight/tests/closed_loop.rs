@@ -1,5 +1,5 @@
-//! Closed loop on the nonlinear plant with the shipped simulation profile: the scenarios of
-//! issue 4 and their bounds (thesis 4.1.1).
+//! Closed loop on the nonlinear plant with the shipped simulation profile: the step,
+//! formation and avoidance scenarios and their bounds (thesis 4.1.1).
 
 use flight::{SimOptions, SimOutcome, run_scenario};
 use sim::VehicleMetrics;

@@ -140,7 +140,7 @@ fn stationary(strategy: &str, profile: Option<&str>) -> Vec<[f64; 2]> {
 
 #[test]
 fn distributed_damps_the_stationary_chain_reaction() {
-    // Table 4.2 / issue 6: decentralized variance / distributed variance ≥ 5 for every agent and
+    // Table 4.2: decentralized variance / distributed variance ≥ 5 for every agent and
     // axis (the thesis reports 8.8–31.8), with the shipped `sim` profile: measured 9.0, 46 /
     // 9.0, 44 / 39, 50 (agents 1–3, x, y; `cargo xtask thesis` (c)). The scenario has no sensor
     // noise, so these are ratios of what is left of the initial offsets' chain reaction in the

@@ -1,4 +1,4 @@
-//! Output feedback (issue 5): the agent flies on the observer's estimates (gyro-bias
+//! Output feedback: the agent flies on the observer's estimates (gyro-bias
 //! calibration, Madgwick, UWB multilateration, decoupled EKF) in the `*_sensors` scenarios.
 
 use flight::{Observer, ObserverSettings, SimOptions, SimOutcome, run_scenario};

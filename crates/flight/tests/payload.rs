@@ -1,4 +1,4 @@
-//! The tethered payload in the closed loop (issue 7): hover in the flat and tilted
+//! The tethered payload in the closed loop (thesis 3.1.2 and future-work item 2): hover in the flat and tilted
 //! configurations, transport 3 m level and tilted, with and without the tension feed-forward.
 
 use flight::{SimOptions, SimOutcome, run_scenario};

@@ -284,7 +284,7 @@ probability = 0.5
     );
     // Vehicle 2 flies on with the weak motor, airborne and clear of the others. It is pushed
     // off its place while the attitude integrator takes up the lost torque: 2.9 m at 7 s here,
-    // 0.5 m in process (issue 11's note: a faster integrator is the next step).
+    // 0.5 m in process (a faster attitude integrator would shorten it).
     let last = outcome["positions"][2]
         .as_array()
         .unwrap()

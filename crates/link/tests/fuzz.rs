@@ -1,7 +1,7 @@
 //! The decoder against random and mutated input: it must never panic, never accept a frame it
 //! should not, and count every input.
 //!
-//! A seeded loop (reproducible, no extra tooling). The default is the must-show run of issue 8, a
+//! A seeded loop (reproducible, no extra tooling). The default is a
 //! million inputs (3.3 s in the dev profile, 2.4 s in release on the loaded 2-core machine here;
 //! most of it is making the inputs: SHA-256 and allocation); more, or another seed:
 //!

@@ -1,4 +1,4 @@
-//! The UDP transport on loopback, and the must-show of issue 8: an unsigned, replayed, tampered
+//! The UDP transport on loopback, and the links' guarantee: an unsigned, replayed, tampered
 //! or foreign-key packet never reaches the control task.
 
 mod common;

@@ -1,4 +1,4 @@
-//! Properties of the mixer over arbitrary inputs (issue 11): whatever thrust and torques are
+//! Properties of the mixer over arbitrary inputs (hostile input hardening): whatever thrust and torques are
 //! asked for — finite, huge, infinite or NaN — every PWM is finite and inside [0, 100] %, and
 //! what the motors then produce is finite.
 

@@ -148,7 +148,7 @@ pub struct Agent {
     formation: Option<[f64; 2]>,
     packet: Option<Packet>,
     avoidance: AvoidanceState<MAX_OBSTACLES>,
-    /// Output feedback (issue 5): created on the first [`Autopilot::sense`].
+    /// Output feedback (the observer between the sensors and the cascade): created on the first [`Autopilot::sense`].
     observer: Option<Observer>,
     /// Heading at the first step, the observer's initial yaw (the IMU cannot observe it).
     launch_yaw: Option<f64>,

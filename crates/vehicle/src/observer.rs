@@ -1,4 +1,4 @@
-//! Output feedback (issue 5): the state observer between the simulated (or real) sensors and the
+//! Output feedback: the state observer between the simulated (or real) sensors and the
 //! cascade, after thesis 3.4–3.5 and 4.2.1.
 //!
 //! Per IMU sample (nominally 100 Hz, the thesis' sensor task):

@@ -1,7 +1,7 @@
 //! JSON written straight from a message struct, byte for byte what `serde_json::to_writer`
 //! writes for it, without serde's per-field machinery.
 //!
-//! A simulated run's log must keep up with the simulation (issue 10). Profiled on `hover`,
+//! A simulated run's log must keep up with the simulation (under 5 % of its wall time). Profiled on `hover`,
 //! serde_json spent a fifth of the writer's time escaping field names (it scans every key
 //! byte by byte for characters to escape, on every message) and only a twelfth formatting
 //! numbers. Here each struct's keys are literals joined at compile time (`"{\"t\":"`, …),

@@ -1,4 +1,4 @@
-//! The hardware task of `flight run` (issue 8): on the vehicle it stands exactly where the
+//! The hardware task of `onboard run`: on the vehicle it stands exactly where the
 //! simulator stands in `flight sil`, between the sensor task and the chips of thesis Table 3.13.
 //!
 //! * **IMU** (thesis 3.5.1): every 10 ms it reads the MPU9250's 14-byte data burst
