@@ -3,7 +3,7 @@
 //! * [`agent`], [`observer`], [`failsafe`], [`config`], [`parameters`]: the [`vehicle`] crate's,
 //!   re-exported (the autopilot without I/O, the same code on board, in the simulator and from
 //!   Python).
-//! * `keyboard`: `flight ground`, the operator keyboard as a MAVLink ground station.
+//! * `ground_station`: `flight ground`, the operator keyboard as a MAVLink ground station.
 //! * `ipc`, `topics`, [`rt`], [`log_reader`] and the tasks of `tasks`: the [`onboard`]
 //!   runtime's, re-exported.
 //! * [`log`]: MCAP logs for Foxglove: the simulator's run logs on [`onboard::log`]'s writer and
@@ -23,7 +23,7 @@ pub use onboard::{log_reader, rt};
 
 pub mod fault_trials;
 #[cfg(feature = "runtime")]
-pub mod keyboard;
+pub mod ground_station;
 pub mod log;
 pub mod sim_vehicle;
 pub mod simulate;

@@ -11,7 +11,7 @@ use crate::tasks;
 /// processes, until the configured duration or SIGINT / SIGTERM.
 pub fn run(config: &Path) -> ExitCode {
     tasks::install_stop_handler();
-    match tasks::run::run(config) {
+    match crate::launch::run(config) {
         Ok(outcome) => {
             for (kind, code) in &outcome.exits {
                 println!(

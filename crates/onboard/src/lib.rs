@@ -5,7 +5,8 @@
 //! * [`rt`]: absolute-deadline loops, jitter statistics, SCHED_FIFO / mlockall requests
 //!   (reported, not assumed).
 //! * [`tasks`]: the sensor, control, comm, hardware, operator, ground-link and logger tasks,
-//!   and [`tasks::run`], which starts them on a vehicle from its configuration.
+//!   ([`tasks::ground_link`] is the vehicle's link to ground stations, served by the comm task).
+//! * [`launch`]: a vehicle's configuration, and the flight that starts its tasks from it.
 //! * `cli`: the commands of the `onboard` binary (`run`, `task`, `command`), which `flight`
 //!   offers too.
 //! * [`log`]: the MCAP writer and the message catalogue of every log (flight and simulated);
@@ -19,6 +20,8 @@
 pub mod cli;
 #[cfg(feature = "tasks")]
 pub mod ipc;
+#[cfg(feature = "tasks")]
+pub mod launch;
 pub mod log;
 pub mod log_reader;
 pub mod rt;

@@ -55,14 +55,14 @@ pub(crate) fn ground(args: GroundArgs) -> ExitCode {
     if !(step.is_finite() && step > 0.0 && step <= 10.0) {
         return refused("--step must be in (0, 10] m");
     }
-    let options = flight::keyboard::StationOptions {
+    let options = flight::ground_station::StationOptions {
         listen,
         vehicles,
         key,
         step,
         system_id: 255,
     };
-    match flight::keyboard::run(&options) {
+    match flight::ground_station::run(&options) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => failed(format_args!("the ground station: {e}")),
     }

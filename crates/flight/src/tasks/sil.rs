@@ -59,7 +59,7 @@ pub struct SilOptions {
     /// The vehicles start on the ground, disarmed ([`Plan::ground_start`]): arm and take off
     /// with `flight command`.
     pub ground_start: bool,
-    /// A ground-station link for every vehicle ([`super::ground`]).
+    /// A ground-station link for every vehicle ([`super::ground_link`]).
     pub ground: Option<GroundOptions>,
     /// The length of a log segment \[s\] ([`Plan::log_segment_s`]).
     pub log_segment_s: f64,
@@ -331,7 +331,7 @@ pub fn run(options: &SilOptions) -> Result<SilOutcome, TaskError> {
                     Plan::system_id(i)
                 );
             }
-            Some(super::ground::GroundSettings {
+            Some(super::ground_link::GroundSettings {
                 bind: ports.iter().map(|p| format!("127.0.0.1:{p}")).collect(),
                 stations: g.stations.clone(),
                 key_hex: g.key.as_ref().unwrap_or(&key).to_hex(),

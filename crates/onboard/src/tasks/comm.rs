@@ -18,7 +18,7 @@
 //! the far future would outrank every later packet of that peer), anchor ranges are stamped
 //! on receipt instead (`anchor_ranges_restamped`: a range is still a range).
 //!
-//! With a ground link in the plan, the same loop also serves it ([`super::ground`]): telemetry
+//! With a ground link in the plan, the same loop also serves it ([`super::ground_link`]): telemetry
 //! to the stations, their commands, targets and parameters in.
 
 use std::net::SocketAddr;
@@ -58,7 +58,7 @@ pub fn run(plan: &Plan, vehicle: usize) -> Result<TaskReport, TaskError> {
         node,
         mut report,
     } = super::TaskContext::new(plan, TaskKind::Comm, vehicle, priority::UDP_READ)?;
-    let mut ground = super::ground::GroundLink::open(plan, vehicle, &node, params, config)?;
+    let mut ground = super::ground_link::GroundLink::open(plan, vehicle, &node, params, config)?;
     let anchors: Vec<[f64; 3]> = scenario
         .sensors
         .uwb

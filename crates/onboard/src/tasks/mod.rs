@@ -1,5 +1,5 @@
 //! The vehicle's task processes (thesis 3.7, Table 3.14) and what starts them on a vehicle
-//! ([`run`]).
+//! ([`crate::launch`]).
 //!
 //! * [`sensor`] (100 Hz, owns the motors): IMU → Madgwick → EKF ([`vehicle::Observer`]), the
 //!   failsafe state machine ([`vehicle::failsafe`]), the PWM written to the ESCs, and a fallback
@@ -16,18 +16,17 @@
 //! They talk only through the topics of [`crate::topics`] over iceoryx2 ([`crate::ipc`]); each
 //! is started as its own process by `flight task <kind> --plan <file> --vehicle <i>`, where the
 //! plan ([`Plan`]) says what every task of a flight needs to know (scenario, namespace, common
-//! start time, UDP ports, the swarm key). [`run`] writes such a plan from a vehicle's
+//! start time, UDP ports, the swarm key). [`crate::launch`] writes such a plan from a vehicle's
 //! configuration and starts the tasks on board; `flight sil` writes one for a whole swarm,
 //! starts the simulated world around the tasks, and collects their [`TaskReport`]s.
 
 pub mod comm;
 pub mod control;
-pub mod ground;
+pub mod ground_link;
 pub mod hardware;
 pub mod logger;
 pub mod operator;
 pub mod process;
-pub mod run;
 pub mod sensor;
 
 use std::net::SocketAddr;
@@ -210,7 +209,7 @@ pub struct Plan {
     pub hardware: Option<hardware::HardwareSettings>,
     /// The ground-station link ([`ground`]); `None`: no ground link.
     #[serde(default)]
-    pub ground: Option<ground::GroundSettings>,
+    pub ground: Option<ground_link::GroundSettings>,
     /// The swarm's MAVLink signing key (hex).
     pub key_hex: String,
     /// Where each task writes its [`TaskReport`].

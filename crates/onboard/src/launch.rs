@@ -1,5 +1,5 @@
-//! `flight run --config <vehicle.toml>`: the vehicle itself. The same task processes as SIL
-//! (sensor, control, comm, logger), with the hardware task ([`super::hardware`]: MPU9250 and
+//! `onboard run --config <vehicle.toml>` (or `flight run`): the vehicle itself. The same task processes as SIL
+//! (sensor, control, comm, logger), with the hardware task ([`crate::tasks::hardware`]: MPU9250 and
 //! PCA9685 on the I²C bus) where SIL has the simulator, the vehicles' network addresses where
 //! SIL has loopback ports, and the mission file (a scenario: references, formation, anchors,
 //! network strategy) for this vehicle's index. The vehicle starts on the ground, disarmed
@@ -27,10 +27,10 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
-use super::hardware::HardwareSettings;
-use super::process::{Running, start_task};
-use super::{Plan, TaskError, TaskKind};
 use crate::rt::now_ns;
+use crate::tasks::hardware::HardwareSettings;
+use crate::tasks::process::{Running, start_task};
+use crate::tasks::{Plan, TaskError, TaskKind};
 
 /// Longest flight without a `duration`: the tasks stop at SIGINT / SIGTERM before.
 const UNTIL_STOPPED_S: f64 = 24.0 * 3600.0;
@@ -94,7 +94,7 @@ fn default_report_dir() -> PathBuf {
 }
 
 fn default_log_segment_s() -> f64 {
-    super::DEFAULT_LOG_SEGMENT_S
+    crate::tasks::DEFAULT_LOG_SEGMENT_S
 }
 
 fn default_true() -> bool {
@@ -198,17 +198,18 @@ impl VehicleConfig {
             ));
         }
         for address in self.network.vehicles.iter().chain([&self.network.listen]) {
-            super::resolve(address).map_err(|e| invalid("network", e))?;
+            crate::tasks::resolve(address).map_err(|e| invalid("network", e))?;
         }
         if let Some(d) = self.duration
             && !(d.is_finite() && d > 0.0)
         {
             return Err(invalid("duration", format!("must be > 0 s (is {d})")));
         }
-        super::logger::segment_ns(self.log_segment_s).map_err(|e| invalid("log_segment_s", e))?;
+        crate::tasks::logger::segment_ns(self.log_segment_s)
+            .map_err(|e| invalid("log_segment_s", e))?;
         if let Some(g) = &self.ground {
             for address in g.stations.iter().chain([&g.listen]) {
-                super::resolve(address).map_err(|e| invalid("ground", e))?;
+                crate::tasks::resolve(address).map_err(|e| invalid("ground", e))?;
             }
             let text = std::fs::read_to_string(&g.key_file).map_err(|e| {
                 invalid("ground.key_file", format!("{}: {e}", g.key_file.display()))
@@ -261,7 +262,7 @@ impl VehicleConfig {
                 // Checked by `load`; a key file changed since then leaves the link off.
                 let key = std::fs::read_to_string(&g.key_file).ok()?;
                 let key = link::SigningKey::from_hex(&key).ok()?;
-                Some(super::ground::GroundSettings {
+                Some(crate::tasks::ground_link::GroundSettings {
                     // The plan's list is by vehicle index; this plan flies one vehicle.
                     bind: vec![g.listen.clone(); self.vehicle + 1],
                     stations: g.stations.clone(),
@@ -350,7 +351,7 @@ pub fn run(config_path: &Path) -> Result<RunOutcome, TaskError> {
                 Err(_) => i += 1,
             }
         }
-        if !stopping && super::stop_requested() {
+        if !stopping && crate::tasks::stop_requested() {
             stopping = true;
             terminate_all(&running);
         }
