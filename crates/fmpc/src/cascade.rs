@@ -30,7 +30,6 @@
 //! the same). The step allocates nothing; with [`ConstHorizon`](crate::ConstHorizon) it runs
 //! without a heap.
 
-use crate::thesis::position_axis_embedding;
 use crate::{
     Bounds, DareError, Error, Fmpc, Horizon, Problem, Reduced, Reference, Settings, Solver, Split,
     Status, dare, dare_discounted,
@@ -39,6 +38,14 @@ use model::linear::{self, LinearModel};
 use model::{Input, Params, Pwm, State, mixer};
 use nalgebra::{Const, SMatrix, SVector, U1, U2, U3, U6, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
+
+/// Embedding `[x, v_x] ↦ [x, v_x, x_f = x]` of a position axis ([`crate::reduce`]): the
+/// formation state integrates the same velocity as the position (3.64), so `x_f − x` is
+/// constant along every prediction (the reduced state is `[(x + x_f)/2, v_x]`, i.e. `[x, v_x]`
+/// when `x_f` starts at `x`).
+pub fn position_axis_embedding() -> SMatrix<f64, 3, 2> {
+    SMatrix::<f64, 3, 2>::new(1.0, 0.0, 0.0, 1.0, 1.0, 0.0)
+}
 
 /// Default early-exit tolerance of the three MPCs ([`Settings::tolerance`]). Looser values save
 /// Newton steps but leave steady-state offsets (1e-6: 4 cm after an obstacle detour, 1e-7: 8 cm

@@ -20,7 +20,7 @@ pub const TORQUE_RP_MAX: f64 = 0.2;
 /// Yaw torque limit [N m].
 pub const TORQUE_YAW_MAX: f64 = 0.02;
 /// Discount used for the position terminal cost (see [`dare_discounted`]).
-pub use crate::cascade::FORMATION_DISCOUNT;
+pub use crate::cascade::{FORMATION_DISCOUNT, position_axis_embedding};
 
 const DARE_TOL: f64 = 1e-12;
 const DARE_ITER: usize = 200;
@@ -130,14 +130,6 @@ pub fn position_split<const T: usize>() -> Result<Split<U6, U2, U3, U1, ConstHor
         U3,
         U1,
     )
-}
-
-/// Embedding `[x, v_x] ↦ [x, v_x, x_f = x]` of a position axis ([`crate::reduce`]): the
-/// formation state integrates the same velocity as the position (3.64), so `x_f − x` is
-/// constant along every prediction (the reduced state is `[(x + x_f)/2, v_x]`, i.e. `[x, v_x]`
-/// when `x_f` starts at `x`).
-pub fn position_axis_embedding() -> SMatrix<f64, 3, 2> {
-    SMatrix::<f64, 3, 2>::new(1.0, 0.0, 0.0, 1.0, 1.0, 0.0)
 }
 
 /// The two axes of [`position_split`], each solved on `[x, v_x]` with its formation state

@@ -52,6 +52,7 @@ pub mod payload;
 pub mod plant;
 pub mod runner;
 pub mod sensors;
+pub mod trace;
 pub mod world;
 
 pub use gusts::{GustField, Gusts};

@@ -36,7 +36,7 @@
 //! * `position_variance` per vehicle: variance of x, y, z over the second half of the run
 //!   (Table 4.2's stationary-formation measure).
 
-use crate::runner::{Event, RunResult, VehicleTrace};
+use crate::trace::{Event, VehicleTrace};
 use serde::Serialize;
 use std::fmt::Write;
 
@@ -354,7 +354,7 @@ pub fn min_obstacle_distance<T>(traces: &[VehicleTrace<T>], obstacles: &[[f64; 2
 }
 
 /// Payload metrics from its trace (`t`: the control-step times).
-pub fn payload_metrics(t: &[f64], trace: &crate::runner::PayloadTrace) -> PayloadMetrics {
+pub fn payload_metrics(t: &[f64], trace: &crate::trace::PayloadTrace) -> PayloadMetrics {
     let errors: Vec<f64> = trace
         .states
         .iter()
@@ -556,11 +556,6 @@ impl Metrics {
                 })
                 .fold(f64::INFINITY, f64::min),
         }
-    }
-
-    /// Recomputes the metrics of a run.
-    pub fn from_run<T>(run: &RunResult<T>) -> Self {
-        Self::compute(&run.t, &run.vehicles, &run.events, run.control_dt)
     }
 
     /// The metrics as a plain-text table (for the command line).
@@ -834,65 +829,6 @@ pub struct TransportCheck {
 }
 
 impl TransportCheck {
-    /// The figures of `run` of `scenario` (which must carry a payload: None otherwise).
-    pub fn of<T>(
-        run: &RunResult<T>,
-        scenario: &crate::Scenario,
-        bounds: TransportBounds,
-    ) -> Option<Self> {
-        let payload = run.payload.as_ref()?;
-        let after = |k: usize| run.t[k] >= bounds.from - 1e-9;
-        let mut max_tilt: f64 = 0.0;
-        for (k, (s, r)) in payload.states.iter().zip(&payload.references).enumerate() {
-            if after(k) {
-                let desired = crate::payload::pose_orientation(r);
-                let normal = s.orientation * nalgebra::Vector3::z();
-                max_tilt = max_tilt.max(normal.angle(&(desired * nalgebra::Vector3::z())));
-            }
-        }
-        let final_error = match (payload.states.last(), payload.references.last()) {
-            (Some(s), Some(r)) => (s.position - r.position).norm(),
-            _ => f64::INFINITY,
-        };
-        let mut max_altitude: f64 = 0.0;
-        let mut headroom = f64::INFINITY;
-        for v in &run.vehicles {
-            for (k, (x, r)) in v.states.iter().zip(&v.references).enumerate() {
-                if after(k) {
-                    max_altitude = max_altitude.max((x[2] - r.position.z).abs());
-                }
-            }
-            // The last sample's command is never applied.
-            for (k, pwm) in v.pwm.iter().enumerate().take(v.pwm.len().saturating_sub(1)) {
-                if after(k) {
-                    for u in pwm.iter() {
-                        headroom = headroom.min(u.min(100.0 - u));
-                    }
-                }
-            }
-        }
-        let r_obs = scenario.coordination.planner.r_obs;
-        Some(Self {
-            bounds,
-            final_error,
-            max_tilt_deg: max_tilt.to_degrees(),
-            slack_events: payload
-                .slack_times
-                .iter()
-                .filter(|&&t| t > bounds.from)
-                .count(),
-            ground_contacts: run
-                .events
-                .iter()
-                .filter(|e| matches!(e, Event::GroundContact(_)))
-                .count(),
-            max_altitude_error: max_altitude,
-            min_pwm_headroom: headroom,
-            obstacle: run.metrics.min_obstacle_distance.map(|d| (d, r_obs)),
-            min_separation: run.metrics.min_inter_vehicle_distance,
-        })
-    }
-
     /// Each bound not met, as a sentence naming the figure and the bound (empty: all met).
     pub fn violations(&self) -> Vec<String> {
         let b = &self.bounds;

@@ -1,169 +1,15 @@
 //! The deterministic multi-rate scenario runner (timing model in the crate docs).
 
 use crate::SimError;
-use crate::autopilot::{Autopilot, Observation, Reference};
-use crate::metrics::Metrics;
+use crate::autopilot::{Autopilot, Observation};
+use crate::metrics::{Metrics, TransportBounds, TransportCheck};
 use crate::network::{Network, Packet, Strategy};
-use crate::payload::{PayloadBody, PayloadState, PayloadWorld, SLACK_TENSION};
-use crate::plant::GroundContact;
 use crate::scenario::Scenario;
 use crate::sensors::Measurement;
+pub use crate::trace::{Event, PayloadTrace, VehicleTrace};
 use crate::world::{World, WorldOutput};
-use model::payload::PayloadPose;
-use model::{Params, Pwm, State};
+use model::Pwm;
 use nalgebra::Vector3;
-
-/// Something that happened during a run.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Event {
-    /// A vehicle reached the ground from the air.
-    GroundContact(GroundContact),
-    /// A vehicle's actuators were saturated (a motor at a PWM limit or a command clipped) from
-    /// the control step at `start` until the first unsaturated one at `end` (or the run's end).
-    Saturation {
-        /// Index of the vehicle.
-        vehicle: usize,
-        /// First saturated control step \[s\].
-        start: f64,
-        /// First unsaturated control step after it, or the end of the run \[s\].
-        end: f64,
-    },
-}
-
-impl Event {
-    /// When the event began \[s\].
-    pub fn time(&self) -> f64 {
-        match self {
-            Event::GroundContact(c) => c.t,
-            Event::Saturation { start, .. } => *start,
-        }
-    }
-}
-
-/// One vehicle's record, one entry per control step (aligned with [`RunResult::t`]).
-#[derive(Clone, Debug, PartialEq)]
-pub struct VehicleTrace<T> {
-    /// The vehicle's parameters.
-    pub params: Params,
-    /// True state at the control step, before the autopilot is called.
-    pub states: Vec<State>,
-    /// The command as applied to the motors' input, after clamping \[%\].
-    pub pwm: Vec<Pwm>,
-    /// The command the autopilot returned, before clamping \[%\].
-    pub commanded_pwm: Vec<Pwm>,
-    /// The PWM the motors ran at when the command was given (differs from `pwm` only with a
-    /// motor lag) \[%\].
-    pub motor_pwm: Vec<Pwm>,
-    /// Whether the actuators were saturated: a motor of `pwm` at a limit or a command clipped.
-    pub saturated: Vec<bool>,
-    /// Reference in force.
-    pub references: Vec<Reference>,
-    /// True external force at the control step \[N, world frame\].
-    pub disturbances: Vec<Vector3<f64>>,
-    /// The autopilot's telemetry.
-    pub telemetry: Vec<T>,
-    /// The formation reference x_i,ref the autopilot flew ([`Autopilot::formation_reference`]).
-    pub formation_references: Vec<Option<[f64; 2]>>,
-    /// The packets the autopilot sent, one per control step, when the scenario has a network
-    /// (empty otherwise).
-    pub packets: Vec<Packet>,
-    /// Commands with at least one motor outside `[pwm_min, pwm_max]` or not finite.
-    pub out_of_range_commands: usize,
-    /// IMU samples delivered to the autopilot.
-    pub imu_samples: usize,
-    /// UWB fixes delivered to the autopilot.
-    pub range_fixes: usize,
-}
-
-impl<T> VehicleTrace<T> {
-    /// An empty record of a vehicle with `params`, room for `steps` control steps.
-    pub fn with_capacity(params: Params, steps: usize) -> Self {
-        Self {
-            params,
-            states: Vec::with_capacity(steps),
-            pwm: Vec::with_capacity(steps),
-            commanded_pwm: Vec::with_capacity(steps),
-            motor_pwm: Vec::with_capacity(steps),
-            saturated: Vec::with_capacity(steps),
-            references: Vec::with_capacity(steps),
-            disturbances: Vec::with_capacity(steps),
-            telemetry: Vec::with_capacity(steps),
-            formation_references: Vec::with_capacity(steps),
-            packets: Vec::new(),
-            out_of_range_commands: 0,
-            imu_samples: 0,
-            range_fixes: 0,
-        }
-    }
-}
-
-/// The payload's record, one entry per control step (aligned with [`RunResult::t`]).
-#[derive(Clone, Debug, PartialEq)]
-pub struct PayloadTrace {
-    /// The payload.
-    pub body: PayloadBody,
-    /// Pose and velocities at the control steps.
-    pub states: Vec<PayloadState>,
-    /// Pose reference in force.
-    pub references: Vec<PayloadPose>,
-    /// Tether tensions, `tensions[i][k]` for tether i at control step k \[N\].
-    pub tensions: Vec<Vec<f64>>,
-    /// Tethers going from taut to slack, counted at the plant rate.
-    pub slack_events: usize,
-    /// When each of those happened \[s\].
-    pub slack_times: Vec<f64>,
-    /// Smallest tension at the plant rate (after the first payload step) \[N\].
-    pub min_tension: f64,
-    /// Largest tension at the plant rate \[N\].
-    pub max_tension: f64,
-    /// Whether each tether was taut after the last watched plant step.
-    taut: Vec<bool>,
-}
-
-impl PayloadTrace {
-    /// An empty record of `body`, with room for `steps` control steps; every tether taut.
-    pub fn new(body: PayloadBody, steps: usize) -> Self {
-        let tethers = body.tethers();
-        Self {
-            body,
-            states: Vec::with_capacity(steps),
-            references: Vec::with_capacity(steps),
-            tensions: vec![Vec::with_capacity(steps); tethers],
-            slack_events: 0,
-            slack_times: Vec::new(),
-            min_tension: f64::INFINITY,
-            max_tension: 0.0,
-            taut: vec![true; tethers],
-        }
-    }
-
-    /// Records a control step: the payload's state and tensions, and the pose reference in
-    /// force (the payload's own pose without one).
-    pub fn record(&mut self, payload: &PayloadWorld, reference: Option<PayloadPose>) {
-        let state = payload.state();
-        self.states.push(state);
-        self.references
-            .push(reference.unwrap_or_else(|| state.pose()));
-        for (series, &tension) in self.tensions.iter_mut().zip(payload.tensions()) {
-            series.push(tension);
-        }
-    }
-
-    /// Watches the tensions after a plant step ending at `t` \[s\]: their range, and each
-    /// tether going from taut to slack (below [`SLACK_TENSION`]).
-    pub fn watch(&mut self, payload: &PayloadWorld, t: f64) {
-        for (taut, &tension) in self.taut.iter_mut().zip(payload.tensions()) {
-            self.min_tension = self.min_tension.min(tension);
-            self.max_tension = self.max_tension.max(tension);
-            let now_taut = tension >= SLACK_TENSION;
-            if *taut && !now_taut {
-                self.slack_events += 1;
-                self.slack_times.push(t);
-            }
-            *taut = now_taut;
-        }
-    }
-}
 
 /// The record of a run.
 #[derive(Clone, Debug, PartialEq)]
@@ -184,6 +30,76 @@ pub struct RunResult<T> {
     pub payload: Option<PayloadTrace>,
     /// Metrics computed from the above.
     pub metrics: Metrics,
+}
+
+// The scores of a finished run, kept here rather than in `metrics` so that `metrics` reads the
+// traces only (no module cycle between the record and its scores).
+impl Metrics {
+    /// Recomputes the metrics of a run.
+    pub fn from_run<T>(run: &RunResult<T>) -> Self {
+        Self::compute(&run.t, &run.vehicles, &run.events, run.control_dt)
+    }
+}
+
+impl TransportCheck {
+    /// The figures of `run` of `scenario` (which must carry a payload: None otherwise).
+    pub fn of<T>(
+        run: &RunResult<T>,
+        scenario: &crate::Scenario,
+        bounds: TransportBounds,
+    ) -> Option<Self> {
+        let payload = run.payload.as_ref()?;
+        let after = |k: usize| run.t[k] >= bounds.from - 1e-9;
+        let mut max_tilt: f64 = 0.0;
+        for (k, (s, r)) in payload.states.iter().zip(&payload.references).enumerate() {
+            if after(k) {
+                let desired = crate::payload::pose_orientation(r);
+                let normal = s.orientation * nalgebra::Vector3::z();
+                max_tilt = max_tilt.max(normal.angle(&(desired * nalgebra::Vector3::z())));
+            }
+        }
+        let final_error = match (payload.states.last(), payload.references.last()) {
+            (Some(s), Some(r)) => (s.position - r.position).norm(),
+            _ => f64::INFINITY,
+        };
+        let mut max_altitude: f64 = 0.0;
+        let mut headroom = f64::INFINITY;
+        for v in &run.vehicles {
+            for (k, (x, r)) in v.states.iter().zip(&v.references).enumerate() {
+                if after(k) {
+                    max_altitude = max_altitude.max((x[2] - r.position.z).abs());
+                }
+            }
+            // The last sample's command is never applied.
+            for (k, pwm) in v.pwm.iter().enumerate().take(v.pwm.len().saturating_sub(1)) {
+                if after(k) {
+                    for u in pwm.iter() {
+                        headroom = headroom.min(u.min(100.0 - u));
+                    }
+                }
+            }
+        }
+        let r_obs = scenario.coordination.planner.r_obs;
+        Some(Self {
+            bounds,
+            final_error,
+            max_tilt_deg: max_tilt.to_degrees(),
+            slack_events: payload
+                .slack_times
+                .iter()
+                .filter(|&&t| t > bounds.from)
+                .count(),
+            ground_contacts: run
+                .events
+                .iter()
+                .filter(|e| matches!(e, Event::GroundContact(_)))
+                .count(),
+            max_altitude_error: max_altitude,
+            min_pwm_headroom: headroom,
+            obstacle: run.metrics.min_obstacle_distance.map(|d| (d, r_obs)),
+            min_separation: run.metrics.min_inter_vehicle_distance,
+        })
+    }
 }
 
 /// Runs `scenario` with one autopilot per vehicle (same order). `progress` receives the
