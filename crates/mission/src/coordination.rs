@@ -5,6 +5,7 @@
 //! How packets travel (delay, jitter, loss, the centralized strategy's current states) is the
 //! world's: `sim::network` in simulation, the comm task's links on board.
 
+use planner::PredictionShift;
 use serde::{Deserialize, Serialize};
 
 /// Capacity of a packet's shared prediction: the planner's horizon (the position MPC horizon
@@ -63,17 +64,6 @@ pub enum Strategy {
     Centralized,
 }
 
-/// Which prediction entry compensates a measured delay of `t_z` steps (4.1.2, Fig. 4.5).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PredictionIndex {
-    /// p = t_z (3.2.6; default).
-    #[default]
-    Delay,
-    /// p = t_z − 1.
-    DelayMinusOne,
-}
-
 fn default_delay() -> u32 {
     5
 }
@@ -92,7 +82,7 @@ pub struct NetworkConfig {
     /// Probability that a packet is lost on a link, in `[0, 1)`. Default 0.
     pub loss_probability: f64,
     /// Prediction index rule of the distributed strategy, default `delay`.
-    pub prediction_index: PredictionIndex,
+    pub prediction_index: PredictionShift,
 }
 
 impl Default for NetworkConfig {
@@ -102,7 +92,7 @@ impl Default for NetworkConfig {
             delay_steps: default_delay(),
             jitter_steps: 0,
             loss_probability: 0.0,
-            prediction_index: PredictionIndex::Delay,
+            prediction_index: PredictionShift::Delay,
         }
     }
 }
@@ -235,7 +225,7 @@ impl Coordination {
             delay_steps: 5,
             jitter_steps: 0,
             loss_probability: 0.0,
-            prediction_index: PredictionIndex::Delay,
+            prediction_index: PredictionShift::Delay,
         },
         formation: None,
         planner: PlannerConfig::DEFAULT,

@@ -92,7 +92,7 @@ pub mod sensors;
 pub use autopilot::{Autopilot, Observation, Reference, TetherPlan};
 pub use coordination::{
     Advance, Coordination, NetworkConfig, PREDICTION_CAPACITY, Packet, PlannerConfig,
-    PredictionIndex, ScheduleConfig, Strategy,
+    ScheduleConfig, Strategy,
 };
 pub use faults::{Fault, FaultKind};
 pub use gusts::Gusts;

@@ -23,10 +23,13 @@ pub const HORIZON: usize = 20;
 /// State size of the shared XY position state `[x, v_x, y, v_y]`, the state of model (3.45).
 pub const XY_STATE: usize = 4;
 
-/// Which prediction index to use for a delay of t_z steps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which prediction index to use for a delay of t_z steps (a scenario's
+/// `[network] prediction_index`: `"delay"` or `"delay_minus_one"`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum PredictionShift {
-    /// p = t_z (3.2.6).
+    /// p = t_z (3.2.6; default).
+    #[default]
     Delay,
     /// p = t_z − 1, saturating at 0 (Fig. 4.5: better formation error in the thesis' benchmark).
     DelayMinusOne,

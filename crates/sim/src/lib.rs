@@ -66,7 +66,7 @@ pub use mission::{
 };
 pub use network::{
     Advance, Coordination, Network, NetworkConfig, PREDICTION_CAPACITY, Packet, PlannerConfig,
-    PredictionIndex, ScheduleConfig, Strategy,
+    ScheduleConfig, Strategy,
 };
 pub use payload::{PayloadBody, PayloadState, PayloadWorld};
 pub use plant::{CommandReport, GroundContact, Plant};

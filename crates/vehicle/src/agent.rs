@@ -60,7 +60,7 @@ use model::{Params, Pwm};
 use nalgebra::{SVector, Vector2, Vector3};
 use planner::{
     AgentState, AvoidanceMode, AvoidanceParams, AvoidanceState, DesiredDistances, FormationParams,
-    Obstacle, PeerInfo, Point, PredictionParams, PredictionShift, RampParams,
+    Obstacle, PeerInfo, Point, PredictionParams, RampParams,
 };
 
 use crate::observer::{Observer, ObserverSettings};
@@ -272,10 +272,7 @@ fn peer_position(peer: &Packet, now: f64, coordination: &Coordination, ts: f64) 
             };
             let params = PredictionParams {
                 ts,
-                shift: match coordination.network.prediction_index {
-                    mission::PredictionIndex::Delay => PredictionShift::Delay,
-                    mission::PredictionIndex::DelayMinusOne => PredictionShift::DelayMinusOne,
-                },
+                shift: coordination.network.prediction_index,
             };
             let selected = planner::select_prediction(&info, us(now), &params);
             Point::new(selected.state[0], selected.state[2])
