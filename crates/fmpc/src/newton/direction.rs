@@ -36,6 +36,7 @@ where
 /// 4. `Δz = −Φ⁻¹(r_d + CᵀΔν)`.
 ///
 /// Cost `O(T(n+m)³)`. Returns `false` on a failed factorisation or non-finite step.
+#[inline]
 pub(super) fn newton_direction<N: Dim, M: Dim, H: Horizon>(
     stages: &mut [Stage<N, M>],
     c: &Consts<N, M>,
@@ -269,6 +270,7 @@ pub(super) fn gd_x_stage<N: Dim, M: Dim>(
 /// One scalar division per stage (no `n×n` Cholesky, no square roots, no Φ_x
 /// inversion), `O(T n³)` with small constants. Per stage it stores `P_{t+1}` in
 /// `l_diag`, `p_{t+1}` in `w_x`, `K_t` in `l_dinv` and `k_t` in `du`.
+#[inline]
 pub(super) fn newton_direction_scalar<N: Dim, M: Dim, H: Horizon>(
     stages: &mut [Stage<N, M>],
     c: &Consts<N, M>,
@@ -504,6 +506,7 @@ where
 /// `r(z + sΔz, ν + sΔν) = r + s·(gd, gp) + κPᵀ(d(z + sΔz) − d(z))` exactly (the
 /// residual is affine except for the barrier gradient), so a line-search trial costs
 /// `O(T(n + m))` without matrix products. Once per direction, `O(T(n + m)²)`.
+#[inline]
 pub(super) fn direction_residual<N: Dim, M: Dim, H: Horizon>(
     stages: &mut [Stage<N, M>],
     c: &Consts<N, M>,

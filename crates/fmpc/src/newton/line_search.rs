@@ -19,6 +19,7 @@ pub(super) fn fits(v: f64, d: f64, lo: f64, hi: f64) -> bool {
 
 /// Largest `s` keeping every variable strictly inside its box along the direction (part of
 /// [`step_scan`]; alone for a scalar-input direction whose full step does not fit).
+#[inline]
 pub(super) fn max_feasible_step<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> f64
 where
     DefaultAllocator: Alloc<N, M>,
@@ -93,6 +94,7 @@ pub(super) fn move_box(
 /// returns the new `‖r‖₂` (`+∞` if some slack is not strictly positive, whose barrier terms
 /// are then left unchanged). One pass serves as line-search trial and accept; a rejected
 /// trial is undone by moving back. `O(T(n + m))`.
+#[inline]
 pub(super) fn move_along<N: Dim, M: Dim>(stages: &mut [Stage<N, M>], kappa: f64, ds: f64) -> f64
 where
     DefaultAllocator: Alloc<N, M>,
@@ -168,6 +170,7 @@ where
 /// `e = r + g` (`g` the change along the direction, so `e ≈ 0` for an exact Newton
 /// step), `r + s·g = (1 − s)r + s·e` and the part is `(1 − s)²Σr² + 2s(1 − s)Σr·e + s²Σe²`
 /// (no cancellation for `0 ≤ s ≤ 1`). `O(T n)` once per direction.
+#[inline]
 pub(super) fn affine_sums<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> (f64, f64, f64)
 where
     DefaultAllocator: Alloc<N, M>,
@@ -193,6 +196,7 @@ where
 /// `‖r(z + sΔz, ν + sΔν)‖₂` without moving (`+∞` if some slack is not strictly
 /// positive): the barrier blocks explicitly, the others from [`affine_sums`]. `O(T m)`
 /// for problems without state bounds.
+#[inline]
 pub(super) fn trial_norm<N: Dim, M: Dim>(
     stages: &[Stage<N, M>],
     kappa: f64,
@@ -248,6 +252,7 @@ where
 /// Largest feasible step to the boxes and the magnitudes of the direction and the
 /// current point, `(s_max, max |Δ|, max |(z, ν)|)` (generic path; the scalar-input
 /// direction fuses this into its forward pass).
+#[inline]
 pub(super) fn step_scan<N: Dim, M: Dim>(stages: &[Stage<N, M>]) -> (f64, f64, f64)
 where
     DefaultAllocator: Alloc<N, M>,

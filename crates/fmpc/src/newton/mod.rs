@@ -88,6 +88,7 @@ where
 }
 
 /// Map a (possibly non-finite) value strictly into the interior of `[lo, hi]` (`lo < hi`).
+#[inline]
 fn interior(v: f64, lo: f64, hi: f64, frac: f64) -> f64 {
     let v = if v.is_finite() { v } else { 0.0 };
     match (lo.is_finite(), hi.is_finite()) {
@@ -102,6 +103,7 @@ fn interior(v: f64, lo: f64, hi: f64, frac: f64) -> f64 {
 }
 
 /// Clamp without panicking (NaN maps to the lower finite bound or 0).
+#[inline]
 fn clamp(v: f64, lo: f64, hi: f64) -> f64 {
     let v = if v.is_finite() {
         v
@@ -112,6 +114,7 @@ fn clamp(v: f64, lo: f64, hi: f64) -> f64 {
 }
 
 /// Widen a box without interior to `mid ± δ`; returns `(lo, hi, degenerate)`.
+#[inline]
 fn effective_box(lo: f64, hi: f64) -> (f64, f64, bool) {
     if lo.is_finite() && hi.is_finite() && hi - lo <= 1e-9 * (1.0 + lo.abs() + hi.abs()) {
         let mid = 0.5 * (lo + hi);
@@ -123,6 +126,7 @@ fn effective_box(lo: f64, hi: f64) -> (f64, f64, bool) {
 }
 
 /// Largest `s` with `lo < v + s·d < hi`.
+#[inline]
 fn max_step(v: f64, d: f64, lo: f64, hi: f64) -> f64 {
     if d > 0.0 {
         (hi - v) / d

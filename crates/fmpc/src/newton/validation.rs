@@ -46,6 +46,7 @@ where
 }
 
 /// Check sizes and finiteness of the per-solve data.
+#[inline]
 pub(super) fn validate<N: Dim, M: Dim, H: Horizon>(
     n: usize,
     m: usize,
@@ -95,6 +96,7 @@ where
 
 /// Effective bounds of this solve (degenerate boxes widened, state bounds dropped when
 /// `x_0` violates them); returns `true` if some box was degenerate.
+#[inline]
 pub(super) fn load_bounds<N: Dim, M: Dim>(
     stages: &mut [Stage<N, M>],
     bs: &[StageBounds<N, M>],
