@@ -29,13 +29,13 @@ enum Command {
     Soak(cli::soak::SoakArgs),
     Faults(cli::faults::FaultsArgs),
     Sil(cli::sil::SilArgs),
-    Run(cli::onboard::RunArgs),
+    Run(onboard::cli::RunArgs),
     #[command(name = "command")]
-    Operator(cli::onboard::OperatorArgs),
+    Operator(onboard::cli::OperatorArgs),
     Ground(cli::ground::GroundArgs),
     Replay(cli::replay::ReplayArgs),
     Log(cli::log::LogArgs),
-    Task(cli::onboard::TaskArgs),
+    Task(onboard::cli::TaskArgs),
 }
 
 fn main() -> ExitCode {
@@ -48,11 +48,11 @@ fn main() -> ExitCode {
         Command::Soak(args) => cli::soak::soak(args),
         Command::Faults(args) => cli::faults::faults(args),
         Command::Sil(args) => cli::sil::sil(args),
-        Command::Run(args) => cli::onboard::run(args),
-        Command::Operator(args) => cli::onboard::operator(args),
+        Command::Run(args) => args.run(),
+        Command::Operator(args) => args.run(),
         Command::Ground(args) => cli::ground::ground(args),
         Command::Replay(args) => cli::replay::replay(args),
         Command::Log(args) => cli::log::log(args),
-        Command::Task(args) => cli::onboard::task(args),
+        Command::Task(args) => args.run(),
     }
 }

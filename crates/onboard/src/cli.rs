@@ -1,11 +1,74 @@
 //! The on-board commands, shared by the `onboard` binary (the vehicle's) and `flight` (the
 //! development machine's): fly a vehicle ([`run`]), run one task process ([`task`]), send an
 //! operator command to a running flight ([`operator`]). Each returns the process's exit code.
+//! Their arguments ([`RunArgs`], [`OperatorArgs`], [`TaskArgs`]) are declared here once, for
+//! both command lines.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use crate::tasks;
+
+/// Fly this vehicle: the task processes with the MPU9250 and the PCA9685 on the I²C bus,
+/// signed links to the other vehicles, starting on the ground, disarmed (arm and take off
+/// with `command`). Stops at the configured duration or at Ctrl-C / SIGTERM.
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// The vehicle's configuration (see `config/vehicle.example.toml`).
+    #[arg(long)]
+    pub config: PathBuf,
+}
+
+/// Send an operator command (arm, disarm, takeoff, land, kill) to a vehicle of a running
+/// flight and print the failsafe's answer.
+#[derive(clap::Args)]
+pub struct OperatorArgs {
+    /// arm, disarm, takeoff, land or kill.
+    pub command: String,
+    /// Vehicle index.
+    #[arg(long, default_value_t = 0)]
+    pub vehicle: usize,
+    /// The running flight's plan (`<report dir>/plan.json`).
+    #[arg(long, default_value = "results/run/plan.json")]
+    pub plan: PathBuf,
+    /// How long to wait for the answer [s].
+    #[arg(long, default_value_t = 1.0)]
+    pub wait: f64,
+}
+
+/// Run one task process of a flight (started by `run`, or by `flight sil`).
+#[derive(clap::Args)]
+pub struct TaskArgs {
+    /// sensor, control, comm, logger or hardware.
+    pub kind: String,
+    /// The flight's plan (JSON, written by `run` or `flight sil`).
+    #[arg(long)]
+    pub plan: PathBuf,
+    /// Vehicle index.
+    #[arg(long)]
+    pub vehicle: usize,
+}
+
+impl RunArgs {
+    /// [`run`] with these arguments.
+    pub fn run(&self) -> ExitCode {
+        run(&self.config)
+    }
+}
+
+impl OperatorArgs {
+    /// [`operator`] with these arguments.
+    pub fn run(&self) -> ExitCode {
+        operator(&self.command, self.vehicle, &self.plan, self.wait)
+    }
+}
+
+impl TaskArgs {
+    /// [`task`] with these arguments.
+    pub fn run(&self) -> ExitCode {
+        task(&self.kind, &self.plan, self.vehicle)
+    }
+}
 
 /// Flies this vehicle from its configuration (`config/vehicle.example.toml`): its task
 /// processes, until the configured duration or SIGINT / SIGTERM.

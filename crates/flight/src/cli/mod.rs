@@ -4,7 +4,6 @@
 pub(crate) mod faults;
 pub(crate) mod ground;
 pub(crate) mod log;
-pub(crate) mod onboard;
 pub(crate) mod replay;
 pub(crate) mod sil;
 pub(crate) mod sim;
