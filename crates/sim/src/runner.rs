@@ -227,12 +227,14 @@ pub fn run_observed<A: Autopilot>(
         }
         // The plants are borrowed mutably below; the tether forces of this step are copied.
         tether_forces.copy_from_slice(world.tether_forces());
-        for (mean, force) in tether_means.iter_mut().zip(&tether_forces) {
-            *mean = if k == 0 {
-                *force
-            } else {
-                *mean + (force - *mean) * tether_mean_gain
-            };
+        if true_tether_forces {
+            for (mean, force) in tether_means.iter_mut().zip(&tether_forces) {
+                *mean = if k == 0 {
+                    *force
+                } else {
+                    *mean + (force - *mean) * tether_mean_gain
+                };
+            }
         }
         for (i, d) in disturbances.iter_mut().enumerate() {
             *d = world.disturbance(i, t);
